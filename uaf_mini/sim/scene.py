@@ -1,0 +1,159 @@
+"""The workcell: table, boxes and objects around the simulated G1.
+
+Coordinates: world x points forward from the robot, y to its left, z up; the
+robot's pelvis stands at the origin. The table top is at :data:`TABLE_TOP`.
+
+``sort_cans``: up to six cans stand in a row at predictable positions; each
+hand serves the cans on its side and drops them into the red box (left) or the
+green box (right) by colour, so every hand has two transport paths.
+
+``cube_in_box``: one small cube anywhere in the reachable workspace and one box
+in front of the robot's midline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from uaf_mini.sim.robot import WORLD_CONAFFINITY, WORLD_CONTYPE, add_g1
+
+TABLE_TOP = 0.76
+TABLE_X = (0.16, 0.72)
+TABLE_HALF_Y = 0.48
+
+CAN_RADIUS = 0.033  # a 330 ml drink can
+CAN_HALF_HEIGHT = 0.055
+CAN_MASS = 0.10
+CAN_ROW_X = 0.40
+CAN_COLOURS = {"red": (0.80, 0.12, 0.10, 1.0), "green": (0.12, 0.62, 0.18, 1.0)}
+
+CUBE_HALF = 0.0075  # 15 mm cube, as in the paper
+CUBE_MASS = 0.02
+CUBE_RGBA = (0.95, 0.75, 0.10, 1.0)
+
+BOX_WALL = 0.006
+BOX_HEIGHT = 0.055
+#: Box centres (x, y) and inner half sizes (x, y), per task.
+SORT_BOXES = {
+    "red": ((0.27, 0.07), (0.055, 0.06)),
+    "green": ((0.27, -0.07), (0.055, 0.06)),
+}
+CUBE_BOX = ((0.27, 0.0), (0.055, 0.065))
+BOX_RGBA = {"red": (0.65, 0.25, 0.22, 1.0), "green": (0.25, 0.55, 0.28, 1.0), "box": (0.45, 0.35, 0.25, 1.0)}
+
+#: Where the cube may appear: x range, and |y| range outside the box's strip.
+CUBE_REGION = {"x": (0.30, 0.42), "y": (-0.22, 0.22), "keep_out": ((0.20, 0.345), (-0.13, 0.13))}
+
+MAX_CANS = 6
+
+
+def can_row_y(n_cans: int) -> np.ndarray:
+    """The predictable y positions of the cans, from the robot's left to right."""
+    if not 1 <= n_cans <= MAX_CANS:
+        raise ValueError(f"sort_cans supports 1 to {MAX_CANS} cans, got {n_cans}")
+    if n_cans == 1:
+        return np.array([0.06])
+    pitch = 0.085 if n_cans > 4 else 0.10
+    ys = (np.arange(n_cans) - (n_cans - 1) / 2.0) * pitch
+    return ys[::-1].copy()
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """Names of what a scene contains, for the task logic."""
+
+    task: str
+    objects: tuple[str, ...]
+    boxes: tuple[str, ...]
+
+
+def _world_geom(body, **kw):
+    kw.setdefault("contype", WORLD_CONTYPE)
+    kw.setdefault("conaffinity", WORLD_CONAFFINITY)
+    return body.add_geom(**kw)
+
+
+def _add_box(wb, name: str, centre, inner_half, rgba) -> None:
+    x, y = centre
+    hx, hy = inner_half
+    body = wb.add_body(name=name, pos=[x, y, TABLE_TOP])
+    t, h = BOX_WALL, BOX_HEIGHT / 2
+    _world_geom(body, name=f"{name}_floor", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx + t, hy + t, 0.003],
+                pos=[0, 0, 0.003], rgba=rgba)
+    walls = {
+        "front": ([hx + t, t / 2, h], [0, hy + t / 2, h]),
+        "back": ([hx + t, t / 2, h], [0, -hy - t / 2, h]),
+        "left": ([t / 2, hy, h], [hx + t / 2, 0, h]),
+        "right": ([t / 2, hy, h], [-hx - t / 2, 0, h]),
+    }
+    for wname, (size, pos) in walls.items():
+        _world_geom(body, name=f"{name}_rim_{wname}", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos,
+                    rgba=rgba)
+    body.add_site(name=f"{name}_centre", pos=[0, 0, BOX_HEIGHT], size=[0.005, 0, 0], rgba=[0, 0, 0, 0])
+
+
+def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple[mujoco.MjSpec, SceneInfo]:
+    """Build the MjSpec of a task's workcell with the G1 in it.
+
+    Args:
+        task: ``sort_cans`` or ``cube_in_box``.
+        n_cans: Number of cans for ``sort_cans``.
+        image_size: Largest ``(height, width)`` any renderer will ask for.
+    """
+    spec = mujoco.MjSpec()
+    spec.compiler.degree = False
+    spec.option.timestep = 0.002
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = 10.0
+    h, w = image_size
+    spec.visual.global_.offwidth = max(640, int(w))
+    spec.visual.global_.offheight = max(480, int(h))
+    spec.visual.quality.offsamples = 0  # no MSAA: ~30x faster offscreen rendering on CPU
+    spec.visual.quality.shadowsize = 0
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
+    wb = spec.worldbody
+    wb.add_light(name="sun", pos=[0.3, 0.2, 2.5], dir=[-0.1, -0.1, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                 castshadow=False, diffuse=[0.6, 0.6, 0.6])
+    _world_geom(wb, name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], rgba=[0.42, 0.44, 0.47, 1])
+    # Table: top slab and four legs.
+    tx0, tx1 = TABLE_X
+    table = wb.add_body(name="table", pos=[(tx0 + tx1) / 2, 0, TABLE_TOP])
+    _world_geom(table, name="table_top", type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[(tx1 - tx0) / 2, TABLE_HALF_Y, 0.02], pos=[0, 0, -0.02], rgba=[0.86, 0.84, 0.80, 1],
+                friction=[0.9, 0.02, 0.002])
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            _world_geom(table, type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.02, (TABLE_TOP - 0.04) / 2, 0],
+                        pos=[sx * ((tx1 - tx0) / 2 - 0.04), sy * (TABLE_HALF_Y - 0.04), -TABLE_TOP / 2 - 0.02],
+                        rgba=[0.3, 0.3, 0.3, 1], contype=0, conaffinity=0)
+    wb.add_camera(name="overview", pos=[1.25, 0.55, 1.45], xyaxes=[-0.40, 0.92, 0, -0.45, -0.2, 0.87], fovy=48)
+    objects: list[str] = []
+    if task == "sort_cans":
+        boxes = tuple(SORT_BOXES)
+        for colour, (centre, half) in SORT_BOXES.items():
+            _add_box(wb, f"box_{colour}", centre, half, BOX_RGBA[colour])
+        for i, y in enumerate(can_row_y(n_cans)):
+            b = wb.add_body(name=f"can_{i}", pos=[CAN_ROW_X, float(y), TABLE_TOP + CAN_HALF_HEIGHT])
+            b.add_freejoint(name=f"can_{i}_free")
+            _world_geom(b, name=f"can_{i}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                        size=[CAN_RADIUS, CAN_HALF_HEIGHT, 0], mass=CAN_MASS, rgba=CAN_COLOURS["red"],
+                        friction=[1.2, 0.02, 0.002], condim=4)
+            objects.append(f"can_{i}")
+        boxes = tuple(f"box_{c}" for c in SORT_BOXES)
+    elif task == "cube_in_box":
+        _add_box(wb, "box", CUBE_BOX[0], CUBE_BOX[1], BOX_RGBA["box"])
+        b = wb.add_body(name="cube", pos=[0.38, 0.12, TABLE_TOP + CUBE_HALF])
+        b.add_freejoint(name="cube_free")
+        _world_geom(b, name="cube_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=[CUBE_HALF] * 3, mass=CUBE_MASS,
+                    rgba=CUBE_RGBA, friction=[1.5, 0.03, 0.003], condim=4)
+        objects.append("cube")
+        boxes = ("box",)
+    else:
+        raise ValueError(f"unknown task '{task}'. Available tasks: sort_cans, cube_in_box.")
+    add_g1(spec)
+    return spec, SceneInfo(task=task, objects=tuple(objects), boxes=boxes)

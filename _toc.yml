@@ -1,0 +1,5 @@
+# Table of contents (Jupyter Book 1). List only files that exist; the test
+# tests/test_notebooks_clean.py checks that every entry exists and that every
+# notebook under book/ is listed. bootstrap.sh executes the notebooks in this order.
+format: jb-book
+root: book/intro

@@ -1,0 +1,713 @@
+"""The masking loader: one master dataset, many sensor configurations.
+
+The Unified Ablation Framework trains every policy on the same demonstrations
+and changes only what the policy may see. This module turns a master
+LeRobotDataset (six cameras, 110-D state, 30-D action, see
+:mod:`uaf_mini.layout`) into a *masked view* for one
+:class:`~uaf_mini.naming.SensorConfig`:
+
+* excluded cameras and state entries are **dropped**, not zeroed; the state is
+  sliced by name, so the policy's input sizes shrink;
+* features and normalisation statistics are filtered to match, the action
+  stays 30-D and comes in chunks with an ``action_is_pad`` mask, exactly as
+  ``LeRobotDataset`` with ``delta_timestamps`` returns it;
+* only the selected cameras are ever read and decoded; the decoded frames are
+  kept in an in-memory ``uint8`` cache so that training is limited by compute;
+* the episode split depends only on the number of episodes and the seed, so
+  every configuration sees the same training and validation frames.
+
+:func:`mask_observation` is the one function that maps a full observation
+(simulator or real robot, master layout) to the policy's inputs. The view uses
+it for every batch, and :class:`uaf_mini.policy.PolicyRunner` uses it at
+inference.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uaf_mini import layout
+from uaf_mini.naming import SensorConfig, parse
+
+#: Index-like columns returned with every frame, as ``LeRobotDataset`` does.
+INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+VIDEO_BACKEND = "pyav"  # avoids lerobot probing torchcodec (noisy without system FFmpeg)
+
+
+def as_config(cfg: SensorConfig | str) -> SensorConfig:
+    """Return ``cfg`` as a :class:`SensorConfig`, parsing it if it is a name."""
+    return parse(cfg) if isinstance(cfg, str) else cfg
+
+
+# --------------------------------------------------------------------- split
+@dataclass(frozen=True)
+class EpisodeSplit:
+    """Training and validation episode indices (sorted).
+
+    Attributes:
+        train: Episodes used for gradient steps.
+        val: Held-out episodes for the validation loss.
+    """
+
+    train: tuple[int, ...]
+    val: tuple[int, ...]
+
+
+def split_episodes(n_episodes: int, val_fraction: float = 0.1, seed: int = 0) -> EpisodeSplit:
+    """Choose held-out validation episodes deterministically.
+
+    The split depends only on ``n_episodes``, ``val_fraction`` and ``seed``,
+    never on the sensor configuration, so all policies of one ablation share it.
+
+    Args:
+        n_episodes: Number of episodes in the master dataset.
+        val_fraction: Fraction held out; at least one episode is held out
+            whenever there are two or more episodes, and none for
+            ``val_fraction == 0``.
+        seed: Seed of the permutation.
+
+    Raises:
+        ValueError: For no episodes or a fraction outside ``[0, 1)``.
+    """
+    if n_episodes < 1:
+        raise ValueError("the dataset has no episodes")
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    n_val = 0
+    if val_fraction > 0 and n_episodes >= 2:
+        n_val = min(n_episodes - 1, max(1, round(n_episodes * val_fraction)))
+    perm = np.random.default_rng(seed).permutation(n_episodes)
+    val = sorted(int(e) for e in perm[:n_val])
+    train = sorted(int(e) for e in perm[n_val:])
+    return EpisodeSplit(train=tuple(train), val=tuple(val))
+
+
+# ---------------------------------------------------------------- features
+def state_names_of(features: Mapping) -> tuple[str, ...]:
+    """Return the state entry names recorded in a dataset's ``features``."""
+    feat = features.get(layout.STATE_KEY)
+    if feat is None:
+        return ()
+    names = feat.get("names")
+    if isinstance(names, Mapping):  # some datasets nest names, e.g. {"motors": [...]}
+        names = next(iter(names.values()))
+    if names is None:
+        n = int(np.prod(feat["shape"]))
+        return tuple(layout.STATE_NAMES) if n == layout.STATE_DIM else ()
+    return tuple(names)
+
+
+def check_streams(cfg: SensorConfig | str, features: Mapping, where: str = "the dataset") -> None:
+    """Fail early if the dataset lacks a stream the configuration needs.
+
+    Args:
+        cfg: Sensor configuration or policy name.
+        features: A LeRobotDataset ``features`` dict (``meta.features``).
+        where: How to name the dataset in the message.
+
+    Raises:
+        ValueError: Naming every missing camera and state entry.
+    """
+    cfg = as_config(cfg)
+    problems = []
+    for key in cfg.image_keys:
+        feat = features.get(key)
+        if feat is None:
+            problems.append(f"camera stream '{key}'")
+        elif feat.get("dtype") not in ("image", "video"):
+            problems.append(f"camera stream '{key}' (stored as {feat.get('dtype')}, not image/video)")
+    have = set(state_names_of(features))
+    missing = [n for n in cfg.state_names if n not in have]
+    if missing:
+        groups = list(dict.fromkeys(n.rsplit("_", 1)[0] for n in missing))  # master order
+        problems.append(
+            f"state entries {', '.join(g + '_*' for g in groups)} ({len(missing)} values) in '{layout.STATE_KEY}'"
+        )
+    act = features.get(layout.ACTION_KEY)
+    if act is None:
+        problems.append(f"the '{layout.ACTION_KEY}' stream")
+    elif tuple(act["shape"]) != (layout.ACTION_DIM,):
+        problems.append(f"a {layout.ACTION_DIM}-D '{layout.ACTION_KEY}' (it has shape {tuple(act['shape'])})")
+    if problems:
+        raise ValueError(
+            f"policy {cfg} ({cfg.describe()}) needs " + "; ".join(problems) + f", which {where} lacks."
+        )
+
+
+def state_indices(cfg: SensorConfig | str, state_names: Sequence[str] | None = None) -> torch.Tensor:
+    """Return the positions of the configuration's state entries in a state vector.
+
+    Args:
+        cfg: Sensor configuration or policy name.
+        state_names: Names of the full state vector (default: the 110-D
+            master layout).
+
+    Raises:
+        ValueError: If a needed entry is not in ``state_names``.
+    """
+    cfg = as_config(cfg)
+    names = list(layout.STATE_NAMES if state_names is None else state_names)
+    pos = {n: i for i, n in enumerate(names)}
+    missing = [n for n in cfg.state_names if n not in pos]
+    if missing:
+        raise ValueError(f"policy {cfg} needs state entries the state vector lacks: {missing[:4]}...")
+    return torch.tensor([pos[n] for n in cfg.state_names], dtype=torch.long)
+
+
+def masked_features(
+    cfg: SensorConfig | str, features: Mapping, image_size: tuple[int, int] | None = None
+) -> dict:
+    """Filter a dataset ``features`` dict to one configuration.
+
+    Unselected cameras are removed, the state gets the configuration's shape
+    and names, everything else (action, index columns) is kept.
+
+    Args:
+        cfg: Sensor configuration or policy name.
+        features: The master dataset's ``meta.features``.
+        image_size: Policy image size if frames are resampled (see
+            :func:`mask_observation`).
+    """
+    cfg = as_config(cfg)
+    check_streams(cfg, features)
+    out = {}
+    for key, feat in features.items():
+        if key.startswith(layout.IMAGE_KEY_PREFIX) and key not in cfg.image_keys:
+            continue
+        feat = dict(feat)
+        if key.startswith(layout.IMAGE_KEY_PREFIX) and image_size is not None:
+            feat["shape"] = (*image_size, feat["shape"][2])
+        if key == layout.STATE_KEY:
+            feat["shape"] = (cfg.state_dim,)
+            feat["names"] = list(cfg.state_names)
+        out[key] = feat
+    return out
+
+
+def masked_stats(cfg: SensorConfig | str, stats: Mapping, state_names: Sequence[str] | None = None) -> dict:
+    """Filter normalisation statistics (``meta.stats``) to one configuration.
+
+    Per-entry state statistics are sliced by name; scalar ones (``count``) are
+    kept; unselected cameras are dropped.
+    """
+    cfg = as_config(cfg)
+    idx = state_indices(cfg, state_names).numpy()
+    out: dict = {}
+    for key, st in stats.items():
+        if key.startswith(layout.IMAGE_KEY_PREFIX) and key not in cfg.image_keys:
+            continue
+        if key == layout.STATE_KEY:
+            sliced = {}
+            for name, val in st.items():
+                arr = np.asarray(val)
+                n_full = len(state_names) if state_names is not None else layout.STATE_DIM
+                sliced[name] = arr[idx] if arr.ndim >= 1 and arr.shape[0] == n_full else arr
+            out[key] = sliced
+        else:
+            out[key] = {name: np.asarray(val) for name, val in st.items()}
+    return out
+
+
+def policy_features(
+    cfg: SensorConfig | str, features: Mapping, image_size: tuple[int, int] | None = None
+) -> tuple[dict, dict]:
+    """Return ``(input_features, output_features)`` for lerobot's ``ACTConfig``.
+
+    The masked state becomes ``observation.state`` (type STATE), the selected
+    cameras VISUAL features (CHW) and ``action`` the output.
+    """
+    from lerobot.configs import FeatureType
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    feats = masked_features(cfg, features, image_size)
+    keep = {k: v for k, v in feats.items() if k.startswith("observation.") or k == layout.ACTION_KEY}
+    pf = dataset_to_policy_features(keep)
+    out = {k: f for k, f in pf.items() if f.type is FeatureType.ACTION}
+    inp = {k: f for k, f in pf.items() if k not in out}
+    return inp, out
+
+
+# --------------------------------------------------------------- masking fn
+def _image_to_chw_float(img, image_size: tuple[int, int] | None = None) -> torch.Tensor:
+    t = torch.from_numpy(np.ascontiguousarray(img)) if isinstance(img, np.ndarray) else torch.as_tensor(img)
+    if t.dtype != torch.uint8 or t.ndim < 3 or t.shape[-1] != 3:
+        raise ValueError(
+            f"camera images must be uint8 (..., H, W, 3), got {tuple(t.shape)} {t.dtype}"
+        )
+    out = t.movedim(-1, -3).to(torch.float32).div(255)
+    if image_size is not None and tuple(out.shape[-2:]) != tuple(image_size):
+        lead = out.shape[:-3]
+        flat = out.reshape(-1, *out.shape[-3:])
+        flat = torch.nn.functional.interpolate(flat, size=tuple(image_size), mode="area")
+        out = flat.reshape(*lead, *flat.shape[-3:])
+    return out
+
+
+def policy_image_size(features: Mapping, downsample: int = 1) -> tuple[int, int] | None:
+    """Return the image size a policy sees when frames are downsampled by ``downsample``.
+
+    ``None`` means native resolution (``downsample == 1``).
+    """
+    if downsample == 1:
+        return None
+    if downsample < 1:
+        raise ValueError(f"image downsample factor must be >= 1, got {downsample}")
+    for key, feat in features.items():
+        if key.startswith(layout.IMAGE_KEY_PREFIX):
+            h, w = feat["shape"][:2]
+            return (max(1, h // downsample), max(1, w // downsample))
+    return None
+
+
+def mask_observation(
+    obs: Mapping,
+    cfg: SensorConfig | str,
+    state_names: Sequence[str] | None = None,
+    index: torch.Tensor | None = None,
+    image_size: tuple[int, int] | None = None,
+) -> dict[str, torch.Tensor]:
+    """Map a full observation to the inputs of one policy.
+
+    The same function prepares training batches and live observations, so the
+    policy sees the same kind of tensors in both.
+
+    Args:
+        obs: ``observation.images.<cam>`` as uint8 ``(H, W, 3)`` arrays (or
+            ``(B, H, W, 3)`` batches, numpy or torch) and ``observation.state``
+            as float ``(110,)`` (or ``(B, 110)``). Cameras the policy does not
+            use may be present or absent; they are never touched.
+        cfg: Sensor configuration or policy name.
+        state_names: Names of the entries of ``obs["observation.state"]``
+            (default: the master layout).
+        index: Precomputed :func:`state_indices` (a speed-up for loops).
+        image_size: ``(height, width)`` the policy expects; frames of another
+            size are area-resampled (``None``: keep the native size).
+
+    Returns:
+        ``observation.images.<cam>`` float32 ``(..., 3, H, W)`` in ``[0, 1]``
+        for the selected cameras and ``observation.state`` float32
+        ``(..., state_dim)``.
+
+    Raises:
+        ValueError: If a needed camera or the state is missing, or has the
+            wrong size.
+    """
+    cfg = as_config(cfg)
+    out: dict[str, torch.Tensor] = {}
+    for key in cfg.image_keys:
+        if key not in obs:
+            raise ValueError(f"policy {cfg} needs camera '{key}', which the observation lacks")
+        out[key] = _image_to_chw_float(obs[key], image_size)
+    if layout.STATE_KEY not in obs:
+        raise ValueError(f"the observation has no '{layout.STATE_KEY}'")
+    state = obs[layout.STATE_KEY]
+    state = torch.from_numpy(np.asarray(state)) if not isinstance(state, torch.Tensor) else state
+    n_full = len(state_names) if state_names is not None else layout.STATE_DIM
+    if state.shape[-1] != n_full:
+        raise ValueError(f"'{layout.STATE_KEY}' has {state.shape[-1]} values, expected {n_full}")
+    if index is None:
+        index = state_indices(cfg, state_names)
+    out[layout.STATE_KEY] = state.to(torch.float32).index_select(-1, index)
+    return out
+
+
+# ------------------------------------------------------------ image decoding
+def _decode_png_column(key: str, blobs: Sequence[bytes], threads: int = 2) -> np.ndarray:
+    """Decode one camera's PNG bytes into a ``(N, H, W, 3)`` uint8 array.
+
+    Kept as a module-level function so that tests can check which cameras
+    get decoded.
+    """
+    from PIL import Image
+
+    def one(b: bytes) -> np.ndarray:
+        with Image.open(io.BytesIO(b)) as im:
+            return np.asarray(im.convert("RGB"))
+
+    if not blobs:
+        return np.zeros((0, 0, 0, 3), np.uint8)
+    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        return np.stack(list(pool.map(one, blobs, chunksize=64)))
+
+
+def _decode_video_episode(key: str, path: Path, timestamps: list[float], tolerance_s: float) -> np.ndarray:
+    """Decode the frames of one camera and episode from its video file (uint8 HWC)."""
+    from lerobot.datasets.video_utils import decode_video_frames
+
+    frames = decode_video_frames(path, timestamps, tolerance_s, VIDEO_BACKEND, return_uint8=True)
+    return frames.permute(0, 2, 3, 1).contiguous().numpy()
+
+
+def _human_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1024 or unit == "GB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} GB"  # pragma: no cover
+
+
+# --------------------------------------------------------------- the view
+class MaskedDataset(torch.utils.data.Dataset):
+    """A masked view of a master LeRobotDataset for one sensor configuration.
+
+    Items agree frame for frame with ``LeRobotDataset(root,
+    delta_timestamps=...)[i]`` on the kept keys: images float32 CHW in
+    ``[0, 1]``, the state sliced to the configuration, ``action`` of shape
+    ``(chunk, 30)`` with ``action_is_pad``, the index columns and ``task``.
+    Unselected cameras are never read from disk.
+
+    Args:
+        root: Root folder of the master dataset.
+        cfg: Sensor configuration or policy name.
+        delta_timestamps: ``{"action": [0, 1/fps, ...]}`` as for
+            ``LeRobotDataset``; ``None`` returns single 30-D actions.
+        episodes: Episodes to load (default: all).
+        repo_id: Repository id for the metadata (default ``local/<folder>``).
+        tolerance_s: Timestamp tolerance, as in ``LeRobotDataset``.
+        decode_threads: Threads used to decode PNG frames into the cache.
+        verbose: Print the cache size before filling it.
+        image_size: ``(height, width)`` the policy sees; frames are
+            area-resampled per batch by :func:`mask_observation` (``None``:
+            native size). The cache always holds native frames.
+
+    Raises:
+        FileNotFoundError: If ``root`` holds no LeRobotDataset.
+        ValueError: If the dataset lacks a stream the configuration needs.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        cfg: SensorConfig | str,
+        delta_timestamps: Mapping[str, Sequence[float]] | None = None,
+        episodes: Sequence[int] | None = None,
+        repo_id: str | None = None,
+        tolerance_s: float = 1e-4,
+        decode_threads: int | None = None,
+        verbose: bool = True,
+        image_size: tuple[int, int] | None = None,
+    ) -> None:
+        from lerobot.datasets import LeRobotDatasetMetadata
+        from lerobot.datasets.feature_utils import check_delta_timestamps, get_delta_indices
+
+        self.root = Path(root)
+        if not (self.root / "meta" / "info.json").is_file():
+            raise FileNotFoundError(f"no LeRobotDataset at {self.root} (meta/info.json is missing)")
+        self.cfg = as_config(cfg)
+        self.repo_id = repo_id or f"local/{self.root.name}"
+        self.meta = LeRobotDatasetMetadata(self.repo_id, root=self.root)
+        self.fps = int(self.meta.fps)
+        self.tolerance_s = tolerance_s
+        check_streams(self.cfg, self.meta.features, where=f"the dataset at {self.root}")
+        self.source_state_names = state_names_of(self.meta.features)
+        self._state_index = state_indices(self.cfg, self.source_state_names)
+        self.image_size = tuple(image_size) if image_size is not None else None
+        self.features = masked_features(self.cfg, self.meta.features, self.image_size)
+        self.stats = masked_stats(self.cfg, self.meta.stats, self.source_state_names)
+
+        self.delta_timestamps = dict(delta_timestamps) if delta_timestamps else None
+        self.delta_indices: dict[str, list[int]] | None = None
+        if self.delta_timestamps:
+            unknown = [k for k in self.delta_timestamps if k != layout.ACTION_KEY]
+            if unknown:
+                raise ValueError(f"delta_timestamps are supported for '{layout.ACTION_KEY}' only, got {unknown}")
+            check_delta_timestamps(self.delta_timestamps, self.fps, tolerance_s)
+            self.delta_indices = get_delta_indices(self.delta_timestamps, self.fps)
+
+        n_ep = self.meta.total_episodes
+        self.episodes = tuple(range(n_ep)) if episodes is None else tuple(sorted(int(e) for e in episodes))
+        bad = [e for e in self.episodes if not 0 <= e < n_ep]
+        if bad:
+            raise ValueError(f"episodes {bad} are not in the dataset ({n_ep} episodes)")
+        self._load(decode_threads or min(2, os.cpu_count() or 1), verbose)
+
+    # ----------------------------------------------------------- loading
+    def _load(self, threads: int, verbose: bool) -> None:
+        import pyarrow as pa
+        import pyarrow.compute as pc
+        import pyarrow.parquet as pq
+
+        paths = sorted((self.root / "data").glob("*/*.parquet"))  # same order as LeRobotDataset
+        if not paths:
+            raise FileNotFoundError(f"no parquet files under {self.root / 'data'}")
+        image_cols = [k for k in self.cfg.image_keys if self.meta.features[k]["dtype"] == "image"]
+        video_cols = [k for k in self.cfg.image_keys if self.meta.features[k]["dtype"] == "video"]
+        columns = [layout.STATE_KEY, layout.ACTION_KEY, *INDEX_COLUMNS, *image_cols]
+        wanted = pa.array(self.episodes, pa.int64())
+        tables = []
+        for p in paths:
+            t = pq.read_table(p, columns=columns)
+            t = t.filter(pc.is_in(t["episode_index"], value_set=wanted))
+            tables.append(t)
+        table = pa.concat_tables(tables)
+        self.n_frames = table.num_rows
+
+        def col_np(name: str, dtype) -> np.ndarray:
+            return table[name].to_numpy().astype(dtype)
+
+        def col_2d(name: str) -> torch.Tensor:
+            arr = table[name].combine_chunks()
+            flat = arr.values.to_numpy(zero_copy_only=False) if hasattr(arr, "values") else None
+            if flat is None:  # pragma: no cover - defensive
+                flat = np.stack(arr.to_pylist())
+            return torch.from_numpy(np.asarray(flat, dtype=np.float32).reshape(self.n_frames, -1).copy())
+
+        self._state_full = col_2d(layout.STATE_KEY)
+        self._action = col_2d(layout.ACTION_KEY)
+        self._timestamp = torch.from_numpy(col_np("timestamp", np.float32))
+        self._frame_index = torch.from_numpy(col_np("frame_index", np.int64))
+        self._episode_index = torch.from_numpy(col_np("episode_index", np.int64))
+        self._index = torch.from_numpy(col_np("index", np.int64))
+        self._task_index = torch.from_numpy(col_np("task_index", np.int64))
+
+        # Episode bounds in absolute indices, and the row of every absolute index.
+        eps = self.meta.episodes
+        ep_from = np.asarray(eps["dataset_from_index"], dtype=np.int64)
+        ep_to = np.asarray(eps["dataset_to_index"], dtype=np.int64)
+        ep = self._episode_index.numpy()
+        self._ep_from = torch.from_numpy(ep_from[ep])
+        self._ep_to = torch.from_numpy(ep_to[ep])
+        abs_idx = self._index.numpy()
+        self._row_of_abs = {int(a): r for r, a in enumerate(abs_idx)}
+        lo = int(abs_idx.min()) if len(abs_idx) else 0
+        lut = np.full(int(abs_idx.max()) - lo + 1 if len(abs_idx) else 1, -1, dtype=np.int64)
+        lut[abs_idx - lo] = np.arange(len(abs_idx))
+        self._abs_lo, self._abs_lut = lo, torch.from_numpy(lut)
+
+        h, w = None, None
+        for key in self.cfg.image_keys:
+            h, w = self.meta.features[key]["shape"][:2]
+            break
+        nbytes = self.n_frames * len(self.cfg.image_keys) * h * w * 3
+        self.cache_bytes = nbytes
+        if verbose:
+            print(
+                f"[masking] {self.cfg}: caching {len(self.cfg.image_keys)} camera(s) x {self.n_frames} frames "
+                f"x {h}x{w}x3 uint8 = {_human_bytes(nbytes)} in memory "
+                f"(skipping {len(layout.CAMERAS) - len(self.cfg.image_keys)} masked camera(s))",
+                flush=True,
+            )
+        self._images: dict[str, torch.Tensor] = {}
+        for key in image_cols:
+            structs = table[key].combine_chunks()
+            blobs = structs.field("bytes").to_pylist()
+            self._images[key] = torch.from_numpy(_decode_png_column(key, blobs, threads))
+            shape = tuple(self._images[key].shape[1:])
+            if shape != tuple(self.meta.features[key]["shape"]):
+                raise ValueError(f"'{key}' frames have shape {shape}, features say {self.meta.features[key]['shape']}")
+        for key in video_cols:
+            self._images[key] = torch.from_numpy(self._decode_video(key))
+        del table, tables
+
+    def _decode_video(self, key: str) -> np.ndarray:
+        h, w, c = self.meta.features[key]["shape"]
+        out = np.empty((self.n_frames, h, w, c), dtype=np.uint8)
+        ep = self._episode_index.numpy()
+        ts = self._timestamp.numpy()
+        for e in self.episodes:
+            rows = np.nonzero(ep == e)[0]
+            if len(rows) == 0:
+                continue
+            info = self.meta.episodes[e]
+            shift = float(info[f"videos/{key}/from_timestamp"])
+            path = self.root / self.meta.get_video_file_path(e, key)
+            out[rows] = _decode_video_episode(key, path, [shift + float(t) for t in ts[rows]], self.tolerance_s)
+        return out
+
+    # ---------------------------------------------------------- access
+    def __len__(self) -> int:
+        return self.n_frames
+
+    @property
+    def chunk_size(self) -> int | None:
+        """Length of the action chunks, or ``None`` without delta timestamps."""
+        return len(self.delta_indices[layout.ACTION_KEY]) if self.delta_indices else None
+
+    def rows_of_episodes(self, episodes: Sequence[int]) -> np.ndarray:
+        """Return the row positions (into this view) of the given episodes."""
+        mask = np.isin(self._episode_index.numpy(), np.asarray(list(episodes), dtype=np.int64))
+        return np.nonzero(mask)[0]
+
+    def get_batch(self, rows: Sequence[int] | np.ndarray | torch.Tensor) -> dict:
+        """Return a collated batch for the given row positions.
+
+        This is the fast path of the training loop: one vectorised gather from
+        the cache followed by :func:`mask_observation`.
+        """
+        rows_t = torch.as_tensor(np.asarray(rows, dtype=np.int64))
+        obs = {k: v.index_select(0, rows_t) for k, v in self._images.items()}
+        obs[layout.STATE_KEY] = self._state_full.index_select(0, rows_t)
+        batch: dict = mask_observation(
+            obs, self.cfg, self.source_state_names, self._state_index, self.image_size
+        )
+        if self.delta_indices is None:
+            batch[layout.ACTION_KEY] = self._action.index_select(0, rows_t)
+        else:
+            delta = torch.tensor(self.delta_indices[layout.ACTION_KEY], dtype=torch.long)
+            absq = self._index[rows_t, None] + delta[None, :]
+            start, end = self._ep_from[rows_t, None], self._ep_to[rows_t, None]
+            pad = (absq < start) | (absq >= end)
+            clamped = torch.maximum(start, torch.minimum(end - 1, absq))
+            qrows = self._abs_lut[clamped - self._abs_lo]
+            batch[layout.ACTION_KEY] = self._action[qrows]
+            batch[f"{layout.ACTION_KEY}_is_pad"] = pad
+        batch["timestamp"] = self._timestamp[rows_t]
+        batch["frame_index"] = self._frame_index[rows_t]
+        batch["episode_index"] = self._episode_index[rows_t]
+        batch["index"] = self._index[rows_t]
+        batch["task_index"] = self._task_index[rows_t]
+        tasks = self.meta.tasks
+        batch["task"] = [tasks.iloc[int(t)].name for t in batch["task_index"]]
+        return batch
+
+    def __getitem__(self, i: int) -> dict:
+        if not -self.n_frames <= i < self.n_frames:
+            raise IndexError(f"index {i} out of range for {self.n_frames} frames")
+        batch = self.get_batch([i % self.n_frames])
+        return {k: (v[0] if k != "task" else v[0]) for k, v in batch.items()}
+
+    def iter_batches(
+        self,
+        batch_size: int,
+        rows: Sequence[int] | np.ndarray | None = None,
+        shuffle: bool = True,
+        generator: torch.Generator | None = None,
+        drop_last: bool = True,
+    ) -> Iterator[dict]:
+        """Yield batches over ``rows`` (default: all), one pass.
+
+        Args:
+            batch_size: Frames per batch.
+            rows: Row positions to draw from.
+            shuffle: Shuffle with ``generator`` (a ``torch.Generator``, so the
+                order is reproducible and its state can be checkpointed).
+            generator: Random source for shuffling.
+            drop_last: Drop the last incomplete batch.
+        """
+        rows_t = torch.as_tensor(np.arange(self.n_frames) if rows is None else np.asarray(rows), dtype=torch.long)
+        if shuffle:
+            rows_t = rows_t[torch.randperm(len(rows_t), generator=generator)]
+        n = len(rows_t)
+        stop = n - n % batch_size if drop_last else n
+        for s in range(0, stop, batch_size):
+            yield self.get_batch(rows_t[s : s + batch_size])
+
+    def summary(self) -> dict:
+        """Sizes of this view, for tables and logs."""
+        return {
+            "policy": str(self.cfg),
+            "cameras": len(self.cfg.cameras),
+            "state_dim": self.cfg.state_dim,
+            "action_dim": layout.ACTION_DIM,
+            "frames": self.n_frames,
+            "episodes": len(self.episodes),
+            "cache_bytes": self.cache_bytes,
+        }
+
+
+# --------------------------------------------------------- synthetic data
+def make_synthetic_master_dataset(
+    root: str | Path,
+    n_episodes: int = 4,
+    frames_per_episode: int = 30,
+    image_size: tuple[int, int] = (24, 32),
+    fps: int = 10,
+    seed: int = 0,
+    use_videos: bool = False,
+    task: str = "synthetic reach",
+    repo_id: str | None = None,
+) -> Path:
+    """Write a small master-layout LeRobotDataset with learnable synthetic data.
+
+    Not a simulation: each episode draws a random 2-D goal; the 30-D action
+    moves smoothly from a start pose towards a goal-dependent pose, the state
+    follows the action with a one-step lag (plus velocities, torques and
+    pressures derived from it), and every camera shows a coloured square whose
+    position encodes the goal and the phase of the motion. A policy can thus
+    learn the action from the images and the state, which makes the data
+    suitable for tests, benchmarks and smoke-scale book chapters.
+
+    Args:
+        root: Folder to create (must not exist).
+        n_episodes: Number of episodes.
+        frames_per_episode: Frames per episode (all episodes have this length).
+        image_size: ``(height, width)`` of the six cameras.
+        fps: Frame rate written to the metadata.
+        seed: Random seed.
+        use_videos: Store the cameras as videos instead of PNG images.
+        task: Task string stored with every frame.
+        repo_id: Repository id (default ``synthetic/<folder>``).
+
+    Returns:
+        ``root`` as a ``Path``.
+    """
+    from lerobot.datasets import LeRobotDataset
+
+    root = Path(root)
+    rng = np.random.default_rng(seed)
+    h, w = image_size
+    ds = LeRobotDataset.create(
+        repo_id or f"synthetic/{root.name}",
+        fps=fps,
+        features=layout.dataset_features(image_size, use_videos=use_videos),
+        root=root,
+        robot_type=layout.ROBOT_TYPE,
+        use_videos=use_videos,
+        video_backend=VIDEO_BACKEND,
+    )
+    basis = rng.normal(0.0, 0.5, size=(2, layout.ACTION_DIM)).astype(np.float32)
+    offset = rng.normal(0.0, 0.2, size=layout.ACTION_DIM).astype(np.float32)
+    yy, xx = np.mgrid[0:h, 0:w]
+    side = max(2, min(h, w) // 5)
+    qpos_cols = [layout.state_slice(p, "qpos") for p in layout.PARTS]
+    act_cols = [layout.action_slice(p) for p in layout.PARTS]
+    try:
+        for _ in range(n_episodes):
+            goal = rng.uniform(-1.0, 1.0, size=2).astype(np.float32)
+            target = offset + goal @ basis
+            prev = offset.copy()
+            prev_vel = np.zeros_like(prev)
+            for t in range(frames_per_episode):
+                phase = t / max(1, frames_per_episode - 1)
+                smooth = 0.5 - 0.5 * math.cos(math.pi * phase)
+                action = (offset + smooth * (target - offset)).astype(np.float32)
+                vel = (action - prev) * fps
+                state = np.zeros(layout.STATE_DIM, np.float32)
+                for sc, ac in zip(qpos_cols, act_cols):
+                    state[sc] = prev[ac]
+                for part in layout.PARTS[:4]:
+                    ac = layout.action_slice(part)
+                    state[layout.state_slice(part, "qvel")] = vel[ac]
+                    state[layout.state_slice(part, "torque")] = 0.1 * (vel[ac] - prev_vel[ac]) + 0.05 * prev[ac]
+                for part in ("left_hand", "right_hand"):
+                    grip = float(np.clip(smooth * 2 - 0.5, 0, 1))
+                    state[layout.state_slice(part, "pressure")] = grip * (1 + 0.1 * rng.normal(size=layout.N_PRESSURE))
+                frame = {layout.STATE_KEY: state, layout.ACTION_KEY: action, "task": task}
+                for ci, cam in enumerate(layout.CAMERAS):
+                    img = np.zeros((h, w, 3), np.uint8)
+                    img[..., 2] = 40 + 20 * ci
+                    cy = int((0.5 + 0.35 * goal[0] * (1 - 0.5 * smooth)) * (h - side))
+                    cx = int((0.1 + 0.8 * smooth) * (w - side)) if ci % 2 == 0 else int(
+                        (0.5 + 0.35 * goal[1]) * (w - side)
+                    )
+                    cy, cx = int(np.clip(cy, 0, h - side)), int(np.clip(cx, 0, w - side))
+                    img[cy : cy + side, cx : cx + side, 0] = 255
+                    img[cy : cy + side, cx : cx + side, 1] = int(128 + 100 * goal[1])
+                    img[..., 1] = np.maximum(img[..., 1], ((xx + yy + 7 * ci) % 16 == 0) * 60).astype(np.uint8)
+                    frame[layout.image_key(cam)] = img
+                ds.add_frame(frame)
+                prev_vel = vel
+                prev = action
+            ds.save_episode()
+    finally:
+        ds.finalize()
+    return root

@@ -1,0 +1,510 @@
+"""The augmented ACT: lerobot's ``ACTPolicy`` built from masked features.
+
+ACT (Action Chunking with Transformers) receives
+
+* one token per ResNet18 feature-map cell of every selected camera (one shared
+  backbone, tokens concatenated over cameras),
+* one token for the *augmented state* ``s_t = [q, q_dot, tau, f_pres]`` -- the
+  masked ``observation.state`` of :mod:`uaf_mini.masking`, projected to the
+  model width by ACT's state projection,
+* one token for the CVAE latent ``z`` (the encoder's posterior sample in
+  training, zero at inference),
+
+and predicts a chunk of future 30-D actions. This module holds the presets by
+scale (:data:`PRESETS`), builds the lerobot config, policy and processors, and
+offers :class:`PolicyRunner`, which loads a checkpoint with lerobot alone and
+drives a robot through :func:`uaf_mini.masking.mask_observation`.
+
+Presets:
+
+``paper``
+    The OpenTelevision set that the paper's code (the UAF lerobot fork) uses:
+    chunk 60 at 30 fps, one action step with temporal ensembling (coefficient
+    0.005, the fork's ``OpenTelevisionACTConfig``), ``dim_model`` 512, 8 heads,
+    feed-forward 3200, 4 encoder layers, 7 decoder layers (the fork's
+    ``cluster_run_config.yaml``; the fork's config class says 3 -- we follow the
+    cluster file because it is the one that also sets batch 12, the value the
+    paper's runs used), latent 32, 4 VAE encoder layers, KL weight 10, lr 5e-5,
+    backbone lr 1e-5, weight decay 1e-4, batch 12, 80 000 steps (the step count
+    of the paper's loss logs and Table I), ResNet18 with ImageNet weights.
+``course``
+    A CPU-sized version for the 2-core course machine (see :data:`PRESETS` and
+    the book chapter *The augmented ACT* for the reasoning).
+``smoke``
+    Tiny, for CI: it only checks that everything runs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+from uaf_mini import layout
+from uaf_mini.masking import as_config, mask_observation, policy_features, policy_image_size, state_indices
+from uaf_mini.naming import SensorConfig, parse
+from uaf_mini.scale import Scale, get_scale
+
+#: File written next to lerobot's files in every checkpoint folder.
+SENSOR_FILE = "uaf_sensor_config.json"
+RESNET18_IMAGENET = "ResNet18_Weights.IMAGENET1K_V1"
+RESNET18_FILE = "resnet18-f37072fd.pth"  # torchvision's file name for IMAGENET1K_V1
+DOWNLOAD_ENV = "UAF_DOWNLOAD_WEIGHTS"
+
+
+@dataclass(frozen=True)
+class ActPreset:
+    """ACT and training hyper-parameters for one scale.
+
+    Attributes:
+        chunk_size: Actions predicted per forward pass.
+        n_action_steps: Actions executed from each chunk (1 with ensembling).
+        temporal_ensemble_coeff: ``k`` of the exponential ensembling weights
+            ``exp(-k i)``; ``None`` executes chunks open-loop.
+        dim_model: Transformer width.
+        n_heads: Attention heads.
+        dim_feedforward: Feed-forward width.
+        n_encoder_layers: Transformer encoder layers.
+        n_decoder_layers: Transformer decoder layers.
+        n_vae_encoder_layers: CVAE encoder layers.
+        latent_dim: Size of the CVAE latent ``z``.
+        kl_weight: Weight of the KL term.
+        dropout: Dropout in the transformer.
+        lr: AdamW learning rate of everything but the backbone.
+        lr_backbone: Learning rate of the ResNet18 backbone.
+        weight_decay: AdamW weight decay.
+        batch_size: Frames per gradient step.
+        steps: Gradient steps.
+        pretrained_backbone: Start ResNet18 from ImageNet weights if available.
+        grad_clip: Gradient-norm clip.
+        log_every: Steps between CSV log rows.
+        val_every: Steps between validation losses.
+        val_batches: Batches of held-out episodes per validation.
+        checkpoint_every: Steps between checkpoints.
+        val_fraction: Fraction of episodes held out for validation.
+        image_downsample: Integer factor by which camera frames are
+            area-downsampled before the backbone (1: native resolution).
+    """
+
+    chunk_size: int
+    n_action_steps: int
+    temporal_ensemble_coeff: float | None
+    dim_model: int
+    n_heads: int
+    dim_feedforward: int
+    n_encoder_layers: int
+    n_decoder_layers: int
+    n_vae_encoder_layers: int
+    latent_dim: int
+    kl_weight: float
+    dropout: float
+    lr: float
+    lr_backbone: float
+    weight_decay: float
+    batch_size: int
+    steps: int
+    pretrained_backbone: bool
+    grad_clip: float = 10.0
+    log_every: int = 50
+    val_every: int = 500
+    val_batches: int = 8
+    checkpoint_every: int = 1000
+    val_fraction: float = 0.1
+    image_downsample: int = 1
+
+    def to_dict(self) -> dict:
+        """Return the preset as a plain dict (for JSON)."""
+        return asdict(self)
+
+
+PRESETS: dict[str, ActPreset] = {
+    "paper": ActPreset(
+        chunk_size=60,
+        n_action_steps=1,
+        temporal_ensemble_coeff=0.005,
+        dim_model=512,
+        n_heads=8,
+        dim_feedforward=3200,
+        n_encoder_layers=4,
+        n_decoder_layers=7,
+        n_vae_encoder_layers=4,
+        latent_dim=32,
+        kl_weight=10.0,
+        dropout=0.1,
+        lr=5e-5,
+        lr_backbone=1e-5,
+        weight_decay=1e-4,
+        batch_size=12,
+        steps=80_000,
+        pretrained_backbone=True,
+        log_every=100,
+        val_every=2000,
+        val_batches=20,
+        checkpoint_every=5000,
+    ),
+    # course: 2 s of actions at 10 fps (= the paper's 60 steps at 30 fps); the
+    # ensembling coefficient is scaled by 3 so the weights fall off equally fast
+    # per second; a narrow transformer because the ResNet18 dominates CPU time;
+    # lr 1e-4 / backbone 1e-4 because the backbone usually starts from scratch
+    # here (no ImageNet download offline) and has only a few thousand steps.
+    "course": ActPreset(
+        chunk_size=20,
+        n_action_steps=1,
+        temporal_ensemble_coeff=0.015,
+        dim_model=128,
+        n_heads=4,
+        dim_feedforward=512,
+        n_encoder_layers=2,
+        n_decoder_layers=1,
+        n_vae_encoder_layers=2,
+        latent_dim=16,
+        kl_weight=10.0,
+        dropout=0.1,
+        lr=1e-4,
+        lr_backbone=1e-4,
+        weight_decay=1e-4,
+        batch_size=8,
+        steps=1500,
+        pretrained_backbone=True,
+        log_every=25,
+        val_every=250,
+        val_batches=4,
+        checkpoint_every=250,
+        image_downsample=2,
+    ),
+    "smoke": ActPreset(
+        chunk_size=5,
+        n_action_steps=5,
+        temporal_ensemble_coeff=None,
+        dim_model=32,
+        n_heads=2,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        n_vae_encoder_layers=1,
+        latent_dim=8,
+        kl_weight=10.0,
+        dropout=0.0,
+        lr=1e-3,
+        lr_backbone=1e-3,
+        weight_decay=1e-4,
+        batch_size=4,
+        steps=30,
+        pretrained_backbone=False,
+        log_every=5,
+        val_every=15,
+        val_batches=2,
+        checkpoint_every=15,
+        val_fraction=0.2,
+    ),
+}
+
+
+def get_preset(scale: str | Scale | None = None, **overrides: Any) -> ActPreset:
+    """Return the preset of a scale, with optional field overrides.
+
+    Args:
+        scale: Scale name or :class:`~uaf_mini.scale.Scale`; ``None`` reads
+            ``UAF_SCALE``.
+        **overrides: Preset fields to replace (e.g. ``steps=200``); ``None``
+            values are ignored.
+
+    Raises:
+        ValueError: For an unknown scale or preset field.
+    """
+    sc = scale if isinstance(scale, Scale) else get_scale(scale)
+    preset = PRESETS[sc.name]
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    unknown = set(overrides) - set(ActPreset.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"unknown preset field(s) {sorted(unknown)}")
+    return replace(preset, **overrides)
+
+
+# ------------------------------------------------------------ torch threads
+def set_torch_threads(n: int | None = None) -> int:
+    """Set torch's intra-op threads (default: all cores, at most 8) and return it.
+
+    ``UAF_TORCH_THREADS`` overrides the default.
+    """
+    if n is None:
+        env = os.environ.get("UAF_TORCH_THREADS")
+        n = int(env) if env else min(8, os.cpu_count() or 1)
+    n = max(1, int(n))
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    return n
+
+
+# --------------------------------------------------------- backbone weights
+_WARNED = False
+
+
+def resnet18_cache_file() -> Path:
+    """Path where torchvision keeps the ImageNet ResNet18 weights."""
+    return Path(torch.hub.get_dir()) / "checkpoints" / RESNET18_FILE
+
+
+def resolve_backbone_weights(want_pretrained: bool, allow_download: bool | None = None) -> str | None:
+    """Decide which ResNet18 weights the policy starts from, without hanging.
+
+    The weights are used if the file is in the torch cache. A download is
+    tried only when allowed (``allow_download=True`` or
+    ``UAF_DOWNLOAD_WEIGHTS=1``), because on a closed network it could hang.
+    Otherwise the backbone starts from scratch and one warning is issued per
+    process.
+
+    Args:
+        want_pretrained: The preset asks for ImageNet weights.
+        allow_download: Try to download missing weights (default: read
+            ``UAF_DOWNLOAD_WEIGHTS``).
+
+    Returns:
+        The torchvision weights name, or ``None`` for a random init.
+    """
+    global _WARNED
+    if not want_pretrained:
+        return None
+    path = resnet18_cache_file()
+    if path.is_file():
+        return RESNET18_IMAGENET
+    if allow_download is None:
+        allow_download = os.environ.get(DOWNLOAD_ENV, "") in ("1", "true", "yes")
+    if allow_download:
+        try:
+            from torchvision.models import ResNet18_Weights
+
+            path.parent.mkdir(parents=True, exist_ok=True)
+            import socket
+
+            old = socket.getdefaulttimeout()
+            socket.setdefaulttimeout(20)
+            try:
+                torch.hub.download_url_to_file(ResNet18_Weights.IMAGENET1K_V1.url, str(path), progress=False)
+            finally:
+                socket.setdefaulttimeout(old)
+            return RESNET18_IMAGENET
+        except Exception as err:  # network errors of every kind: fall back
+            path.unlink(missing_ok=True)
+            reason = f"download failed ({type(err).__name__}: {err})"
+    else:
+        reason = f"not in the torch cache ({path}); set {DOWNLOAD_ENV}=1 to download"
+    if not _WARNED:
+        warnings.warn(
+            f"ImageNet ResNet18 weights {reason}. The backbone starts from scratch.",
+            stacklevel=2,
+        )
+        _WARNED = True
+    return None
+
+
+# ------------------------------------------------------------- building
+def act_config(
+    cfg: SensorConfig | str,
+    scale: str | Scale | None = None,
+    features: Mapping | None = None,
+    preset: ActPreset | None = None,
+    device: str = "cpu",
+    allow_download: bool | None = None,
+    **overrides: Any,
+):
+    """Build lerobot's ``ACTConfig`` for one sensor configuration.
+
+    Args:
+        cfg: Sensor configuration or policy name.
+        scale: Scale name (``None`` reads ``UAF_SCALE``).
+        features: The master dataset's ``meta.features``; default: the layout
+            at the scale's image size.
+        preset: Use this preset instead of the scale's.
+        device: Torch device for the policy.
+        allow_download: See :func:`resolve_backbone_weights`.
+        **overrides: Preset fields to replace.
+
+    Returns:
+        An ``ACTConfig`` whose inputs are the masked features.
+    """
+    from lerobot.policies.act import ACTConfig
+
+    cfg = as_config(cfg)
+    sc = scale if isinstance(scale, Scale) else get_scale(scale)
+    p = replace(preset, **{k: v for k, v in overrides.items() if v is not None}) if preset else get_preset(
+        sc, **overrides
+    )
+    if features is None:
+        features = layout.dataset_features(sc.image_size)
+    inp, out = policy_features(cfg, features, policy_image_size(features, p.image_downsample))
+    return ACTConfig(
+        input_features=inp,
+        output_features=out,
+        device=device,
+        push_to_hub=False,
+        chunk_size=p.chunk_size,
+        n_action_steps=p.n_action_steps,
+        temporal_ensemble_coeff=p.temporal_ensemble_coeff,
+        vision_backbone="resnet18",
+        pretrained_backbone_weights=resolve_backbone_weights(p.pretrained_backbone, allow_download),
+        dim_model=p.dim_model,
+        n_heads=p.n_heads,
+        dim_feedforward=p.dim_feedforward,
+        n_encoder_layers=p.n_encoder_layers,
+        n_decoder_layers=p.n_decoder_layers,
+        use_vae=True,
+        n_vae_encoder_layers=p.n_vae_encoder_layers,
+        latent_dim=p.latent_dim,
+        kl_weight=p.kl_weight,
+        dropout=p.dropout,
+        optimizer_lr=p.lr,
+        optimizer_lr_backbone=p.lr_backbone,
+        optimizer_weight_decay=p.weight_decay,
+    )
+
+
+def build_policy(policy_config, stats: Mapping | None = None):
+    """Build ``ACTPolicy`` and its processors from an ``ACTConfig``.
+
+    After construction the config's ``pretrained_backbone_weights`` is set to
+    ``None``: the backbone is already initialised, and a saved checkpoint then
+    never asks torchvision for a download when it is loaded.
+
+    Args:
+        policy_config: From :func:`act_config`.
+        stats: Masked normalisation statistics (``MaskedDataset.stats``).
+
+    Returns:
+        ``(policy, preprocessor, postprocessor)``.
+    """
+    from lerobot.policies import make_pre_post_processors
+    from lerobot.policies.act import ACTPolicy
+
+    policy = ACTPolicy(policy_config)
+    policy.config.pretrained_backbone_weights = None
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=_stats_to_torch(stats))
+    return policy, pre, post
+
+
+def _stats_to_torch(stats: Mapping | None) -> dict | None:
+    if stats is None:
+        return None
+    return {
+        k: {n: torch.as_tensor(np.asarray(v), dtype=torch.float32) for n, v in st.items()}
+        for k, st in stats.items()
+    }
+
+
+def count_parameters(policy: torch.nn.Module) -> dict[str, int]:
+    """Count parameters: ``total``, ``backbone`` and ``other``."""
+    total = sum(p.numel() for p in policy.parameters())
+    backbone = sum(p.numel() for n, p in policy.named_parameters() if "backbone" in n)
+    return {"total": total, "backbone": backbone, "other": total - backbone}
+
+
+def token_count(policy_config) -> dict[str, int]:
+    """Count the transformer-encoder tokens of an ACT config.
+
+    ResNet18 downsamples by 32, so a camera of ``H x W`` gives
+    ``ceil(H/32) * ceil(W/32)`` tokens; plus one latent and one state token.
+    """
+    per_cam = {}
+    for key, feat in policy_config.image_features.items():
+        _, h, w = feat.shape
+        per_cam[key] = math.ceil(h / 32) * math.ceil(w / 32)
+    n_state = 1 if policy_config.robot_state_feature is not None else 0
+    return {
+        "latent": 1,
+        "state": n_state,
+        "image": sum(per_cam.values()),
+        "per_camera": per_cam,
+        "total": 1 + n_state + sum(per_cam.values()),
+    }
+
+
+def write_sensor_file(directory: str | Path, cfg: SensorConfig, extra: Mapping | None = None) -> None:
+    """Write :data:`SENSOR_FILE` (policy name, cameras, state names) into a folder."""
+    data = {
+        "policy": str(cfg),
+        "cameras": list(cfg.cameras),
+        "state_names": list(cfg.state_names),
+        "source_state_names": list(layout.STATE_NAMES),
+    }
+    if extra:
+        data.update(extra)
+    Path(directory, SENSOR_FILE).write_text(json.dumps(data, indent=2))
+
+
+# -------------------------------------------------------------- inference
+class PolicyRunner:
+    """Run a trained checkpoint on full master-layout observations.
+
+    Loads with lerobot alone (``ACTPolicy.from_pretrained`` and
+    ``make_pre_post_processors(pretrained_path=...)``); the sensor
+    configuration comes from :data:`SENSOR_FILE` in the checkpoint folder, or
+    from ``policy_name``.
+
+    Args:
+        checkpoint: A folder written by :func:`uaf_mini.train.train_policy`
+            (a ``checkpoints/<step>`` folder or the run's ``final`` folder).
+        policy_name: Sensor configuration to use if the folder has no
+            :data:`SENSOR_FILE`.
+        device: Torch device.
+
+    Example:
+        >>> runner = PolicyRunner("runs/WA-P/final")        # doctest: +SKIP
+        >>> runner.reset(); action = runner(env_observation)  # doctest: +SKIP
+    """
+
+    def __init__(self, checkpoint: str | Path, policy_name: str | None = None, device: str = "cpu") -> None:
+        from lerobot.policies import make_pre_post_processors
+        from lerobot.policies.act import ACTPolicy
+
+        path = Path(checkpoint)
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(f"no lerobot policy checkpoint at {path} (config.json missing)")
+        source_names = None
+        if (path / SENSOR_FILE).is_file():
+            info = json.loads((path / SENSOR_FILE).read_text())
+            self.cfg = parse(policy_name or info["policy"])
+            source_names = info.get("source_state_names")
+        elif policy_name is not None:
+            self.cfg = parse(policy_name)
+        else:
+            raise ValueError(f"{path} has no {SENSOR_FILE}; pass policy_name")
+        self.source_state_names = tuple(source_names) if source_names else tuple(layout.STATE_NAMES)
+        self._index = state_indices(self.cfg, self.source_state_names)
+        self.policy = ACTPolicy.from_pretrained(path)
+        self.policy.config.device = device
+        self.policy.to(device)
+        self.policy.eval()
+        self.pre, self.post = make_pre_post_processors(
+            self.policy.config,
+            pretrained_path=str(path),
+            preprocessor_overrides={"device_processor": {"device": device}},
+        )
+        want = set(self.cfg.image_keys)
+        have = set(self.policy.config.image_features)
+        if want != have or self.policy.config.robot_state_feature.shape != (self.cfg.state_dim,):
+            raise ValueError(
+                f"checkpoint {path} expects cameras {sorted(have)} and a "
+                f"{self.policy.config.robot_state_feature.shape} state, but policy {self.cfg} gives "
+                f"{sorted(want)} and ({self.cfg.state_dim},)"
+            )
+
+        shapes = {tuple(f.shape[1:]) for f in self.policy.config.image_features.values()}
+        self.image_size: tuple[int, int] | None = shapes.pop() if len(shapes) == 1 else None
+
+    def reset(self) -> None:
+        """Clear the action queue / ensembler; call at every episode start."""
+        self.policy.reset()
+
+    @torch.no_grad()
+    def __call__(self, observation: Mapping) -> np.ndarray:
+        """Return the 30-D action (float32 numpy) for one full observation."""
+        batch = mask_observation(observation, self.cfg, self.source_state_names, self._index, self.image_size)
+        action = self.post(self.policy.select_action(self.pre(batch)))
+        return action.reshape(-1, layout.ACTION_DIM)[0].detach().cpu().numpy().astype(np.float32)

@@ -1,0 +1,536 @@
+"""Training one augmented-ACT policy: ``uaf train`` and :func:`train_policy`.
+
+A plain PyTorch loop over lerobot's ``ACTPolicy`` with lerobot's pre- and
+post-processors. The data come from the masked view of the master dataset
+(:class:`uaf_mini.masking.MaskedDataset`), so every configuration trains on the
+same frames and validates on the same held-out episodes.
+
+A run folder looks like this::
+
+    <out>/
+      run.json              what was trained (policy, dataset, scale, seed, preset, split)
+      log.csv               one row per log interval (see LOG_COLUMNS)
+      summary.json          totals, written when the run finishes
+      checkpoints/000250/   lerobot policy + processors + training_state.pt
+      final/                lerobot policy + processors of the last step
+
+Determinism: the batch order is a function of ``(seed, step)`` only, and the
+torch RNG state (dropout, CVAE sampling) is stored in every checkpoint, so a
+resumed run reaches the same weights as an uninterrupted one on the same
+machine with the same number of threads.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import random
+import shutil
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from uaf_mini import layout
+from uaf_mini.masking import MaskedDataset, as_config, policy_image_size, split_episodes
+from uaf_mini.naming import TABLE_I_POLICIES
+from uaf_mini.policy import (
+    ActPreset,
+    act_config,
+    build_policy,
+    count_parameters,
+    get_preset,
+    set_torch_threads,
+    token_count,
+    write_sensor_file,
+)
+from uaf_mini.scale import get_scale
+
+LOG_COLUMNS = (
+    "step",
+    "epoch",
+    "loss",
+    "l1",
+    "kl",
+    "lr",
+    "samples_per_s",
+    "data_wait_frac",
+    "wall_time_s",
+    "val_l1",
+)
+STATE_FILE = "training_state.pt"
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What :func:`train_policy` returns.
+
+    Attributes:
+        run_dir: The run folder.
+        final_dir: Folder of the final policy (loads with lerobot alone).
+        steps: Gradient steps done in total.
+        wall_time_s: Training wall-clock time over all sessions of the run.
+        final_l1: Training L1 of the last log interval.
+        final_val_l1: Last validation L1 (``nan`` without validation episodes).
+        log_csv: Path of the CSV log.
+        summary: The contents of ``summary.json``.
+    """
+
+    run_dir: Path
+    final_dir: Path
+    steps: int
+    wall_time_s: float
+    final_l1: float
+    final_val_l1: float
+    log_csv: Path
+    summary: dict
+
+
+# ------------------------------------------------------------- data order
+def batch_rows(train_rows: np.ndarray, batch_size: int, seed: int, step: int) -> np.ndarray:
+    """Return the rows of the batch used at ``step`` (0-based).
+
+    Each epoch is a fresh permutation drawn from ``(seed, epoch)``; incomplete
+    tail batches are dropped. Only ``step`` is needed to continue, which makes
+    resuming exact.
+    """
+    per_epoch = len(train_rows) // batch_size
+    if per_epoch == 0:
+        raise ValueError(
+            f"the training episodes hold {len(train_rows)} frames, fewer than one batch of {batch_size}"
+        )
+    epoch, k = divmod(step, per_epoch)
+    g = torch.Generator().manual_seed(int(seed) * 1_000_003 + epoch)
+    perm = torch.randperm(len(train_rows), generator=g).numpy()
+    return train_rows[perm[k * batch_size : (k + 1) * batch_size]]
+
+
+# ------------------------------------------------------------- checkpoints
+def _save_lerobot(directory: Path, policy, pre, post, cfg, extra: dict) -> None:
+    policy.save_pretrained(directory)
+    pre.save_pretrained(directory)
+    post.save_pretrained(directory)
+    write_sensor_file(directory, cfg, extra)
+
+
+def _rng_state() -> dict:
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+    }
+
+
+def _set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+
+
+def save_checkpoint(run_dir: Path, step: int, policy, pre, post, optimizer, cfg, wall_time_s: float, extra: dict) -> Path:
+    """Write ``checkpoints/<step>`` atomically (temporary folder, then rename)."""
+    ckpt_root = run_dir / "checkpoints"
+    ckpt_root.mkdir(parents=True, exist_ok=True)
+    final = ckpt_root / f"{step:06d}"
+    tmp = ckpt_root / f".tmp-{step:06d}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    _save_lerobot(tmp, policy, pre, post, cfg, extra)
+    torch.save(
+        {"step": step, "optimizer": optimizer.state_dict(), "rng": _rng_state(), "wall_time_s": wall_time_s},
+        tmp / STATE_FILE,
+    )
+    if final.exists():
+        shutil.rmtree(final)
+    tmp.rename(final)
+    return final
+
+
+def latest_checkpoint(run_dir: str | Path) -> Path | None:
+    """Return the newest complete checkpoint folder of a run, or ``None``."""
+    root = Path(run_dir) / "checkpoints"
+    if not root.is_dir():
+        return None
+    done = [p for p in root.iterdir() if p.is_dir() and p.name.isdigit() and (p / STATE_FILE).is_file()]
+    return max(done, key=lambda p: int(p.name)) if done else None
+
+
+# ------------------------------------------------------------------- log
+class _CsvLog:
+    def __init__(self, path: Path, keep_until_step: int | None) -> None:
+        self.path = path
+        rows = []
+        if keep_until_step is not None and path.is_file():
+            with path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= keep_until_step]
+        with path.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=LOG_COLUMNS)
+            w.writeheader()
+            w.writerows(rows)
+        self.rows = rows
+
+    def write(self, row: dict) -> None:
+        row = {k: row.get(k, "") for k in LOG_COLUMNS}
+        with self.path.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=LOG_COLUMNS).writerow(row)
+        self.rows.append(row)
+
+
+def read_log(run_dir: str | Path):
+    """Return a run's ``log.csv`` as a pandas DataFrame."""
+    import pandas as pd
+
+    return pd.read_csv(Path(run_dir) / "log.csv")
+
+
+# ------------------------------------------------------------------ train
+@torch.no_grad()
+def validation_l1(policy, pre, dataset: MaskedDataset, rows: np.ndarray, batch_size: int) -> float:
+    """Mean L1 over ``rows`` in eval mode (no dropout, zero latent, no RNG use)."""
+    was_training = policy.training
+    policy.eval()
+    total, n = 0.0, 0
+    for s in range(0, len(rows), batch_size):
+        batch = dataset.get_batch(rows[s : s + batch_size])
+        _, info = policy.forward(pre(batch))
+        k = len(rows[s : s + batch_size])
+        total += float(info["l1_loss"]) * k
+        n += k
+    policy.train(was_training)
+    return total / max(n, 1)
+
+
+def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
+    """Refuse to overwrite; on resume, check the run matches. Returns run.json or None."""
+    run_json = run_dir / "run.json"
+    if resume:
+        if not run_json.is_file():
+            if run_dir.exists() and any(run_dir.iterdir()):
+                raise FileExistsError(f"{run_dir} is not a uaf training run (no run.json); cannot resume")
+            return None
+        info = json.loads(run_json.read_text())
+        diff = {k: (info.get(k), v) for k, v in identity.items() if info.get(k) != v}
+        if diff:
+            desc = ", ".join(f"{k}: run has {a!r}, asked {b!r}" for k, (a, b) in diff.items())
+            raise ValueError(f"cannot resume {run_dir}: it was started with different settings ({desc})")
+        return info
+    if run_dir.exists() and any(run_dir.iterdir()):
+        raise FileExistsError(
+            f"{run_dir} already exists and is not empty; pass --resume (resume=True) to continue "
+            "that run, or choose another --out"
+        )
+    return None
+
+
+def train_policy(
+    policy_name: str,
+    dataset_root: str | Path,
+    out_dir: str | Path,
+    scale: str | None = None,
+    seed: int = 0,
+    steps: int | None = None,
+    resume: bool = False,
+    *,
+    preset: ActPreset | None = None,
+    overrides: dict[str, Any] | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+    verbose: bool = True,
+    callback: Callable[[int, dict], None] | None = None,
+) -> TrainResult:
+    """Train one policy of the ablation on the master dataset.
+
+    Args:
+        policy_name: Policy name of the grammar, e.g. ``"WA-P"``.
+        dataset_root: Root folder of the master LeRobotDataset.
+        out_dir: Run folder; must be absent or empty unless ``resume``.
+        scale: ``smoke``, ``course`` or ``paper`` (``None`` reads ``UAF_SCALE``).
+        seed: Seed of initialisation, data order and episode split.
+        steps: Gradient steps (default: the preset's).
+        resume: Continue from the newest checkpoint in ``out_dir``.
+        preset: Use this preset instead of the scale's.
+        overrides: Preset fields to replace (e.g. ``{"batch_size": 4}``).
+        threads: Torch threads (default: :func:`uaf_mini.policy.set_torch_threads`).
+        progress: Show a tqdm progress bar.
+        verbose: Print what is being trained.
+        callback: Called as ``callback(step, info)`` after every step
+            (``step`` counts finished steps); may raise ``KeyboardInterrupt``
+            to stop the run like Ctrl-C.
+
+    Returns:
+        A :class:`TrainResult`.
+
+    Raises:
+        FileExistsError: ``out_dir`` holds something and ``resume`` is false.
+        ValueError: Malformed policy name, a stream missing from the dataset,
+            or a resume with different settings.
+        KeyboardInterrupt: On Ctrl-C; the newest checkpoint is kept.
+    """
+    from tqdm.auto import tqdm
+
+    cfg = as_config(policy_name)
+    sc = get_scale(scale)
+    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
+    if steps is not None:
+        overrides["steps"] = int(steps)
+    p = replace(preset, **overrides) if preset is not None else get_preset(sc, **overrides)
+    if p.steps < 1:
+        raise ValueError(f"steps must be >= 1, got {p.steps}")
+    dataset_root = Path(dataset_root)
+    run_dir = Path(out_dir)
+    identity = {"policy": str(cfg), "dataset": str(dataset_root.resolve()), "scale": sc.name, "seed": int(seed)}
+    prev = _check_run_dir(run_dir, resume, identity)
+    n_threads = set_torch_threads(threads)
+
+    # Data first: a missing stream fails here, before any model is built.
+    from lerobot.datasets import LeRobotDatasetMetadata
+
+    if not (dataset_root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"no LeRobotDataset at {dataset_root} (meta/info.json is missing)")
+    meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
+    from uaf_mini.masking import check_streams
+
+    check_streams(cfg, meta.features, where=f"the dataset at {dataset_root}")
+    split = split_episodes(meta.total_episodes, p.val_fraction, seed)
+    image_size = policy_image_size(meta.features, p.image_downsample)
+
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
+    policy_config = act_config(cfg, sc, features=meta.features, preset=p)
+    delta = {layout.ACTION_KEY: [i / meta.fps for i in policy_config.action_delta_indices]}
+    data = MaskedDataset(dataset_root, cfg, delta_timestamps=delta, verbose=verbose, image_size=image_size)
+    train_rows = data.rows_of_episodes(split.train)
+    val_rows_all = data.rows_of_episodes(split.val)
+    vperm = np.random.default_rng(seed).permutation(len(val_rows_all))
+    val_rows = np.sort(val_rows_all[vperm[: p.val_batches * p.batch_size]])
+    per_epoch = len(train_rows) // p.batch_size
+    if per_epoch == 0:
+        raise ValueError(f"{len(train_rows)} training frames are fewer than one batch of {p.batch_size}")
+
+    policy, pre, post = build_policy(policy_config, data.stats)
+    backbone_pretrained = policy_config.pretrained_backbone_weights is not None
+    policy.config.pretrained_backbone_weights = None
+    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    sensor_extra = {"scale": sc.name, "seed": int(seed), "image_size": list(image_size) if image_size else None}
+
+    start_step, wall_before = 0, 0.0
+    ckpt = latest_checkpoint(run_dir) if resume else None
+    if ckpt is not None:
+        from lerobot.policies.act import ACTPolicy
+
+        loaded = ACTPolicy.from_pretrained(ckpt)
+        policy.load_state_dict(loaded.state_dict())
+        del loaded
+        state = torch.load(ckpt / STATE_FILE, weights_only=False)
+        optimizer.load_state_dict(state["optimizer"])
+        _set_rng_state(state["rng"])
+        start_step, wall_before = int(state["step"]), float(state["wall_time_s"])
+        if verbose:
+            print(f"[train] resuming {cfg} from {ckpt} (step {start_step})", flush=True)
+    elif resume and verbose:
+        print(f"[train] no checkpoint in {run_dir}; starting {cfg} from scratch", flush=True)
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    params = count_parameters(policy)
+    tokens = token_count(policy.config)
+    run_info = {
+        **identity,
+        "description": cfg.describe(),
+        "cameras": list(cfg.cameras),
+        "state_dim": cfg.state_dim,
+        "state_names": list(cfg.state_names),
+        "n_episodes": meta.total_episodes,
+        "split": asdict(split),
+        "train_frames": int(len(train_rows)),
+        "val_frames": int(len(val_rows_all)),
+        "fps": int(meta.fps),
+        "image_size": list(image_size) if image_size else list(meta.features[cfg.image_keys[0]]["shape"][:2]),
+        "preset": p.to_dict(),
+        "parameters": params,
+        "tokens": tokens["total"],
+        "backbone_pretrained": backbone_pretrained if prev is None else prev.get("backbone_pretrained"),
+        "threads": n_threads,
+        "torch": torch.__version__,
+    }
+    (run_dir / "run.json").write_text(json.dumps(run_info, indent=2))
+    log = _CsvLog(run_dir / "log.csv", keep_until_step=start_step if ckpt is not None else None)
+    if verbose:
+        print(
+            f"[train] {cfg} ({cfg.describe()}): state {cfg.state_dim}, {len(cfg.cameras)} camera(s), "
+            f"{tokens['total']} tokens, {params['total'] / 1e6:.2f} M parameters; "
+            f"{len(train_rows)} train / {len(val_rows_all)} val frames; "
+            f"steps {start_step}->{p.steps}, batch {p.batch_size}, {n_threads} thread(s)",
+            flush=True,
+        )
+
+    policy.train()
+    acc = {"loss": 0.0, "l1": 0.0, "kl": 0.0, "n": 0, "data_s": 0.0, "step_s": 0.0}
+    last_val = float("nan")
+    session_start = time.perf_counter()
+    step = start_step
+    bar = tqdm(total=p.steps, initial=start_step, desc=f"train {cfg}", disable=not progress, dynamic_ncols=True)
+    try:
+        while step < p.steps:
+            t0 = time.perf_counter()
+            batch = pre(data.get_batch(batch_rows(train_rows, p.batch_size, seed, step)))
+            t1 = time.perf_counter()
+            loss, info = policy.forward(batch)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), p.grad_clip)
+            optimizer.step()
+            t2 = time.perf_counter()
+            step += 1
+            acc["loss"] += float(loss.detach())
+            acc["l1"] += float(info["l1_loss"])
+            acc["kl"] += float(info.get("kld_loss", 0.0))
+            acc["n"] += 1
+            acc["data_s"] += t1 - t0
+            acc["step_s"] += t2 - t0
+            bar.update(1)
+            bar.set_postfix(loss=f"{float(loss.detach()):.3f}", l1=f"{float(info['l1_loss']):.3f}")
+            do_val = len(val_rows) > 0 and (step % p.val_every == 0 or step == p.steps)
+            if do_val:
+                last_val = validation_l1(policy, pre, data, val_rows, p.batch_size)
+            if step % p.log_every == 0 or step == p.steps or do_val:
+                n = max(acc["n"], 1)
+                log.write(
+                    {
+                        "step": step,
+                        "epoch": f"{step / per_epoch:.3f}",
+                        "loss": f"{acc['loss'] / n:.6g}",
+                        "l1": f"{acc['l1'] / n:.6g}",
+                        "kl": f"{acc['kl'] / n:.6g}",
+                        "lr": f"{optimizer.param_groups[0]['lr']:.3g}",
+                        "samples_per_s": f"{acc['n'] * p.batch_size / max(acc['step_s'], 1e-9):.4g}",
+                        "data_wait_frac": f"{acc['data_s'] / max(acc['step_s'], 1e-9):.4f}",
+                        "wall_time_s": f"{wall_before + time.perf_counter() - session_start:.2f}",
+                        "val_l1": f"{last_val:.6g}" if do_val else "",
+                    }
+                )
+                acc = {k: 0.0 if k != "n" else 0 for k in acc}
+            if step % p.checkpoint_every == 0 or step == p.steps:
+                save_checkpoint(
+                    run_dir, step, policy, pre, post, optimizer, cfg,
+                    wall_before + time.perf_counter() - session_start, sensor_extra,
+                )
+            if callback is not None:
+                callback(step, {"loss": float(loss.detach()), **info})
+    except KeyboardInterrupt:
+        bar.close()
+        last = latest_checkpoint(run_dir)
+        where = f"the last checkpoint is {last}" if last else "no checkpoint was written yet"
+        print(f"\n[train] interrupted at step {step}; {where}. Resume with --resume.", file=sys.stderr, flush=True)
+        raise
+    bar.close()
+
+    wall = wall_before + time.perf_counter() - session_start
+    final_dir = run_dir / "final"
+    if final_dir.exists():
+        shutil.rmtree(final_dir)
+    final_dir.mkdir()
+    _save_lerobot(final_dir, policy, pre, post, cfg, sensor_extra)
+
+    rows = log.rows
+    l1s = [float(r["l1"]) for r in rows if r["l1"] not in ("", None)]
+    vals = [float(r["val_l1"]) for r in rows if r["val_l1"] not in ("", None)]
+    waits = [float(r["data_wait_frac"]) for r in rows if r["data_wait_frac"] not in ("", None)]
+    sps = [float(r["samples_per_s"]) for r in rows if r["samples_per_s"] not in ("", None)]
+    summary = {
+        **{k: run_info[k] for k in ("policy", "description", "scale", "seed", "state_dim", "tokens")},
+        "n_cameras": len(cfg.cameras),
+        "parameters": params["total"],
+        "steps": step,
+        "batch_size": p.batch_size,
+        "wall_time_s": round(wall, 2),
+        "wall_time_h": round(wall / 3600, 4),
+        "mean_samples_per_s": round(float(np.mean(sps)), 3) if sps else None,
+        "mean_data_wait_frac": round(float(np.mean(waits)), 5) if waits else None,
+        "first_l1": l1s[0] if l1s else None,
+        "final_l1": l1s[-1] if l1s else None,
+        "final_val_l1": vals[-1] if vals else None,
+        "backbone_pretrained": run_info["backbone_pretrained"],
+        "final_dir": str(final_dir),
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    if verbose:
+        print(
+            f"[train] {cfg}: {step} steps in {wall / 60:.1f} min; L1 {summary['first_l1']} -> "
+            f"{summary['final_l1']}, val L1 {summary['final_val_l1']}; saved {final_dir}",
+            flush=True,
+        )
+    return TrainResult(
+        run_dir=run_dir,
+        final_dir=final_dir,
+        steps=step,
+        wall_time_s=wall,
+        final_l1=float(l1s[-1]) if l1s else math.nan,
+        final_val_l1=float(vals[-1]) if vals else math.nan,
+        log_csv=run_dir / "log.csv",
+        summary=summary,
+    )
+
+
+# -------------------------------------------------------------------- CLI
+def _policy_list(text: str) -> list[str]:
+    if text.strip().lower() in ("table-i", "table1", "all"):
+        return list(TABLE_I_POLICIES)
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _run_cli(args) -> int:
+    names = _policy_list(args.policy)
+    if not names:
+        raise ValueError("--policy is empty")
+    for n in names:  # fail on a bad name before training anything
+        as_config(n)
+    overrides = {"batch_size": args.batch_size}
+    out = Path(args.out)
+    for name in names:
+        run_dir = out if len(names) == 1 else out / as_config(name).name
+        train_policy(
+            name,
+            args.dataset,
+            run_dir,
+            scale=args.scale,
+            seed=args.seed,
+            steps=args.steps,
+            resume=args.resume,
+            overrides=overrides,
+            threads=args.threads,
+            progress=not args.no_progress,
+        )
+    return 0
+
+
+def add_cli(subparsers) -> None:
+    """Register ``uaf train`` on an ``argparse`` sub-parser collection."""
+    p = subparsers.add_parser(
+        "train",
+        help="train one augmented-ACT policy (or several) on a master dataset",
+        description=(
+            "Train augmented-ACT policies of the sensor ablation on one master LeRobotDataset. "
+            "--policy takes a policy name of the grammar (A, WA-P, S_LWA-PV_AT_A, ...), a comma "
+            "separated list, or 'table-i' for all 11 policies of the paper's Table I (then each "
+            "run goes to OUT/<policy>)."
+        ),
+    )
+    p.add_argument("--policy", required=True, help="policy name, comma list, or 'table-i'")
+    p.add_argument("--dataset", required=True, help="root folder of the master LeRobotDataset")
+    p.add_argument("--out", required=True, help="run folder (must not exist unless --resume)")
+    p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
+    p.add_argument("--batch-size", type=int, default=None, help="override the preset's batch size")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores, max 8)")
+    p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_cli)

@@ -82,7 +82,7 @@ SHOULDER_OFFSET = (0.0039563, 0.10022, 0.24778)
 SHOULDER_ROLL_TILT = 0.27931  # the shoulder frame is rolled 16 degrees about x
 
 # Dex3-1 joints (left hand; offsets in the parent frame, wrist_yaw_link first).
-HAND_KP, HAND_KV = 2.0, 0.06
+HAND_KP, HAND_KV = 4.0, 0.10
 HAND_CHAIN: dict[str, JointSpec] = {
     "thumb_0": JointSpec("thumb_0", (0.067, 0.003, 0.0), (0, 1, 0), (-1.0472, 1.0472), (-1.0472, 1.0472),
                          2.45, 0.0862, 4.0, 0.08),
@@ -179,18 +179,18 @@ def _add_finger(parent, spec, side: str, finger: str, base: JointSpec, tip: Join
     _add_joint(b0, j0, base, side, armature=0.0005, damping=0.02, frictionloss=0.005)
     _robot_geom(b0, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[FINGER_RADIUS, 0, 0],
                 fromto=[0, 0, 0, *(_mirror(d * PROXIMAL_LEN, side))], mass=base.mass, rgba=FINGER_RGBA,
-                friction=[1.2, 0.02, 0.002])
+                friction=[2.0, 0.05, 0.003])
     j1 = f"{side}_hand_{tip.name}"
     b1 = b0.add_body(name=f"{side}_hand_{finger}_distal", pos=list(_mirror(d * PROXIMAL_LEN, side)))
     b1.gravcomp = 1.0
     _add_joint(b1, j1, tip, side, armature=0.0005, damping=0.02, frictionloss=0.005)
     _robot_geom(b1, type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[FINGER_RADIUS * 0.9, 0, 0],
                 fromto=[0, 0, 0, *(_mirror(d * (DISTAL_LEN - 0.012), side))], mass=tip.mass * 0.6,
-                rgba=FINGER_RGBA, friction=[1.2, 0.02, 0.002])
+                rgba=FINGER_RGBA, friction=[2.0, 0.05, 0.003])
     # The sensing pad: the fingertip sphere (pressure taxels are synthesised on it).
     _robot_geom(b1, name=f"{side}_{finger}_pad", type=mujoco.mjtGeom.mjGEOM_SPHERE,
                 size=[FINGER_RADIUS, 0, 0], pos=list(_mirror(d * (DISTAL_LEN - 0.010), side)),
-                mass=tip.mass * 0.4, rgba=PAD_RGBA, friction=[1.5, 0.03, 0.003], condim=4)
+                mass=tip.mass * 0.4, rgba=PAD_RGBA, friction=[2.0, 0.05, 0.003], condim=4)
     b1.add_site(name=f"{side}_{finger}_tip", pos=list(_mirror(d * DISTAL_LEN, side)),
                 size=[0.004, 0, 0], rgba=[1, 0.3, 0.2, 0.0])
     for js, jn in ((base, j0), (tip, j1)):
@@ -269,10 +269,10 @@ def _add_arm(torso, spec, side: str):
         _add_position_actuator(spec, joint, rng, js.kp, js.kv, js.torque)
         parent = body
     wrist = parent
-    # Wrist camera on the back of the hand, looking along the fingers and
-    # tilted toward the palm side where the grasp happens.
-    mount = wrist.add_body(name=f"{side}_wrist_cam_mount", pos=[0.035, 0.038 * s, 0.0],
-                           quat=_quat_axis_angle([0, 0, 1], -s * 0.55))
+    # Wrist camera raised on the back of the hand, looking past the fingertips
+    # and tilted toward the region where the grasp happens.
+    mount = wrist.add_body(name=f"{side}_wrist_cam_mount", pos=[0.0, 0.062 * s, 0.0],
+                           quat=_quat_axis_angle([0, 0, 1], -s * 0.30))
     mount.add_camera(name=f"cam_{side}_wrist", pos=[0, 0, 0], xyaxes=_camera_looking_x(), fovy=WRIST_FOVY)
     _robot_geom(mount, type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.008, 0.012, 0.012], pos=[-0.008, 0, 0],
                 mass=0.01, rgba=DARK_RGBA, **VISUAL_ONLY)

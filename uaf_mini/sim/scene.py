@@ -8,7 +8,7 @@ hand serves the cans on its side and drops them into the red box (left) or the
 green box (right) by colour, so every hand has two transport paths.
 
 ``cube_in_box``: one small cube anywhere in the reachable workspace and one box
-in front of the robot's midline.
+beyond the cube's region, on the robot's midline.
 """
 
 from __future__ import annotations
@@ -38,16 +38,20 @@ BOX_WALL = 0.006
 BOX_HEIGHT = 0.055
 #: Box centres (x, y) and inner half sizes (x, y), per task.
 SORT_BOXES = {
-    "red": ((0.27, 0.07), (0.055, 0.06)),
-    "green": ((0.27, -0.07), (0.055, 0.06)),
+    "red": ((0.255, 0.10), (0.07, 0.09)),
+    "green": ((0.255, -0.10), (0.07, 0.09)),
 }
-CUBE_BOX = ((0.27, 0.0), (0.055, 0.065))
+CUBE_BOX = ((0.425, 0.0), (0.045, 0.075))
+CUBE_BOX_HEIGHT = 0.045
 BOX_RGBA = {"red": (0.65, 0.25, 0.22, 1.0), "green": (0.25, 0.55, 0.28, 1.0), "box": (0.45, 0.35, 0.25, 1.0)}
 
 #: Where the cube may appear: x range, and |y| range outside the box's strip.
-CUBE_REGION = {"x": (0.30, 0.42), "y": (-0.22, 0.22), "keep_out": ((0.20, 0.345), (-0.13, 0.13))}
+CUBE_REGION = {"x": (0.25, 0.35), "y": (-0.20, 0.20), "keep_out": ((0.0, 0.0), (0.0, 0.0))}
+CUBE_YAW = 0.5  # the cube's yaw is drawn from [-CUBE_YAW, CUBE_YAW]
 
 MAX_CANS = 6
+#: Drop slots inside a sort_cans box, relative to its centre (2 x 2 cans).
+BOX_SLOTS = ((-0.034, -0.044), (0.034, -0.044), (-0.034, 0.044), (0.034, 0.044))
 
 
 def can_row_y(n_cans: int) -> np.ndarray:
@@ -76,11 +80,11 @@ def _world_geom(body, **kw):
     return body.add_geom(**kw)
 
 
-def _add_box(wb, name: str, centre, inner_half, rgba) -> None:
+def _add_box(wb, name: str, centre, inner_half, rgba, height: float = BOX_HEIGHT) -> None:
     x, y = centre
     hx, hy = inner_half
     body = wb.add_body(name=name, pos=[x, y, TABLE_TOP])
-    t, h = BOX_WALL, BOX_HEIGHT / 2
+    t, h = BOX_WALL, height / 2
     _world_geom(body, name=f"{name}_floor", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx + t, hy + t, 0.003],
                 pos=[0, 0, 0.003], rgba=rgba)
     walls = {
@@ -92,7 +96,7 @@ def _add_box(wb, name: str, centre, inner_half, rgba) -> None:
     for wname, (size, pos) in walls.items():
         _world_geom(body, name=f"{name}_rim_{wname}", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos,
                     rgba=rgba)
-    body.add_site(name=f"{name}_centre", pos=[0, 0, BOX_HEIGHT], size=[0.005, 0, 0], rgba=[0, 0, 0, 0])
+    body.add_site(name=f"{name}_centre", pos=[0, 0, height], size=[0.005, 0, 0], rgba=[0, 0, 0, 0])
 
 
 def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple[mujoco.MjSpec, SceneInfo]:
@@ -109,6 +113,7 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10.0
+    spec.option.noslip_iterations = 3  # keeps fingertip pinches from creeping
     h, w = image_size
     spec.visual.global_.offwidth = max(640, int(w))
     spec.visual.global_.offheight = max(480, int(h))
@@ -146,11 +151,11 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
             objects.append(f"can_{i}")
         boxes = tuple(f"box_{c}" for c in SORT_BOXES)
     elif task == "cube_in_box":
-        _add_box(wb, "box", CUBE_BOX[0], CUBE_BOX[1], BOX_RGBA["box"])
-        b = wb.add_body(name="cube", pos=[0.38, 0.12, TABLE_TOP + CUBE_HALF])
+        _add_box(wb, "box", CUBE_BOX[0], CUBE_BOX[1], BOX_RGBA["box"], height=CUBE_BOX_HEIGHT)
+        b = wb.add_body(name="cube", pos=[0.36, 0.12, TABLE_TOP + CUBE_HALF])
         b.add_freejoint(name="cube_free")
         _world_geom(b, name="cube_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=[CUBE_HALF] * 3, mass=CUBE_MASS,
-                    rgba=CUBE_RGBA, friction=[1.5, 0.03, 0.003], condim=4)
+                    rgba=CUBE_RGBA, friction=[2.0, 0.05, 0.003], condim=4)
         objects.append("cube")
         boxes = ("box",)
     else:

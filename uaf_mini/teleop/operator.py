@@ -1,0 +1,355 @@
+"""The emulated VR operator.
+
+In the paper a person wearing a VR headset teleoperated the G1: the headset's
+pose drove the active pan-tilt camera, the operator's hands were retargeted to
+the Dex3-1, and the 0.5-1.0 s motion-to-photon latency produced pauses in the
+demonstrations. The operator emulated here is meant to leave the same traces
+in the data, not to be an optimal planner:
+
+* a task plan per object (approach, pre-grasp, grasp, lift, transport, release,
+  retreat) and a return to the home pose, each segment timed by a
+  minimum-jerk profile;
+* arm inverse kinematics (damped least squares, :mod:`uaf_mini.teleop.ik`) and
+  hand shapes (:mod:`uaf_mini.teleop.hand`);
+* human-like variability: a per-episode speed and approach offset, per-segment
+  timing jitter, a small tremor, and occasional hesitation pauses;
+* gaze: the active camera follows the current object of interest (the object
+  to grasp, then the target box) with a lag; for the cube, a short visual
+  search comes first;
+* in ``sort_cans`` each can goes to the red or the green box by colour, so
+  every hand has two distinct transport paths and the dataset is bimodal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uaf_mini import layout
+from uaf_mini.env import G1TaskEnv, palm_down_rotation
+from uaf_mini.sim import robot, scene
+from uaf_mini.sim.tasks import HOME_SITE
+from uaf_mini.teleop.hand import HandShaper, open_pose
+from uaf_mini.teleop.ik import ArmIK
+
+
+@dataclass(frozen=True)
+class OperatorStyle:
+    """How the emulated operator moves.
+
+    Attributes:
+        speed: Range of the per-episode speed factor (1 = nominal timing).
+        segment_jitter: Relative standard deviation of each segment's duration.
+        approach_offset: Standard deviation (m) of the per-episode and
+            per-object approach offsets.
+        tremor: Amplitude (m) of the hand tremor.
+        pause_prob: Probability of a hesitation pause before a segment.
+        pause_range: Duration range (s) of a pause.
+        gaze_lag: Time constant (s) of the gaze following its target.
+        gaze_noise: Standard deviation (rad) of the head's jitter.
+    """
+
+    speed: tuple[float, float] = (0.85, 1.2)
+    segment_jitter: float = 0.10
+    approach_offset: float = 0.003
+    tremor: float = 0.0015
+    pause_prob: float = 0.12
+    pause_range: tuple[float, float] = (0.4, 1.0)
+    gaze_lag: float = 0.35
+    gaze_noise: float = 0.006
+
+
+GRASP_LIFT = 0.002  # pinch 2 mm above the cube's centre
+SQUEEZE = 0.06  # close the pads this far past the cube's faces
+
+
+def min_jerk(a: float) -> float:
+    """Minimum-jerk profile s(a) on [0, 1]."""
+    a = min(max(a, 0.0), 1.0)
+    return a * a * a * (10.0 - 15.0 * a + 6.0 * a * a)
+
+
+@dataclass
+class Segment:
+    """One straight-line, minimum-jerk piece of the plan."""
+
+    name: str
+    duration: float
+    target: np.ndarray | None  # grasp-site target at the end (None: hold)
+    hand: np.ndarray  # hand joint targets at the end
+    gaze: np.ndarray  # world point the operator looks at
+    side: str
+    rot: np.ndarray | None = None
+    object_index: int | None = None
+    t: float = 0.0
+    start: np.ndarray | None = None
+    hand_start: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+
+class EmulatedOperator:
+    """Produces the 30-D action of a teleoperated demonstration, tick by tick.
+
+    Args:
+        env: The task environment (its ground-truth scene is the operator's
+            view of the world).
+        seed: Seed of the operator's variability.
+        style: Movement parameters.
+    """
+
+    def __init__(self, env: G1TaskEnv, seed: int | None = None, style: OperatorStyle | None = None):
+        self.env = env
+        self.style = style or OperatorStyle()
+        self.rng = np.random.default_rng(seed)
+        m = env.model
+        self.site = "grasp" if env.task_name == "sort_cans" else "pinch"
+        self.ik = {s: ArmIK(m, s, site=f"{s}_{self.site}") for s in layout.SIDES}
+        self.shaper = HandShaper(m)
+        self.dt = 1.0 / env.fps
+        self.segments: list[Segment] = []
+        self.done = False
+        self.phase = "idle"
+        self.object_index: int | None = None
+
+    # -------------------------------------------------------------- planning
+    def reset(self) -> None:
+        """Plan the demonstration for the environment's current trial."""
+        st, rng, env = self.style, self.rng, self.env
+        self.speed = float(rng.uniform(*st.speed))
+        self.offset = rng.normal(0.0, st.approach_offset, 3) * np.array([1, 1, 0.3])
+        self.command = env.home_action.astype(float).copy()
+        self.gaze = self.command[layout.action_slice("camera")].copy()
+        self.tremor = np.zeros(3)
+        self.segments = []
+        self.done = False
+        self.site_pos = {s: self.ik[s].site_pose(self._qpos_from_command())[0] for s in layout.SIDES}
+        if env.task_name == "sort_cans":
+            self._plan_cans()
+        else:
+            self._plan_cube()
+        self._current: Segment | None = None
+
+    def _dur(self, nominal: float) -> float:
+        return max(nominal * self.speed * (1.0 + self.rng.normal(0.0, self.style.segment_jitter)), 0.25)
+
+    def _add(self, seg: Segment) -> None:
+        if self.rng.random() < self.style.pause_prob:
+            lo, hi = self.style.pause_range
+            self.segments.append(Segment("pause", float(self.rng.uniform(lo, hi)), None, seg.hand if False else None,
+                                         seg.gaze, seg.side, extra={"pause": True}))
+        self.segments.append(seg)
+
+    def _plan_cans(self) -> None:
+        env = self.env
+        used_slots = {b: set() for b in ("box_red", "box_green")}
+        last_hand = {s: open_pose(s) for s in layout.SIDES}
+        order = list(range(len(env.task.progress)))
+        for i in order:
+            p = env.task.progress[i]
+            side = p.side
+            s = 1.0 if side == "left" else -1.0
+            rot = palm_down_rotation(side)
+            can = env.data.xpos[env.task.obj_body[p.name]].copy()
+            off = self.offset + self.rng.normal(0.0, self.style.approach_offset, 3) * np.array([1, 1, 0.3])
+            grasp = can + np.array([0.0, 0.0, 0.02]) + off
+            pre = grasp + np.array([-0.01, 0.0, 0.09])
+            carry_z = scene.TABLE_TOP + 0.22
+            wide = self.shaper.shape(side, "can", 0.094)
+            closed = self.shaper.shape(side, "can", 0.046)
+            centre = np.array(scene.SORT_BOXES[p.colour][0])
+            slot = self._pick_slot(p.box, centre, side, used_slots[p.box])
+            drop_xy = centre + np.array(slot)
+            drop = np.array([drop_xy[0], drop_xy[1], scene.TABLE_TOP + scene.BOX_HEIGHT + 0.025 + 0.077])
+            box_gaze = np.array([centre[0], centre[1], scene.TABLE_TOP + 0.03])
+            can_gaze = can - np.array([0, 0, 0.02])
+            self._add(Segment("approach", self._dur(1.4), pre, wide, can_gaze, side, rot, i))
+            self._add(Segment("descend", self._dur(0.8), grasp, wide, can_gaze, side, rot, i))
+            self._add(Segment("grasp", self._dur(0.6), grasp, closed, can_gaze, side, rot, i))
+            self._add(Segment("lift", self._dur(0.7), np.array([grasp[0] - 0.02, grasp[1], carry_z]), closed,
+                              box_gaze, side, rot, i))
+            self._add(Segment("transport", self._dur(1.3), np.array([drop[0], drop[1], carry_z]), closed, box_gaze,
+                              side, rot, i))
+            self._add(Segment("lower", self._dur(0.5), drop, closed, box_gaze, side, rot, i))
+            self._add(Segment("release", self._dur(0.5), drop, wide, box_gaze, side, rot, i))
+            self._add(Segment("retreat", self._dur(0.5), drop + np.array([0.0, 0.0, 0.07]), open_pose(side),
+                              box_gaze, side, rot, i))
+            nxt = env.task.progress[i + 1] if i + 1 < len(env.task.progress) else None
+            if nxt is None or nxt.side != side:
+                self._add(Segment("home", self._dur(1.1), HOME_SITE[side] + 0.0 * s, open_pose(side),
+                                  self._next_gaze(i), side, rot, None))
+            last_hand[side] = open_pose(side)
+        # End: everything home, gaze back to the table centre.
+        self._add(Segment("return_home", self._dur(0.8), None, None,
+                          np.array([0.40, 0.0, scene.TABLE_TOP]), "left", None, None))
+
+    def _next_gaze(self, i: int) -> np.ndarray:
+        prog = self.env.task.progress
+        if i + 1 < len(prog):
+            return prog[i + 1].start - np.array([0, 0, 0.02])
+        return np.array([0.40, 0.0, scene.TABLE_TOP])
+
+    @staticmethod
+    def _pick_slot(box: str, centre, side: str, used: set) -> tuple[float, float]:
+        s = 1.0 if side == "left" else -1.0
+        # Prefer slots on the hand's own side (less reach across the body),
+        # then the near row of the box.
+        def key(slot):
+            y = centre[1] + slot[1]
+            return (-s * y, slot[0])
+        for slot in sorted(scene.BOX_SLOTS, key=key):
+            if slot not in used:
+                used.add(slot)
+                return slot
+        return (0.0, 0.0)
+
+    def _plan_cube(self) -> None:
+        env = self.env
+        p = env.task.progress[0]
+        side = p.side
+        cube = env.data.xpos[env.task.obj_body["cube"]].copy()
+        yaw = float(env.episode_meta.get("cube_yaw", 0.0))
+        yaw = (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4  # the nearest pair of faces
+        # Like a person, turn the hand only part of the way: the pads rotate
+        # the cube the rest of the way as they close.
+        rot = palm_down_rotation(side, yaw=float(np.clip(yaw, -0.3, 0.3)))
+        off = self.offset
+        grasp = cube + np.array([0.0, 0.0, GRASP_LIFT]) + off
+        pre = grasp + np.array([-0.01, 0.0, 0.07])
+        wide = self.shaper.shape(side, "cube", 2 * scene.CUBE_HALF + 0.025)
+        closed = self.shaper.shape(side, "cube", 2 * scene.CUBE_HALF - SQUEEZE)
+        centre = np.array(scene.CUBE_BOX[0]) + self.rng.normal(0.0, 0.008, 2)
+        drop = np.array([centre[0], centre[1], scene.TABLE_TOP + scene.CUBE_BOX_HEIGHT + 0.035])
+        carry_z = scene.TABLE_TOP + 0.13
+        box_gaze = np.array([centre[0], centre[1], scene.TABLE_TOP + 0.02])
+        # Visual search: look toward the other side of the table first, then
+        # sweep to the cube.
+        far = np.array([0.38, -np.sign(cube[1]) * 0.15 + self.rng.normal(0, 0.04), scene.TABLE_TOP])
+        self._add(Segment("search", self._dur(0.8), None, None, far, side, None, 0))
+        self._add(Segment("search", self._dur(0.7), None, None, cube.copy(), side, None, 0))
+        self._add(Segment("approach", self._dur(1.5), pre, wide, cube, side, rot, 0))
+        self._add(Segment("descend", self._dur(0.8), grasp, wide, cube, side, rot, 0))
+        self._add(Segment("grasp", self._dur(0.6), grasp, closed, cube, side, rot, 0))
+        self._add(Segment("lift", self._dur(0.6), np.array([grasp[0] - 0.02, grasp[1], carry_z]), closed, box_gaze,
+                          side, rot, 0))
+        self._add(Segment("transport", self._dur(1.5), np.array([drop[0], drop[1], carry_z]), closed, box_gaze,
+                          side, rot, 0))
+        self._add(Segment("lower", self._dur(0.4), drop, closed, box_gaze, side, rot, 0))
+        self._add(Segment("release", self._dur(0.5), drop, wide, box_gaze, side, rot, 0))
+        self._add(Segment("retreat", self._dur(0.4), drop + np.array([0, 0, 0.06]), open_pose(side), box_gaze,
+                          side, rot, 0))
+        self._add(Segment("home", self._dur(1.1), HOME_SITE[side], open_pose(side),
+                          np.array([0.40, 0.0, scene.TABLE_TOP]), side, palm_down_rotation(side), None))
+        self._add(Segment("return_home", self._dur(0.5), None, None, np.array([0.40, 0.0, scene.TABLE_TOP]),
+                          side, None, None))
+
+    # ------------------------------------------------------------- execution
+    def _qpos_from_command(self) -> np.ndarray:
+        q = self.env.data.qpos.copy()
+        for part in ("left_arm", "right_arm"):
+            q[self.env.qadr[part]] = self.command[layout.action_slice(part)]
+        return q
+
+    def _gaze_angles(self, point: np.ndarray) -> np.ndarray:
+        d = self.env.data
+        base = d.xpos[self.env.model.body("camera_yaw_link").id]
+        v = np.asarray(point) - base
+        yaw = np.arctan2(v[1], v[0])
+        pitch = np.arctan2(-v[2], np.hypot(v[0], v[1]))
+        lo, hi = self.env.ctrl_lo[layout.action_slice("camera")], self.env.ctrl_hi[layout.action_slice("camera")]
+        return np.clip(np.array([pitch, yaw]), lo, hi)
+
+    def act(self) -> np.ndarray:
+        """The action for the next control tick (30 float32 values)."""
+        st = self.style
+        if self._current is None or self._current.t >= self._current.duration - 1e-9:
+            if self._current is not None and self._current.name == "return_home":
+                self.done = True
+            if self.segments:
+                self._current = self.segments.pop(0)
+                self._start_segment(self._current)
+            else:
+                self.done = True
+        seg = self._current
+        if seg is not None and not self.done:
+            seg.t += self.dt
+            a = min_jerk(seg.t / seg.duration)
+            self.phase = seg.name
+            self.object_index = seg.object_index
+            if seg.target is not None:
+                side = seg.side
+                self.tremor = 0.8 * self.tremor + self.rng.normal(0.0, st.tremor * 0.6, 3)
+                goal = seg.start + a * (seg.target - seg.start)
+                res = self.ik[side].solve(self._qpos_from_command(), goal + self.tremor, seg.rot,
+                                          q_rest=self._rest(side), iterations=6)
+                self.command[layout.action_slice(f"{side}_arm")] = res.q
+                self.site_pos[side] = goal
+            if seg.hand is not None and seg.hand_start is not None:
+                self.command[layout.action_slice(f"{seg.side}_hand")] = seg.hand_start + a * (seg.hand - seg.hand_start)
+            if seg.name == "return_home":
+                for side in layout.SIDES:
+                    home = self.env.home_action
+                    sl = layout.action_slice(f"{side}_arm")
+                    self.command[sl] = seg.extra["arm_start"][side] + a * (home[sl] - seg.extra["arm_start"][side])
+        # Gaze: first-order lag toward the current point of interest.
+        if seg is not None:
+            want = self._gaze_angles(seg.gaze)
+            k = 1.0 - np.exp(-self.dt / st.gaze_lag)
+            self.gaze = self.gaze + k * (want - self.gaze) + self.rng.normal(0.0, st.gaze_noise, 2)
+            self.command[layout.action_slice("camera")] = self.gaze
+        out = np.clip(self.command, self.env.ctrl_lo, self.env.ctrl_hi)
+        return out.astype(np.float32)
+
+    def _start_segment(self, seg: Segment) -> None:
+        if seg.target is not None:
+            seg.start = self.site_pos[seg.side].copy()
+        if seg.hand is not None:
+            seg.hand_start = self.command[layout.action_slice(f"{seg.side}_hand")].copy()
+        if seg.name == "return_home":
+            seg.extra["arm_start"] = {s: self.command[layout.action_slice(f"{s}_arm")].copy() for s in layout.SIDES}
+
+    def _rest(self, side: str) -> np.ndarray:
+        return self.env.home_action[layout.action_slice(f"{side}_arm")].astype(float)
+
+
+def run_demonstration(env: G1TaskEnv, seed: int, operator_seed: int | None = None, callback=None,
+                      style: OperatorStyle | None = None) -> dict:
+    """Reset ``env`` with ``seed`` and let the operator perform one trial.
+
+    Args:
+        env: The environment.
+        seed: Trial seed (object layout and sensor noise).
+        operator_seed: Seed of the operator's variability (default: ``seed``).
+        callback: Called as ``callback(obs, action, info)`` for every control
+            tick *before* the action is applied, with the observation the
+            action was chosen from; this is what a recorder stores.
+        style: Operator style.
+
+    Returns:
+        The final ``info`` dict plus ``steps`` and ``metadata``.
+    """
+    obs, info = env.reset(seed=seed)
+    op = EmulatedOperator(env, seed=seed if operator_seed is None else operator_seed, style=style)
+    op.reset()
+    steps = 0
+    terminated = truncated = False
+    while True:
+        action = op.act()
+        if callback is not None:
+            callback(obs, action, info)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        if terminated or truncated or (op.done and steps > 0 and _settled(env, op)):
+            break
+    out = dict(info)
+    out.update(steps=steps, terminated=terminated, truncated=truncated, metadata=dict(env.episode_meta))
+    return out
+
+
+def _settled(env: G1TaskEnv, op: EmulatedOperator) -> bool:
+    """After the plan ends, wait until the task reports completion or 1.5 s pass."""
+    op._tail = getattr(op, "_tail", 0) + 1
+    return op._tail * op.dt >= 1.5
+
+
+_ = robot  # the operator relies on the model built by uaf_mini.sim.robot

@@ -655,6 +655,9 @@ def make_synthetic_master_dataset(
     root = Path(root)
     rng = np.random.default_rng(seed)
     h, w = image_size
+    if use_videos and min(h, w) < 24:
+        # SVT-AV1 (lerobot's default codec) crashed the encoder process on 16x16 frames.
+        raise ValueError(f"video datasets need frames of at least 24x24 pixels, got {h}x{w}")
     ds = LeRobotDataset.create(
         repo_id or f"synthetic/{root.name}",
         fps=fps,

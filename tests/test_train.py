@@ -1,0 +1,222 @@
+"""Training: overfitting, checkpoint-resume equality, reload with lerobot alone, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from uaf_mini import cli, layout, train
+from uaf_mini.naming import TABLE_I_POLICIES, parse
+from uaf_mini.policy import SENSOR_FILE, PolicyRunner
+
+# tiny runs: a 1-camera policy, few steps, frequent checkpoints
+QUICK = dict(batch_size=4, log_every=2, val_every=4, val_batches=1, checkpoint_every=4)
+
+
+def _state(path):
+    from lerobot.policies.act import ACTPolicy
+
+    return ACTPolicy.from_pretrained(path).state_dict()
+
+
+@pytest.fixture(scope="module")
+def full_run(master_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    res = train.train_policy("A_L-P", master_dataset, out, scale="smoke", seed=3, steps=8,
+                             overrides=QUICK, threads=1, progress=False, verbose=False)
+    return res
+
+
+def test_overfit_loss_falls_by_a_large_factor(overfit_dataset, tmp_path):
+    l1 = []
+    res = train.train_policy(
+        "A_L", overfit_dataset, tmp_path / "overfit", scale="smoke", seed=0, steps=50,
+        overrides=dict(batch_size=8, val_fraction=0.0, log_every=10, checkpoint_every=1000, lr=1e-3,
+                       lr_backbone=1e-4),
+        threads=1, progress=False, verbose=False,
+        callback=lambda step, info: l1.append(info["l1_loss"]),
+    )
+    assert len(l1) == 50
+    first, last = l1[0], float(np.mean(l1[-5:]))
+    assert last < first / 4, (first, last)
+    log = train.read_log(res.run_dir)
+    assert list(log.columns) == list(train.LOG_COLUMNS)
+    assert log["step"].tolist() == [10, 20, 30, 40, 50]
+    assert (log["samples_per_s"] > 0).all() and (log["wall_time_s"].diff().dropna() > 0).all()
+    summary = json.loads((res.run_dir / "summary.json").read_text())
+    assert summary["steps"] == 50 and summary["wall_time_s"] > 0
+    assert summary["final_l1"] == pytest.approx(log["l1"].iloc[-1])
+    assert summary["state_dim"] == parse("A_L").state_dim == 30
+
+
+def test_run_folder_contents(full_run):
+    run = full_run.run_dir
+    info = json.loads((run / "run.json").read_text())
+    assert info["policy"] == "A_L-P" and info["state_dim"] == 54 and info["seed"] == 3
+    assert set(info["split"]["train"]).isdisjoint(info["split"]["val"])
+    assert len(info["split"]["val"]) == 1  # smoke holds out 20 % of 6 episodes
+    ckpts = sorted(p.name for p in (run / "checkpoints").iterdir())
+    assert ckpts == ["000004", "000008"]
+    for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json",
+                 SENSOR_FILE, train.STATE_FILE):
+        assert (run / "checkpoints" / "000008" / name).is_file(), name
+    log = train.read_log(run)
+    assert log["val_l1"].notna().sum() == 2  # validation at steps 4 and 8
+    assert json.loads((run / "summary.json").read_text())["final_val_l1"] == pytest.approx(log["val_l1"].iloc[-1])
+
+
+def test_resume_reaches_identical_weights(full_run, master_dataset, tmp_path):
+    out = tmp_path / "interrupted"
+
+    def stop(step, info):
+        if step == 6:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train.train_policy("A_L-P", master_dataset, out, scale="smoke", seed=3, steps=8,
+                           overrides=QUICK, threads=1, progress=False, verbose=False, callback=stop)
+    assert train.latest_checkpoint(out).name == "000004"
+    assert not (out / "final").exists()
+    res = train.train_policy("A_L-P", master_dataset, out, scale="smoke", seed=3, steps=8, resume=True,
+                             overrides=QUICK, threads=1, progress=False, verbose=False)
+    a, b = _state(full_run.final_dir), _state(res.final_dir)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    # the log of the resumed run has the same losses as the uninterrupted one
+    la, lb = train.read_log(full_run.run_dir), train.read_log(res.run_dir)
+    assert la["step"].tolist() == lb["step"].tolist()
+    np.testing.assert_array_equal(la["l1"].to_numpy(), lb["l1"].to_numpy())
+    # and a run with another seed really differs
+    other = train.train_policy("A_L-P", master_dataset, tmp_path / "seed4", scale="smoke", seed=4, steps=2,
+                               overrides=QUICK, threads=1, progress=False, verbose=False)
+    c = _state(other.final_dir)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+def test_reload_with_lerobot_alone_and_run(full_run, master_dataset):
+    from lerobot.policies import make_pre_post_processors
+    from lerobot.policies.act import ACTPolicy
+
+    from uaf_mini.masking import MaskedDataset, mask_observation
+
+    path = full_run.final_dir
+    policy = ACTPolicy.from_pretrained(path)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(path))
+    assert policy.config.pretrained_backbone_weights is None  # loading never asks for a download
+    assert set(policy.config.image_features) == {"observation.images.cam_left_active"}
+    assert policy.config.robot_state_feature.shape == (54,)
+
+    # a full 110-D / 6-camera observation, as the simulator gives it
+    view = MaskedDataset(master_dataset, "SWA-PVT", verbose=False)
+    item = view[3]
+    obs = {k: (v.permute(1, 2, 0) * 255).round().to(torch.uint8).numpy()
+           for k, v in item.items() if k.startswith(layout.IMAGE_KEY_PREFIX)}
+    obs[layout.STATE_KEY] = item[layout.STATE_KEY].numpy()
+
+    policy.reset()
+    with torch.no_grad():
+        want = post(policy.select_action(pre(mask_observation(obs, "A_L-P"))))[0].numpy()
+    runner = PolicyRunner(path)
+    runner.reset()
+    got = runner(obs)
+    assert got.shape == (30,) and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    # the action is in the dataset's (unnormalised) units, not the normalised ones
+    assert np.isfinite(got).all()
+
+
+def test_policy_runner_steps_the_simulated_robot(full_run):
+    env_mod = pytest.importorskip("uaf_mini.env")
+    try:
+        env = env_mod.make_env("cube_in_box", seed=0, image_size=(24, 32), scale="smoke")
+        obs, _ = env.reset(seed=0)
+    except Exception as err:  # the simulator is developed in parallel
+        pytest.skip(f"simulator not usable yet: {type(err).__name__}: {err}")
+    runner = PolicyRunner(full_run.final_dir)
+    runner.reset()
+    for _ in range(3):
+        action = runner(obs)
+        assert action.shape == (30,)
+        obs, *_ = env.step(action)
+    env.close()
+
+
+def test_refuses_to_overwrite_and_checks_resume(full_run, master_dataset):
+    with pytest.raises(FileExistsError, match="--resume"):
+        train.train_policy("A_L-P", master_dataset, full_run.run_dir, scale="smoke", seed=3, steps=8,
+                           overrides=QUICK, threads=1, progress=False, verbose=False)
+    with pytest.raises(ValueError, match="different settings"):
+        train.train_policy("WA", master_dataset, full_run.run_dir, scale="smoke", seed=3, steps=8, resume=True,
+                           overrides=QUICK, threads=1, progress=False, verbose=False)
+
+
+def test_missing_stream_fails_before_training(tmp_path, monkeypatch):
+    from lerobot.datasets import LeRobotDataset
+
+    feats = layout.dataset_features((8, 8))
+    del feats["observation.images.cam_right_active"]
+    root = tmp_path / "noact"
+    ds = LeRobotDataset.create("t/noact", fps=10, features=feats, root=root, use_videos=False, video_backend="pyav")
+    for t in range(3):
+        frame = {k: np.zeros((8, 8, 3), np.uint8) for k in feats if k.startswith(layout.IMAGE_KEY_PREFIX)}
+        frame.update({layout.STATE_KEY: np.zeros(110, np.float32), layout.ACTION_KEY: np.zeros(30, np.float32),
+                      "task": "t"})
+        ds.add_frame(frame)
+    ds.save_episode()
+    ds.finalize()
+
+    def no_model(*a, **k):
+        raise AssertionError("a model was built although a stream is missing")
+
+    monkeypatch.setattr(train, "build_policy", no_model)
+    with pytest.raises(ValueError, match="observation.images.cam_right_active"):
+        train.train_policy("A", root, tmp_path / "run", scale="smoke", progress=False, verbose=False)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.fixture
+def uaf_cli(monkeypatch):
+    """``uaf_mini.cli.main``; a stub ``uaf_mini.record`` stands in while the recorder is not there yet."""
+    import importlib
+    import sys
+    import types
+
+    try:
+        importlib.import_module("uaf_mini.record")
+    except ImportError:
+        stub = types.ModuleType("uaf_mini.record")
+        stub.add_cli = lambda sub: None
+        monkeypatch.setitem(sys.modules, "uaf_mini.record", stub)
+        import uaf_mini
+
+        monkeypatch.setattr(uaf_mini, "record", stub, raising=False)
+    return cli.main
+
+
+def test_cli_errors_are_clean(master_dataset, tmp_path, capsys, uaf_cli):
+    assert uaf_cli(["train", "--policy", "WA-X", "--dataset", str(master_dataset), "--out", str(tmp_path / "x"),
+                     "--scale", "smoke"]) == 2
+    err = capsys.readouterr().err
+    assert "uaf train: error: invalid policy name 'WA-X'" in err and "grammar" in err
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "file").write_text("x")
+    assert uaf_cli(["train", "--policy", "A", "--dataset", str(master_dataset), "--out", str(tmp_path / "busy"),
+                     "--scale", "smoke"]) == 2
+    assert "already exists" in capsys.readouterr().err
+
+
+def test_cli_trains_every_table_i_policy_at_smoke_scale(master_dataset, tmp_path, uaf_cli):
+    out = tmp_path / "table1"
+    rc = uaf_cli(["train", "--policy", "table-i", "--dataset", str(master_dataset), "--out", str(out),
+                   "--scale", "smoke", "--steps", "1", "--batch-size", "2", "--threads", "1", "--no-progress"])
+    assert rc == 0
+    for name in TABLE_I_POLICIES:
+        summary = json.loads((out / name / "summary.json").read_text())
+        assert summary["policy"] == name and summary["steps"] == 1
+        assert summary["state_dim"] == parse(name).state_dim
+        assert summary["n_cameras"] == len(parse(name).cameras)
+        assert (out / name / "final" / "model.safetensors").is_file()

@@ -27,6 +27,10 @@ TABLE_HALF_Y = 0.48
 CAN_RADIUS = 0.033  # a 330 ml drink can
 CAN_HALF_HEIGHT = 0.055
 CAN_MASS = 0.10
+#: Friction of the cans' painted aluminium. It takes priority over the pads'
+#: rubber (2.0) so that a can does not wedge between the middle and index
+#: fingers when the thumb lets go.
+CAN_FRICTION = 0.9
 CAN_ROW_X = 0.40
 CAN_COLOURS = {"red": (0.80, 0.12, 0.10, 1.0), "green": (0.12, 0.62, 0.18, 1.0)}
 
@@ -38,8 +42,8 @@ BOX_WALL = 0.006
 BOX_HEIGHT = 0.055
 #: Box centres (x, y) and inner half sizes (x, y), per task.
 SORT_BOXES = {
-    "red": ((0.255, 0.10), (0.07, 0.09)),
-    "green": ((0.255, -0.10), (0.07, 0.09)),
+    "red": ((0.255, 0.105), (0.08, 0.10)),
+    "green": ((0.255, -0.105), (0.08, 0.10)),
 }
 CUBE_BOX = ((0.425, 0.0), (0.045, 0.075))
 CUBE_BOX_HEIGHT = 0.045
@@ -51,7 +55,7 @@ CUBE_YAW = 0.5  # the cube's yaw is drawn from [-CUBE_YAW, CUBE_YAW]
 
 MAX_CANS = 6
 #: Drop slots inside a sort_cans box, relative to its centre (2 x 2 cans).
-BOX_SLOTS = ((-0.034, -0.044), (0.034, -0.044), (-0.034, 0.044), (0.034, 0.044))
+BOX_SLOTS = ((-0.040, -0.048), (0.040, -0.048), (-0.040, 0.048), (0.040, 0.048))
 
 
 def can_row_y(n_cans: int) -> np.ndarray:
@@ -147,7 +151,7 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
             b.add_freejoint(name=f"can_{i}_free")
             _world_geom(b, name=f"can_{i}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                         size=[CAN_RADIUS, CAN_HALF_HEIGHT, 0], mass=CAN_MASS, rgba=CAN_COLOURS["red"],
-                        friction=[1.2, 0.02, 0.002], condim=4)
+                        friction=[CAN_FRICTION, 0.02, 0.002], condim=4, priority=1)
             objects.append(f"can_{i}")
         boxes = tuple(f"box_{c}" for c in SORT_BOXES)
     elif task == "cube_in_box":

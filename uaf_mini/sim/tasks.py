@@ -189,7 +189,7 @@ class Task:
         for p in self.progress:
             pos = data.xpos[self.obj_body[p.name]]
             site = data.site_xpos[self.grasp_site[p.side]]
-            dist = float(np.linalg.norm(site - pos))
+            dist = self._dist_to_object(p.name, site, data)
             s = p.scores
             s["move_to_object"] = max(s["move_to_object"], 1.0 if dist <= 0.03 else 0.5 if dist <= 0.06 else 0.0)
             n_touch = len(touching[p.name])
@@ -206,7 +206,8 @@ class Task:
                     s["move_to_box"] = max(s["move_to_box"], 0.5)
             resting = (not held) and np.linalg.norm(data.qvel[self.obj_dadr[p.name]:self.obj_dadr[p.name] + 3]) < 0.05
             if resting:
-                inside = self._in_footprint(pos[:2], p.box) and pos[2] < scene.TABLE_TOP + self.box_height
+                # Resting inside the footprint, not stacked above the rim.
+                inside = self._in_footprint(pos[:2], p.box) and pos[2] < scene.TABLE_TOP + self.box_height + 0.01
                 if inside:
                     s["in_box"] = 1.0
                 else:
@@ -214,6 +215,15 @@ class Task:
                     other = [b for b in self.box_centre if b != p.box and self._in_footprint(pos[:2], b)]
                     s["in_box"] = 0.25 if (on_rim or other) else 0.0
         return new_events
+
+    def _dist_to_object(self, obj: str, point: np.ndarray, data: mujoco.MjData) -> float:
+        """Distance from a point to the object's axis (cans) or centre (cube)."""
+        pos = data.xpos[self.obj_body[obj]]
+        if self.name != "sort_cans":
+            return float(np.linalg.norm(point - pos))
+        axis = data.xmat[self.obj_body[obj]].reshape(3, 3)[:, 2]
+        t = float(np.clip(np.dot(point - pos, axis), -scene.CAN_HALF_HEIGHT, scene.CAN_HALF_HEIGHT))
+        return float(np.linalg.norm(point - (pos + t * axis)))
 
     def _held(self, obj: str, data: mujoco.MjData) -> bool:
         """True when pads of one hand touch the object on opposite sides."""

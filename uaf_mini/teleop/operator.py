@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 from uaf_mini import layout
@@ -70,6 +71,28 @@ def min_jerk(a: float) -> float:
     return a * a * a * (10.0 - 15.0 * a + 6.0 * a * a)
 
 
+def _mat_to_quat(R: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.asarray(R, dtype=float).ravel())
+    return q
+
+
+def _slerp_rot(R0: np.ndarray, R1: np.ndarray, a: float) -> np.ndarray:
+    """Rotation a fraction ``a`` of the way from ``R0`` to ``R1``."""
+    q0, q1 = _mat_to_quat(R0), _mat_to_quat(R1)
+    if np.dot(q0, q1) < 0:
+        q1 = -q1
+    dot = float(np.clip(np.dot(q0, q1), -1.0, 1.0))
+    theta = np.arccos(dot)
+    if theta < 1e-6:
+        q = q1
+    else:
+        q = (np.sin((1 - a) * theta) * q0 + np.sin(a * theta) * q1) / np.sin(theta)
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, q / np.linalg.norm(q))
+    return R.reshape(3, 3)
+
+
 @dataclass
 class Segment:
     """One straight-line, minimum-jerk piece of the plan."""
@@ -85,6 +108,7 @@ class Segment:
     t: float = 0.0
     start: np.ndarray | None = None
     hand_start: np.ndarray | None = None
+    rot_start: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
 
 
@@ -124,6 +148,7 @@ class EmulatedOperator:
         self.segments = []
         self.done = False
         self.site_pos = {s: self.ik[s].site_pose(self._qpos_from_command())[0] for s in layout.SIDES}
+        self.site_rot = {s: palm_down_rotation(s) for s in layout.SIDES}
         if env.task_name == "sort_cans":
             self._plan_cans()
         else:
@@ -136,16 +161,14 @@ class EmulatedOperator:
     def _add(self, seg: Segment) -> None:
         if self.rng.random() < self.style.pause_prob:
             lo, hi = self.style.pause_range
-            self.segments.append(Segment("pause", float(self.rng.uniform(lo, hi)), None, seg.hand if False else None,
+            self.segments.append(Segment("pause", float(self.rng.uniform(lo, hi)), None, None,
                                          seg.gaze, seg.side, extra={"pause": True}))
         self.segments.append(seg)
 
     def _plan_cans(self) -> None:
         env = self.env
         used_slots = {b: set() for b in ("box_red", "box_green")}
-        last_hand = {s: open_pose(s) for s in layout.SIDES}
-        order = list(range(len(env.task.progress)))
-        for i in order:
+        for i in range(len(env.task.progress)):
             p = env.task.progress[i]
             side = p.side
             s = 1.0 if side == "left" else -1.0
@@ -154,31 +177,38 @@ class EmulatedOperator:
             off = self.offset + self.rng.normal(0.0, self.style.approach_offset, 3) * np.array([1, 1, 0.3])
             grasp = can + np.array([0.0, 0.0, 0.02]) + off
             pre = grasp + np.array([-0.01, 0.0, 0.09])
-            carry_z = scene.TABLE_TOP + 0.22
+            carry_z = scene.TABLE_TOP + 0.19
             wide = self.shaper.shape(side, "can", 0.094)
             closed = self.shaper.shape(side, "can", 0.046)
             centre = np.array(scene.SORT_BOXES[p.colour][0])
             slot = self._pick_slot(p.box, centre, side, used_slots[p.box])
             drop_xy = centre + np.array(slot)
-            drop = np.array([drop_xy[0], drop_xy[1], scene.TABLE_TOP + scene.BOX_HEIGHT + 0.025 + 0.077])
+            drop = np.array([drop_xy[0], drop_xy[1], scene.TABLE_TOP + scene.BOX_HEIGHT + 0.015 + 0.077])
             box_gaze = np.array([centre[0], centre[1], scene.TABLE_TOP + 0.03])
+            # Reaching across the body, a person turns the hand toward the target.
+            shoulder_y = s * robot.SHOULDER_OFFSET[1]
+            yaw = float(np.clip(np.arctan2(drop[1] - shoulder_y, drop[0]) * 0.8, -0.7, 0.7))
+            rot_box = palm_down_rotation(side, yaw=yaw)
             can_gaze = can - np.array([0, 0, 0.02])
             self._add(Segment("approach", self._dur(1.4), pre, wide, can_gaze, side, rot, i))
             self._add(Segment("descend", self._dur(0.8), grasp, wide, can_gaze, side, rot, i))
             self._add(Segment("grasp", self._dur(0.6), grasp, closed, can_gaze, side, rot, i))
-            self._add(Segment("lift", self._dur(0.7), np.array([grasp[0] - 0.02, grasp[1], carry_z]), closed,
-                              box_gaze, side, rot, i))
-            self._add(Segment("transport", self._dur(1.3), np.array([drop[0], drop[1], carry_z]), closed, box_gaze,
+            self._add(Segment("lift", self._dur(0.7), np.array([grasp[0] - 0.03, grasp[1], carry_z]), closed,
+                              can_gaze, side, rot, i))
+            # Back out of the row first, then across to the box: the two
+            # boxes give each hand two distinct transport paths.
+            self._add(Segment("transport", self._dur(0.6), np.array([0.31, grasp[1], carry_z]), closed, box_gaze,
                               side, rot, i))
-            self._add(Segment("lower", self._dur(0.5), drop, closed, box_gaze, side, rot, i))
-            self._add(Segment("release", self._dur(0.5), drop, wide, box_gaze, side, rot, i))
-            self._add(Segment("retreat", self._dur(0.5), drop + np.array([0.0, 0.0, 0.07]), open_pose(side),
-                              box_gaze, side, rot, i))
+            self._add(Segment("transport", self._dur(1.0), np.array([drop[0], drop[1], carry_z]), closed, box_gaze,
+                              side, rot_box, i))
+            self._add(Segment("lower", self._dur(0.5), drop, closed, box_gaze, side, rot_box, i))
+            self._add(Segment("release", self._dur(0.6), drop, open_pose(side), box_gaze, side, rot_box, i))
+            self._add(Segment("retreat", self._dur(0.6), drop + np.array([0.0, 0.0, 0.10]), open_pose(side),
+                              box_gaze, side, rot_box, i))
             nxt = env.task.progress[i + 1] if i + 1 < len(env.task.progress) else None
             if nxt is None or nxt.side != side:
-                self._add(Segment("home", self._dur(1.1), HOME_SITE[side] + 0.0 * s, open_pose(side),
+                self._add(Segment("home", self._dur(1.1), HOME_SITE[side], open_pose(side),
                                   self._next_gaze(i), side, rot, None))
-            last_hand[side] = open_pose(side)
         # End: everything home, gaze back to the table centre.
         self._add(Segment("return_home", self._dur(0.8), None, None,
                           np.array([0.40, 0.0, scene.TABLE_TOP]), "left", None, None))
@@ -196,7 +226,7 @@ class EmulatedOperator:
         # then the near row of the box.
         def key(slot):
             y = centre[1] + slot[1]
-            return (-s * y, slot[0])
+            return (-s * y, -slot[0])  # own side first, then the far row
         for slot in sorted(scene.BOX_SLOTS, key=key):
             if slot not in used:
                 used.add(slot)
@@ -235,7 +265,7 @@ class EmulatedOperator:
         self._add(Segment("transport", self._dur(1.5), np.array([drop[0], drop[1], carry_z]), closed, box_gaze,
                           side, rot, 0))
         self._add(Segment("lower", self._dur(0.4), drop, closed, box_gaze, side, rot, 0))
-        self._add(Segment("release", self._dur(0.5), drop, wide, box_gaze, side, rot, 0))
+        self._add(Segment("release", self._dur(0.5), drop, open_pose(side), box_gaze, side, rot, 0))
         self._add(Segment("retreat", self._dur(0.4), drop + np.array([0, 0, 0.06]), open_pose(side), box_gaze,
                           side, rot, 0))
         self._add(Segment("home", self._dur(1.1), HOME_SITE[side], open_pose(side),
@@ -280,7 +310,8 @@ class EmulatedOperator:
                 side = seg.side
                 self.tremor = 0.8 * self.tremor + self.rng.normal(0.0, st.tremor * 0.6, 3)
                 goal = seg.start + a * (seg.target - seg.start)
-                res = self.ik[side].solve(self._qpos_from_command(), goal + self.tremor, seg.rot,
+                rot = seg.rot if seg.rot_start is None else _slerp_rot(seg.rot_start, seg.rot, a)
+                res = self.ik[side].solve(self._qpos_from_command(), goal + self.tremor, rot,
                                           q_rest=self._rest(side), iterations=6)
                 self.command[layout.action_slice(f"{side}_arm")] = res.q
                 self.site_pos[side] = goal
@@ -303,6 +334,8 @@ class EmulatedOperator:
     def _start_segment(self, seg: Segment) -> None:
         if seg.target is not None:
             seg.start = self.site_pos[seg.side].copy()
+            seg.rot_start = self.site_rot[seg.side].copy()
+            self.site_rot[seg.side] = seg.rot.copy()
         if seg.hand is not None:
             seg.hand_start = self.command[layout.action_slice(f"{seg.side}_hand")].copy()
         if seg.name == "return_home":
@@ -351,5 +384,3 @@ def _settled(env: G1TaskEnv, op: EmulatedOperator) -> bool:
     op._tail = getattr(op, "_tail", 0) + 1
     return op._tail * op.dt >= 1.5
 
-
-_ = robot  # the operator relies on the model built by uaf_mini.sim.robot

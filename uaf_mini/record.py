@@ -1,0 +1,331 @@
+"""Recording a master dataset: ``uaf record``.
+
+The emulated operator performs each episode in the simulated workcell while
+every sensor is recorded into a LeRobotDataset v3.0 through lerobot's own API
+(``create`` / ``add_frame`` / ``save_episode`` / ``finalize``).
+
+Safety: after every saved episode the dataset is finalised and reopened with
+``LeRobotDataset.resume``, so a crash or Ctrl-C loses at most the episode in
+progress; ``--resume`` continues where a run stopped. Per-episode metadata
+(seed, object positions, colour sequence, expert success and subtask scores)
+is stored beside lerobot's files in ``meta/uaf_episodes.jsonl``.
+
+Determinism: episode ``k`` of a dataset recorded with seed ``S`` uses trial
+seed ``S * 100003 + k`` for the layout, the sensors and the operator, so the
+same seed gives the same dataset, and a resumed run the same episodes as an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from uaf_mini import layout
+from uaf_mini.scale import TASKS, check_task, get_scale
+
+EPISODE_META_FILE = "meta/uaf_episodes.jsonl"
+RECORDING_FILE = "meta/uaf_recording.json"
+TASK_STRINGS = {
+    "sort_cans": "Sort the cans by colour: red cans into the red box, green cans into the green box.",
+    "cube_in_box": "Pick up the small cube and put it into the box.",
+}
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The trial seed of one episode of a dataset recorded with ``seed``."""
+    return int(seed) * 100003 + int(episode)
+
+
+def _is_dataset(root: Path) -> bool:
+    return (root / "meta" / "info.json").is_file()
+
+
+def _read_episode_meta(root: Path) -> list[dict]:
+    path = root / EPISODE_META_FILE
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            out.append(json.loads(line))
+    return out
+
+
+def _append_episode_meta(root: Path, record: dict) -> None:
+    path = root / EPISODE_META_FILE
+    with open(path, "a") as fh:
+        fh.write(json.dumps(record) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def load_episode_metadata(root: str | Path) -> list[dict]:
+    """Per-episode metadata of a recorded dataset (one dict per episode)."""
+    return _read_episode_meta(Path(root))
+
+
+def _to_jsonable(x):
+    if isinstance(x, dict):
+        return {k: _to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_to_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return x
+
+
+def _episode_record(index: int, seed: int, task: str, out: dict) -> dict:
+    return _to_jsonable({
+        "episode_index": index,
+        "seed": seed,
+        "task": task,
+        "steps": out["steps"],
+        "expert_success": out["success"],
+        "subtasks": out["subtasks"],
+        "returned_home": out["returned_home"],
+        "execution_time": out["execution_time"],
+        "event_counts": out["event_counts"],
+        **{k: v for k, v in out["metadata"].items() if k != "seed"},
+    })
+
+
+def _check_root(root: Path, resume: bool) -> None:
+    if resume:
+        if not _is_dataset(root):
+            raise FileNotFoundError(
+                f"--resume was given but {root} holds no dataset (no meta/info.json). "
+                "Drop --resume to start a new recording there."
+            )
+        return
+    if _is_dataset(root):
+        raise FileExistsError(
+            f"{root} already holds a dataset. Pass --resume to add the missing episodes, "
+            "or choose another --root (nothing was changed)."
+        )
+    if root.exists() and any(root.iterdir()):
+        raise FileExistsError(
+            f"{root} exists and is not empty. Choose an empty or new --root (nothing was changed)."
+        )
+
+
+def record_dataset(
+    task: str,
+    root: str | Path,
+    episodes: int | None = None,
+    scale: str | None = None,
+    seed: int = 0,
+    resume: bool = False,
+    image_size: tuple[int, int] | None = None,
+    fps: int | None = None,
+    use_videos: bool = False,
+    repo_id: str | None = None,
+    progress: bool = True,
+    env_options: dict | None = None,
+) -> Path:
+    """Record (or finish recording) a master dataset.
+
+    Args:
+        task: ``sort_cans`` or ``cube_in_box``.
+        root: Dataset folder; must be new or empty unless ``resume``.
+        episodes: Number of episodes; default from the scale.
+        scale: ``smoke``, ``course`` or ``paper``; default ``UAF_SCALE``.
+        seed: Dataset seed.
+        resume: Continue a dataset in ``root`` up to ``episodes``.
+        image_size: ``(height, width)``; default from the scale.
+        fps: Recording rate; default from the scale.
+        use_videos: Store cameras as AV1 video instead of PNG images.
+        repo_id: lerobot repo id stored in the dataset (default
+            ``uaf_mini/<task>_master``).
+        progress: Show a progress bar.
+        env_options: Extra options for :func:`uaf_mini.make_env`.
+
+    Returns:
+        The dataset folder.
+
+    Raises:
+        ValueError: For an unknown task or scale, or a bad size.
+        FileExistsError: If ``root`` already holds a dataset or files and
+            ``resume`` is not set.
+        FileNotFoundError: If ``resume`` is set and ``root`` holds no dataset.
+    """
+    from tqdm.auto import tqdm
+
+    check_task(task)
+    sc = get_scale(scale)
+    root = Path(root)
+    n_episodes = int(episodes if episodes is not None else sc.episodes[task])
+    if n_episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {n_episodes}")
+    if int(seed) < 0:
+        raise ValueError(f"seed must be non-negative, got {seed}")
+    _check_root(root, resume)
+    # Build the environment first: a bad image size fails before any file is written.
+    from uaf_mini.env import make_env
+    from uaf_mini.teleop.operator import run_demonstration
+
+    env = make_env(task, image_size=image_size or sc.image_size, fps=fps or sc.fps, scale=sc.name,
+                   **(env_options or {}))
+    repo_id = repo_id or f"uaf_mini/{task}_master"
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from lerobot.datasets import LeRobotDataset
+
+    if resume:
+        info = json.loads((root / RECORDING_FILE).read_text()) if (root / RECORDING_FILE).is_file() else {}
+        for key, want in (("task", task), ("seed", int(seed)), ("image_size", list(env.image_size)),
+                          ("fps", env.fps)):
+            if key in info and info[key] != want:
+                raise ValueError(
+                    f"cannot resume: the dataset in {root} was recorded with {key}={info[key]}, "
+                    f"not {want}. Use the same settings or another --root."
+                )
+        ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav")
+        done = int(ds.meta.total_episodes)
+        _align_episode_meta(root, done, task, seed, env, run_demonstration)
+    else:
+        if root.exists():
+            root.rmdir()  # empty (checked above); lerobot creates it itself
+        root.parent.mkdir(parents=True, exist_ok=True)
+        ds = LeRobotDataset.create(
+            repo_id,
+            fps=env.fps,
+            features=layout.dataset_features(env.image_size, use_videos=use_videos),
+            root=root,
+            robot_type=layout.ROBOT_TYPE,
+            use_videos=use_videos,
+            metadata_buffer_size=1,
+            video_backend="pyav",
+        )
+        (root / RECORDING_FILE).write_text(json.dumps({
+            "task": task, "seed": int(seed), "scale": sc.name, "image_size": list(env.image_size),
+            "fps": env.fps, "n_cans": env.n_cans, "use_videos": use_videos, "repo_id": repo_id,
+            "uaf_mini_version": _version(),
+        }, indent=2))
+        done = 0
+    task_string = TASK_STRINGS[task]
+    bar = tqdm(total=n_episodes, initial=done, desc=f"record {task}", unit="ep", disable=not progress)
+    t0 = time.time()
+    try:
+        for k in range(done, n_episodes):
+            s = episode_seed(seed, k)
+
+            def store(obs, action, info, _ds=ds):
+                frame = {key: obs[key] for key in obs}
+                frame[layout.ACTION_KEY] = np.asarray(action, dtype=np.float32)
+                frame["task"] = task_string
+                _ds.add_frame(frame)
+
+            out = run_demonstration(env, s, callback=store)
+            ds.save_episode()
+            ds.finalize()
+            _remove_empty_dirs(root / "images")
+            _append_episode_meta(root, _episode_record(k, s, task, out))
+            bar.update(1)
+            bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
+            if k + 1 < n_episodes:
+                ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav")
+    except BaseException:
+        # Keep every saved episode: drop the unfinished one, close the files.
+        try:
+            if ds.has_pending_frames():
+                ds.clear_episode_buffer()
+            ds.finalize()
+        finally:
+            bar.close()
+            env.close()
+        raise
+    bar.close()
+    env.close()
+    _write_recording_time(root, time.time() - t0)
+    return root
+
+
+def _remove_empty_dirs(path: Path) -> None:
+    """Remove lerobot's temporary image folders once they are empty."""
+    if not path.is_dir():
+        return
+    for sub in sorted(path.rglob("*"), reverse=True):
+        if sub.is_dir() and not any(sub.iterdir()):
+            sub.rmdir()
+    if not any(path.iterdir()):
+        path.rmdir()
+
+
+def _write_recording_time(root: Path, seconds: float) -> None:
+    path = root / RECORDING_FILE
+    info = json.loads(path.read_text()) if path.is_file() else {}
+    info["last_run_wall_time_s"] = round(seconds, 2)
+    path.write_text(json.dumps(info, indent=2))
+
+
+def _align_episode_meta(root: Path, done: int, task: str, seed: int, env, run_demonstration) -> None:
+    """Make ``uaf_episodes.jsonl`` list exactly the ``done`` saved episodes.
+
+    A crash between saving an episode and writing its metadata leaves the
+    metadata one short; the missing records are recomputed by replaying the
+    (deterministic) episode without rendering.
+    """
+    records = _read_episode_meta(root)[:done]
+    if len(records) < done:
+        replay = type(env)(task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans,
+                           render_cameras=False)
+        for k in range(len(records), done):
+            s = episode_seed(seed, k)
+            records.append(_episode_record(k, s, task, run_demonstration(replay, s)))
+        replay.close()
+    path = root / EPISODE_META_FILE
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
+    tmp.replace(path)
+
+
+def _version() -> str:
+    from uaf_mini import __version__
+
+    return __version__
+
+
+def add_cli(subparsers) -> None:
+    """Register ``uaf record``."""
+    p = subparsers.add_parser(
+        "record",
+        help="record a master dataset with the emulated VR operator",
+        description="Record a master dataset (all six cameras, 110-D state, 30-D action) "
+        "as a LeRobotDataset v3.0.",
+    )
+    p.add_argument("--task", required=True, choices=TASKS)
+    p.add_argument("--root", required=True, type=Path, help="dataset folder (new or empty)")
+    p.add_argument("--episodes", type=int, default=None, help="number of episodes (default: from --scale)")
+    p.add_argument("--scale", default=None, help="smoke, course or paper (default: UAF_SCALE or course)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue an interrupted recording in --root")
+    p.add_argument("--video", action="store_true", help="store cameras as AV1 video instead of PNG")
+    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=None)
+    p.add_argument("--fps", type=int, default=None)
+    p.set_defaults(func=_cli_record)
+
+
+def _cli_record(args: argparse.Namespace) -> int:
+    root = record_dataset(
+        args.task, args.root, episodes=args.episodes, scale=args.scale, seed=args.seed, resume=args.resume,
+        image_size=tuple(args.image_size) if args.image_size else None, fps=args.fps, use_videos=args.video,
+    )
+    meta = load_episode_metadata(root)
+    succ = [m["expert_success"] for m in meta]
+    print(f"{root}: {len(meta)} episodes, mean expert success {np.mean(succ):.3f}", file=sys.stderr)
+    return 0
+
+
+def remove_dataset(root: str | Path) -> None:
+    """Delete a recorded dataset folder (used by tests and notebooks)."""
+    shutil.rmtree(root, ignore_errors=True)

@@ -1,0 +1,121 @@
+"""The Gymnasium environments, the operator and determinism."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import uaf_mini
+from uaf_mini import layout
+from uaf_mini.teleop.operator import run_demonstration
+
+SIZE = (32, 40)
+
+
+@pytest.fixture(scope="module")
+def cube_env():
+    env = uaf_mini.make_env("cube_in_box", image_size=SIZE, fps=10)
+    yield env
+    env.close()
+
+
+def test_spaces_match_the_master_layout(cube_env):
+    obs, info = cube_env.reset(seed=3)
+    assert set(obs) == {layout.STATE_KEY} | {layout.image_key(c) for c in layout.CAMERAS}
+    assert obs[layout.STATE_KEY].shape == (110,) and obs[layout.STATE_KEY].dtype == np.float32
+    for c in layout.CAMERAS:
+        img = obs[layout.image_key(c)]
+        assert img.shape == (*SIZE, 3) and img.dtype == np.uint8
+        assert img.std() > 1.0, f"{c} rendered a blank image"
+    assert cube_env.observation_space.contains(obs)
+    assert cube_env.action_space.shape == (30,)
+    for key in ("subtasks", "success", "elapsed_time", "events", "event_counts", "returned_home"):
+        assert key in info
+
+
+def test_registered_ids():
+    env = gym.make("uaf_mini/SortCans-v0", image_size=SIZE, n_cans=2)
+    obs, _ = env.reset(seed=0)
+    assert obs[layout.STATE_KEY].shape == (110,)
+    env.close()
+    assert "uaf_mini/CubeInBox-v0" in gym.registry
+
+
+def test_state_names_line_up_with_the_simulator(cube_env):
+    obs, _ = cube_env.reset(seed=0)
+    s = obs[layout.STATE_KEY]
+    d = cube_env.data
+    np.testing.assert_allclose(s[layout.state_slice("left_arm", "qpos")], d.qpos[cube_env.qadr["left_arm"]],
+                               atol=1e-6)
+    np.testing.assert_allclose(s[layout.state_slice("camera", "qpos")], d.qpos[cube_env.qadr["camera"]],
+                               atol=1e-6)
+    pres = s[layout.state_slice("right_hand", "pressure")]
+    assert pres.shape == (12,) and np.all((pres == 3.0) | (pres >= 10.0))
+
+
+def test_torque_is_an_estimate_not_the_exact_value(cube_env):
+    cube_env.reset(seed=0)
+    for _ in range(3):
+        obs, *_ = cube_env.step(cube_env.home_action)
+    est = obs[layout.STATE_KEY][layout.state_slice("left_arm", "torque")]
+    true = cube_env.torque.true_torque(cube_env.data)["left_arm"]
+    assert not np.allclose(est, true, atol=1e-6)
+    assert np.corrcoef(est, true)[0, 1] > 0.9
+
+
+@pytest.mark.parametrize("task,seeds", [("cube_in_box", [0, 1, 2]), ("sort_cans", [0, 1])])
+def test_expert_succeeds(task, seeds):
+    env = uaf_mini.make_env(task, render_cameras=False, n_cans=2)
+    scores = [run_demonstration(env, s)["success"] for s in seeds]
+    env.close()
+    assert np.mean(scores) >= 0.9, scores
+
+
+def test_same_seed_same_trial():
+    env = uaf_mini.make_env("sort_cans", image_size=SIZE, n_cans=2)
+    a = []
+    for _ in range(2):
+        states = []
+        run_demonstration(env, 11, callback=lambda o, act, i: states.append(o[layout.STATE_KEY].copy()))
+        a.append(np.stack(states))
+    env.close()
+    assert a[0].shape == a[1].shape
+    np.testing.assert_array_equal(a[0], a[1])
+    b = []
+    env = uaf_mini.make_env("sort_cans", image_size=SIZE, n_cans=2)
+    run_demonstration(env, 12, callback=lambda o, act, i: b.append(o[layout.STATE_KEY].copy()))
+    env.close()
+    assert not (len(b) == len(a[0]) and np.array_equal(np.stack(b), a[0]))
+
+
+def test_truncation_after_max_duration():
+    env = uaf_mini.make_env("cube_in_box", image_size=SIZE, render_cameras=False, max_duration=1.0)
+    env.reset(seed=0)
+    truncated = False
+    for k in range(50):
+        _, _, terminated, truncated, info = env.step(env.home_action)
+        if truncated or terminated:
+            break
+    assert truncated and not terminated
+    assert info["elapsed_time"] == pytest.approx(1.0, abs=0.11)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"task": "sort_bottles"}, "unknown task"),
+    ({"task": "cube_in_box", "image_size": (0, 64)}, "impossible"),
+    ({"task": "cube_in_box", "image_size": (5000, 64)}, "impossible"),
+    ({"task": "cube_in_box", "image_size": "big"}, "height, width"),
+    ({"task": "cube_in_box", "scale": "huge"}, "unknown scale"),
+])
+def test_bad_input_is_refused_clearly(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        uaf_mini.make_env(**kwargs)
+
+
+def test_bad_action_is_refused(cube_env):
+    cube_env.reset(seed=0)
+    with pytest.raises(ValueError, match="30 values"):
+        cube_env.step(np.zeros(7))
+    with pytest.raises(ValueError, match="NaN"):
+        cube_env.step(np.full(30, np.nan))

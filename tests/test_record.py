@@ -1,0 +1,173 @@
+"""Recording master datasets: round trip through lerobot, determinism, resume, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from uaf_mini import layout
+from uaf_mini.record import EPISODE_META_FILE, load_episode_metadata, record_dataset
+
+SIZE = (24, 32)
+OPTS = {"n_cans": 2}
+
+
+def _load(root, task):
+    from lerobot.datasets import LeRobotDataset
+
+    return LeRobotDataset(f"uaf_mini/{task}_master", root=root, video_backend="pyav")
+
+
+def _arrays(ds):
+    hf = ds.hf_dataset.with_format("numpy")
+    return (np.stack(hf[layout.STATE_KEY]), np.stack(hf[layout.ACTION_KEY]), np.asarray(hf["episode_index"]))
+
+
+@pytest.fixture(scope="module")
+def cube_ds(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rec") / "cube"
+    record_dataset("cube_in_box", root, episodes=2, seed=5, image_size=SIZE, progress=False)
+    return root
+
+
+def test_round_trip_through_lerobot(cube_ds):
+    ds = _load(cube_ds, "cube_in_box")
+    assert ds.meta.total_episodes == 2
+    assert ds.meta.robot_type == layout.ROBOT_TYPE
+    feats = ds.meta.features
+    assert feats[layout.STATE_KEY]["names"] == list(layout.STATE_NAMES)
+    assert feats[layout.ACTION_KEY]["names"] == list(layout.ACTION_NAMES)
+    for cam in layout.CAMERAS:
+        assert tuple(feats[layout.image_key(cam)]["shape"]) == (*SIZE, 3)
+    item = ds[3]
+    assert item[layout.STATE_KEY].shape == (110,)
+    assert item[layout.ACTION_KEY].shape == (30,)
+    assert item[layout.image_key("cam_left_active")].shape == (3, *SIZE)
+    assert item["task"].startswith("Pick up")
+    meta = load_episode_metadata(cube_ds)
+    lengths = [ds.meta.episodes[i]["length"] for i in range(2)]
+    assert [m["steps"] for m in meta] == lengths
+    assert all(m["expert_success"] >= 0.75 for m in meta)
+    assert "object_positions" in meta[0] and "subtasks" in meta[0]
+
+
+def test_action_leads_state(cube_ds):
+    """The action stored with a frame is the target the next state moves toward."""
+    states, actions, ep = _arrays(_load(cube_ds, "cube_in_box"))
+    q = states[:, layout.state_slice("left_arm", "qpos")]
+    a = actions[:, layout.action_slice("left_arm")]
+    moving = np.linalg.norm(np.diff(q, axis=0), axis=1) > 1e-3
+    err_now = np.linalg.norm(a[:-1] - q[:-1], axis=1)[moving]
+    err_next = np.linalg.norm(a[:-1] - q[1:], axis=1)[moving]
+    assert np.mean(err_next) < np.mean(err_now)
+
+
+def test_same_seed_same_dataset(cube_ds, tmp_path):
+    root = tmp_path / "again"
+    record_dataset("cube_in_box", root, episodes=2, seed=5, image_size=SIZE, progress=False)
+    s1, a1, _ = _arrays(_load(cube_ds, "cube_in_box"))
+    s2, a2, _ = _arrays(_load(root, "cube_in_box"))
+    np.testing.assert_array_equal(s1, s2)
+    np.testing.assert_array_equal(a1, a2)
+    img1 = _load(cube_ds, "cube_in_box")[10][layout.image_key("cam_right_wrist")]
+    img2 = _load(root, "cube_in_box")[10][layout.image_key("cam_right_wrist")]
+    assert torch.equal(img1, img2)
+
+
+def test_interrupt_keeps_saved_episodes_and_resume_finishes(tmp_path, monkeypatch, cube_ds):
+    import uaf_mini.teleop.operator as op
+
+    real = op.run_demonstration
+    calls = {"n": 0}
+
+    def flaky(env, seed, callback=None, **kw):
+        calls["n"] += 1
+        if calls["n"] == 2:  # Ctrl-C in the middle of the second episode
+            ticks = {"n": 0}
+
+            def cb(*a):
+                ticks["n"] += 1
+                callback(*a)
+                if ticks["n"] == 20:
+                    raise KeyboardInterrupt
+
+            return real(env, seed, callback=cb, **kw)
+        return real(env, seed, callback=callback, **kw)
+
+    monkeypatch.setattr(op, "run_demonstration", flaky)
+    root = tmp_path / "ds"
+    with pytest.raises(KeyboardInterrupt):
+        record_dataset("cube_in_box", root, episodes=2, seed=5, image_size=SIZE, progress=False)
+    ds = _load(root, "cube_in_box")
+    assert ds.meta.total_episodes == 1  # the finished episode survived
+    assert len(load_episode_metadata(root)) == 1
+    monkeypatch.setattr(op, "run_demonstration", real)
+    # Without --resume the folder is refused and left as it was.
+    with pytest.raises(FileExistsError, match="--resume"):
+        record_dataset("cube_in_box", root, episodes=2, seed=5, image_size=SIZE, progress=False)
+    assert _load(root, "cube_in_box").meta.total_episodes == 1
+    # Resume finishes the job and gives exactly the uninterrupted dataset.
+    record_dataset("cube_in_box", root, episodes=2, seed=5, image_size=SIZE, progress=False, resume=True)
+    s1, a1, e1 = _arrays(_load(cube_ds, "cube_in_box"))
+    s2, a2, e2 = _arrays(_load(root, "cube_in_box"))
+    np.testing.assert_array_equal(e1, e2)
+    np.testing.assert_array_equal(s1, s2)
+    np.testing.assert_array_equal(a1, a2)
+    assert len(load_episode_metadata(root)) == 2
+
+
+def test_resume_recomputes_lost_metadata(cube_ds, tmp_path):
+    import shutil
+
+    root = tmp_path / "copy"
+    shutil.copytree(cube_ds, root)
+    lines = (root / EPISODE_META_FILE).read_text().splitlines()
+    (root / EPISODE_META_FILE).write_text(lines[0] + "\n")  # lost in a crash
+    record_dataset("cube_in_box", root, episodes=2, seed=5, image_size=SIZE, progress=False, resume=True)
+    meta = load_episode_metadata(root)
+    assert meta == load_episode_metadata(cube_ds)
+
+
+def test_resume_with_other_settings_is_refused(cube_ds):
+    with pytest.raises(ValueError, match="seed"):
+        record_dataset("cube_in_box", cube_ds, episodes=3, seed=6, image_size=SIZE, progress=False, resume=True)
+
+
+def test_bad_input_changes_nothing(tmp_path, cube_ds):
+    before = sorted(p.name for p in cube_ds.rglob("*"))
+    with pytest.raises(FileExistsError, match="already holds a dataset"):
+        record_dataset("cube_in_box", cube_ds, episodes=1, image_size=SIZE, progress=False)
+    assert sorted(p.name for p in cube_ds.rglob("*")) == before
+    other = tmp_path / "notempty"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep me")
+    with pytest.raises(FileExistsError, match="not empty"):
+        record_dataset("cube_in_box", other, episodes=1, image_size=SIZE, progress=False)
+    assert (other / "notes.txt").read_text() == "keep me"
+    with pytest.raises(ValueError, match="unknown task"):
+        record_dataset("stack_cups", tmp_path / "x", episodes=1, progress=False)
+    with pytest.raises(ValueError, match="impossible"):
+        record_dataset("cube_in_box", tmp_path / "y", episodes=1, image_size=(2, 2), progress=False)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    with pytest.raises(FileNotFoundError, match="no dataset"):
+        record_dataset("cube_in_box", tmp_path / "z", episodes=1, progress=False, resume=True)
+
+
+def test_cli_reports_errors_cleanly(tmp_path, capsys, cube_ds):
+    from uaf_mini.cli import main
+
+    rc = main(["record", "--task", "cube_in_box", "--root", str(cube_ds), "--episodes", "1"])
+    assert rc == 2
+    assert "already holds a dataset" in capsys.readouterr().err
+
+
+def test_sort_cans_metadata_has_colours(tmp_path):
+    root = tmp_path / "cans"
+    record_dataset("sort_cans", root, episodes=1, seed=0, image_size=SIZE, progress=False, env_options=OPTS)
+    meta = load_episode_metadata(root)[0]
+    assert sorted(meta["colours"]) == ["green", "red"]
+    info = json.loads((root / "meta" / "uaf_recording.json").read_text())
+    assert info["task"] == "sort_cans" and info["n_cans"] == 2

@@ -389,6 +389,23 @@ def build_policy(policy_config, stats: Mapping | None = None):
     return policy, pre, post
 
 
+def make_optimizer(policy) -> torch.optim.Optimizer:
+    """Build the AdamW optimizer of lerobot's ACT preset, fused where torch supports it.
+
+    Same parameter groups (backbone at ``optimizer_lr_backbone``) and the same
+    hyper-parameters as ``policy.config.get_optimizer_preset().build(...)``;
+    only the implementation differs: torch's fused AdamW kernel is several
+    times faster on CPU than the default per-parameter loop, and for a 12 M
+    parameter model with a small batch that step is a large part of the time.
+    """
+    preset = policy.config.get_optimizer_preset()
+    kwargs = dict(lr=preset.lr, betas=tuple(preset.betas), eps=preset.eps, weight_decay=preset.weight_decay)
+    try:
+        return torch.optim.AdamW(policy.get_optim_params(), fused=True, **kwargs)
+    except (RuntimeError, TypeError, ValueError):  # a device or dtype without a fused kernel
+        return torch.optim.AdamW(policy.get_optim_params(), **kwargs)
+
+
 def _stats_to_torch(stats: Mapping | None) -> dict | None:
     if stats is None:
         return None

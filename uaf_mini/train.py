@@ -46,6 +46,7 @@ from uaf_mini.policy import (
     build_policy,
     count_parameters,
     get_preset,
+    make_optimizer,
     set_torch_threads,
     token_count,
     write_sensor_file,
@@ -318,7 +319,7 @@ def train_policy(
     policy, pre, post = build_policy(policy_config, data.stats)
     backbone_pretrained = policy_config.pretrained_backbone_weights is not None
     policy.config.pretrained_backbone_weights = None
-    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    optimizer = make_optimizer(policy)
     sensor_extra = {"scale": sc.name, "seed": int(seed), "image_size": list(image_size) if image_size else None}
 
     start_step, wall_before = 0, 0.0

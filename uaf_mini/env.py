@@ -15,6 +15,9 @@ analyses.
 
 from __future__ import annotations
 
+import time
+from collections import defaultdict
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -121,6 +124,8 @@ class G1TaskEnv(gym.Env):
         self.episode_meta: dict = {}
         self._done_time: float | None = None
         self._last_action = self.home_action.copy()
+        #: Seconds spent in physics, sensors and rendering (read by benchmarks).
+        self.timers: dict[str, float] = defaultdict(float)
 
     @staticmethod
     def _check_size(size) -> tuple[int, int]:
@@ -198,11 +203,13 @@ class G1TaskEnv(gym.Env):
         a = np.clip(a, self.ctrl_lo, self.ctrl_hi)
         self._last_action = a
         self.data.ctrl[self.act_ids] = a
+        t0 = time.perf_counter()
         for _ in range(self.n_sub):
             mujoco.mj_step(self.model, self.data)
         self.t += self.n_sub * self.model.opt.timestep
         self.steps += 1
         events = self.task.update(self.data)
+        self.timers["physics"] += time.perf_counter() - t0
         finished = self.task.all_placed() and self.task.at_home(self.data)
         if finished and self._done_time is None:
             self._done_time = self.t
@@ -246,12 +253,16 @@ class G1TaskEnv(gym.Env):
         )
 
     def _observe(self) -> dict:
+        t0 = time.perf_counter()
         obs = {layout.STATE_KEY: self.state_parts().to_vector()}
+        t1 = time.perf_counter()
+        self.timers["sensors"] += t1 - t0
         if self.render_cameras:
             if self._rig is None:
                 self._rig = CameraRig(self.model, self.image_size)
             for cam in layout.CAMERAS:
                 obs[layout.image_key(cam)] = self._rig.render(self.data, cam)
+            self.timers["render"] += time.perf_counter() - t1
         else:
             h, w = self.image_size
             for cam in layout.CAMERAS:

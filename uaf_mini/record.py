@@ -33,6 +33,9 @@ from uaf_mini.scale import TASKS, check_task, get_scale
 
 EPISODE_META_FILE = "meta/uaf_episodes.jsonl"
 RECORDING_FILE = "meta/uaf_recording.json"
+#: PNG encoding runs in lerobot's background writer threads, overlapping the
+#: simulation (MuJoCo releases the GIL while it steps and renders).
+IMAGE_WRITER_THREADS = 2
 TASK_STRINGS = {
     "sort_cans": "Sort the cans by colour: red cans into the red box, green cans into the green box.",
     "cube_in_box": "Pick up the small cube and put it into the box.",
@@ -189,7 +192,8 @@ def record_dataset(
                     f"cannot resume: the dataset in {root} was recorded with {key}={info[key]}, "
                     f"not {want}. Use the same settings or another --root."
                 )
-        ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav")
+        ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav",
+                                           image_writer_threads=IMAGE_WRITER_THREADS)
         done = int(ds.meta.total_episodes)
         _align_episode_meta(root, done, task, seed, env, run_demonstration)
     else:
@@ -205,6 +209,7 @@ def record_dataset(
             use_videos=use_videos,
             metadata_buffer_size=1,
             video_backend="pyav",
+            image_writer_threads=IMAGE_WRITER_THREADS,
         )
         (root / RECORDING_FILE).write_text(json.dumps({
             "task": task, "seed": int(seed), "scale": sc.name, "image_size": list(env.image_size),
@@ -233,7 +238,8 @@ def record_dataset(
             bar.update(1)
             bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
             if k + 1 < n_episodes:
-                ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav")
+                ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav",
+                                           image_writer_threads=IMAGE_WRITER_THREADS)
     except BaseException:
         # Keep every saved episode: drop the unfinished one, close the files.
         try:

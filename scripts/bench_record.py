@@ -1,0 +1,101 @@
+"""Recording throughput benchmark: control steps per second, split by stage.
+
+Records ``--episodes`` cube_in_box (or ``--task``) episodes with all six
+cameras at the course image size into a temporary LeRobotDataset and prints
+control steps per second and the time per step spent in physics, sensors,
+rendering, the operator (IK and planning) and writing (add_frame, save_episode,
+finalize). Target: at least 40 control steps per second with six 96x128
+cameras on a 2-core CPU. Figures are from one run; the machine may be shared,
+so compare stages as shares of the same run.
+
+    python scripts/bench_record.py --episodes 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--task", default="cube_in_box")
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"))
+    ap.add_argument("--video", action="store_true", help="encode AV1 video instead of PNG")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+    import uaf_mini
+    from uaf_mini import layout
+    from uaf_mini.record import IMAGE_WRITER_THREADS, TASK_STRINGS, episode_seed
+    from uaf_mini.teleop.operator import EmulatedOperator
+
+    from lerobot.datasets import LeRobotDataset
+
+    scale = uaf_mini.get_scale("course")
+    size = tuple(args.image_size) if args.image_size else scale.image_size
+    env = uaf_mini.make_env(args.task, image_size=size, fps=scale.fps, scale="course")
+    tmp = Path(tempfile.mkdtemp(prefix="uaf_bench_"))
+    root = tmp / "ds"
+    ds = LeRobotDataset.create("uaf_mini/bench", fps=env.fps, features=layout.dataset_features(size, args.video),
+                               root=root, robot_type=layout.ROBOT_TYPE, use_videos=args.video,
+                               metadata_buffer_size=1, video_backend="pyav",
+                               image_writer_threads=IMAGE_WRITER_THREADS)
+    timers = {"operator": 0.0, "write": 0.0}
+    steps = 0
+    t_start = time.perf_counter()
+    for k in range(args.episodes):
+        obs, info = env.reset(seed=episode_seed(0, k))
+        op = EmulatedOperator(env, seed=episode_seed(0, k))
+        op.reset()
+        while True:
+            t0 = time.perf_counter()
+            action = op.act()
+            t1 = time.perf_counter()
+            frame = dict(obs)
+            frame[layout.ACTION_KEY] = action
+            frame["task"] = TASK_STRINGS[args.task]
+            ds.add_frame(frame)
+            t2 = time.perf_counter()
+            obs, _, term, trunc, info = env.step(action)
+            timers["operator"] += t1 - t0
+            timers["write"] += t2 - t1
+            steps += 1
+            if term or trunc or op.done:
+                break
+        t0 = time.perf_counter()
+        ds.save_episode()
+        ds.finalize()
+        if k + 1 < args.episodes:
+            ds = LeRobotDataset.resume("uaf_mini/bench", root=root, video_backend="pyav",
+                                       image_writer_threads=IMAGE_WRITER_THREADS)
+        timers["write"] += time.perf_counter() - t0
+    total = time.perf_counter() - t_start
+    env.close()
+    parts = {"physics": env.timers["physics"], "sensors": env.timers["sensors"], "render": env.timers["render"],
+             **timers}
+    other = total - sum(parts.values())
+    print(f"task {args.task}, {args.episodes} episodes, {steps} control steps, 6 cameras at {size[0]}x{size[1]}, "
+          f"{'video' if args.video else 'png'} storage, {os.cpu_count()} CPU cores")
+    print(f"throughput: {steps / total:.1f} control steps/s  (target >= 40)")
+    print(f"{'stage':<10} {'ms/step':>8} {'share':>7}")
+    for name, sec in list(parts.items()) + [("other", other)]:
+        print(f"{name:<10} {1000 * sec / steps:8.2f} {100 * sec / total:6.1f}%")
+    print(f"render per camera frame: {1000 * parts['render'] / (6 * steps):.2f} ms")
+    size_mb = sum(p.stat().st_size for p in root.rglob('*') if p.is_file()) / 1e6
+    print(f"dataset size: {size_mb:.1f} MB ({size_mb / steps * 1000:.1f} kB per step)")
+    import shutil
+
+    shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

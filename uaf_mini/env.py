@@ -189,6 +189,7 @@ class G1TaskEnv(gym.Env):
         self.t = 0.0
         self.steps = 0
         self._done_time = None
+        self._left_home = False
         self._last_action = self.home_action.copy()
         self.task.update(self.data)
         obs = self._observe()
@@ -220,13 +221,18 @@ class G1TaskEnv(gym.Env):
         return obs, float(info["success"]), terminated, truncated, info
 
     def _info(self, events: list[str]) -> dict:
+        at_home = bool(self.task.at_home(self.data))
+        if not at_home:
+            self._left_home = True
         return {
             "task": self.task_name,
             "elapsed_time": self.t,
             "subtasks": self.task.subtask_scores(),
             "success": self.task.success(),
-            "returned_home": bool(self.task.all_placed() and self.task.at_home(self.data)),
-            "at_home": bool(self.task.at_home(self.data)),
+            # The trial's return to the home pose (0/1 in the paper): the hands
+            # left home at some point and are back there now.
+            "returned_home": bool(self._left_home and at_home),
+            "at_home": at_home,
             "execution_time": self._done_time,
             "events": list(events),
             "event_counts": dict(self.task.events),

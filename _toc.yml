@@ -3,3 +3,6 @@
 # notebook under book/ is listed. bootstrap.sh executes the notebooks in this order.
 format: jb-book
 root: book/intro
+chapters:
+  - file: book/simulated_g1
+  - file: book/recording

@@ -37,7 +37,7 @@ import torch
 
 from uaf_mini import layout
 from uaf_mini.masking import VIDEO_BACKEND, MaskedDataset, make_synthetic_master_dataset, policy_image_size
-from uaf_mini.naming import TABLE_I_POLICIES, parse
+from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS, parse
 from uaf_mini.policy import (
     act_config,
     build_policy,
@@ -48,12 +48,6 @@ from uaf_mini.policy import (
     token_count,
 )
 from uaf_mini.scale import get_scale
-
-#: The 15 policy-task runs of the paper's Table I.
-TABLE_I_RUNS = {
-    "sort_cans": ("A", "A-P", "SW", "S_LWA", "WA", "WA-P", "WA-PV_AT_A", "W_RA"),
-    "cube_in_box": ("A", "S", "S_LWA-P", "S_LWA-PV_AT_A", "WA", "WA-P", "WA-PV_AT_A"),
-}
 
 
 def _load() -> str:

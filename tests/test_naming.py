@@ -7,7 +7,7 @@ import itertools
 import pytest
 
 from uaf_mini import layout
-from uaf_mini.naming import GRAMMAR, TABLE_I_POLICIES, SensorConfig, canonical, parse
+from uaf_mini.naming import GRAMMAR, TABLE_I_POLICIES, TABLE_I_RUNS, SensorConfig, canonical, parse
 
 # name -> (state size, camera count), from the issue (12 pressure values per hand)
 TABLE_I = {
@@ -27,6 +27,8 @@ TABLE_I = {
 
 def test_table_i_list_is_the_eleven_policies():
     assert tuple(TABLE_I) == TABLE_I_POLICIES
+    runs = [n for task in TABLE_I_RUNS.values() for n in task]
+    assert len(runs) == 15 and set(runs) == set(TABLE_I_POLICIES)
 
 
 @pytest.mark.parametrize("name", TABLE_I_POLICIES)

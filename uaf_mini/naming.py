@@ -77,6 +77,13 @@ TABLE_I_POLICIES: tuple[str, ...] = (
     "S_LWA-PV_AT_A",
 )
 
+#: The 15 policy-task runs of Table I (the paper trains 8 policies on the can
+#: task and 7 on the cube task).
+TABLE_I_RUNS: dict[str, tuple[str, ...]] = {
+    "sort_cans": ("A", "A-P", "SW", "S_LWA", "WA", "WA-P", "WA-PV_AT_A", "W_RA"),
+    "cube_in_box": ("A", "S", "S_LWA-P", "S_LWA-PV_AT_A", "WA", "WA-P", "WA-PV_AT_A"),
+}
+
 
 def _camera_side(camera: str) -> str:
     return "left" if "_left_" in camera else "right"

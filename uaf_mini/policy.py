@@ -39,6 +39,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 import warnings
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -439,6 +440,76 @@ def token_count(policy_config) -> dict[str, int]:
         "image": sum(per_cam.values()),
         "per_camera": per_cam,
         "total": 1 + n_state + sum(per_cam.values()),
+    }
+
+
+def time_policy(
+    cfg: SensorConfig | str,
+    scale: str | Scale | None = None,
+    train_steps: int = 3,
+    latency_calls: int = 10,
+    seed: int = 0,
+    **overrides: Any,
+) -> dict:
+    """Measure one configuration's training step and inference latency on random inputs.
+
+    No dataset is needed: the policy is built from the layout at the scale's
+    image size, trained for ``train_steps`` steps on random batches (after one
+    warm-up step) and then queried ``latency_calls`` times through
+    :func:`~uaf_mini.masking.mask_observation`, the pre-processor,
+    ``select_action`` and the post-processor, as in a control loop.
+
+    Returns:
+        ``policy``, ``cameras``, ``state_dim``, ``tokens``, ``parameters``,
+        ``backbone_parameters``, ``train_step_s`` (median) and ``latency_ms``
+        (median).
+    """
+    cfg = as_config(cfg)
+    sc = scale if isinstance(scale, Scale) else get_scale(scale)
+    torch.manual_seed(seed)
+    features = layout.dataset_features(sc.image_size)
+    p = get_preset(sc, **overrides)
+    pc = act_config(cfg, sc, features=features, preset=p)
+    policy, pre, post = build_policy(pc, None)
+    opt = make_optimizer(policy)
+    img_size = policy_image_size(features, p.image_downsample)
+    rng = np.random.default_rng(seed)
+    h, w = sc.image_size
+    full = {layout.image_key(c): rng.integers(0, 256, (p.batch_size, h, w, 3), dtype=np.uint8) for c in layout.CAMERAS}
+    full[layout.STATE_KEY] = rng.normal(size=(p.batch_size, layout.STATE_DIM)).astype(np.float32)
+    batch = mask_observation(full, cfg, image_size=img_size)
+    batch[layout.ACTION_KEY] = torch.randn(p.batch_size, p.chunk_size, layout.ACTION_DIM)
+    batch[f"{layout.ACTION_KEY}_is_pad"] = torch.zeros(p.batch_size, p.chunk_size, dtype=torch.bool)
+    policy.train()
+    steps = []
+    for i in range(train_steps + 1):
+        t = time.perf_counter()
+        loss, _ = policy.forward(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if i > 0:
+            steps.append(time.perf_counter() - t)
+    one = {k: v[0] for k, v in full.items()}
+    policy.eval()
+    policy.reset()
+    lat = []
+    with torch.no_grad():
+        for i in range(latency_calls + 2):
+            t = time.perf_counter()
+            post(policy.select_action(pre(mask_observation(one, cfg, image_size=img_size))))
+            if i >= 2:
+                lat.append(time.perf_counter() - t)
+    params = count_parameters(policy)
+    return {
+        "policy": str(cfg),
+        "cameras": len(cfg.cameras),
+        "state_dim": cfg.state_dim,
+        "tokens": token_count(policy.config)["total"],
+        "parameters": params["total"],
+        "backbone_parameters": params["backbone"],
+        "train_step_s": float(np.median(steps)) if steps else float("nan"),
+        "latency_ms": 1000 * float(np.median(lat)) if lat else float("nan"),
     }
 
 

@@ -269,13 +269,20 @@ def _add_arm(torso, spec, side: str):
         _add_position_actuator(spec, joint, rng, js.kp, js.kv, js.torque)
         parent = body
     wrist = parent
-    # Wrist camera raised on the back of the hand, looking past the fingertips
-    # and tilted toward the region where the grasp happens.
-    mount = wrist.add_body(name=f"{side}_wrist_cam_mount", pos=[0.0, 0.062 * s, 0.0],
-                           quat=_quat_axis_angle([0, 0, 1], -s * 0.30))
-    mount.add_camera(name=f"cam_{side}_wrist", pos=[0, 0, 0], xyaxes=_camera_looking_x(), fovy=WRIST_FOVY)
-    _robot_geom(mount, type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.008, 0.012, 0.012], pos=[-0.008, 0, 0],
-                mass=0.01, rgba=DARK_RGBA, **VISUAL_ONLY)
+    # Wrist camera under the wrist on the palm side, beside the thumb's plane,
+    # aimed at the grasp point with image-up toward the back of the hand (up
+    # in the world when the palm faces the table).
+    cam_pos = np.array([0.0, -0.035 * s, 0.035])
+    target = np.array([GRASP_POINT[0], GRASP_POINT[1] * s, GRASP_POINT[2]])
+    view = target - cam_pos
+    view /= np.linalg.norm(view)
+    up = np.array([0.0, s, 0.0])
+    up = up - view * np.dot(up, view)
+    up /= np.linalg.norm(up)
+    right = np.cross(view, up)
+    wrist.add_camera(name=f"cam_{side}_wrist", pos=cam_pos.tolist(), xyaxes=[*right, *up], fovy=WRIST_FOVY)
+    _robot_geom(wrist, type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01, 0.008, 0.012],
+                pos=(cam_pos - 0.012 * view).tolist(), mass=0.01, rgba=DARK_RGBA, **VISUAL_ONLY)
     _add_hand(wrist, spec, side)
 
 

@@ -183,7 +183,7 @@ class EmulatedOperator:
             centre = np.array(scene.SORT_BOXES[p.colour][0])
             slot = self._pick_slot(p.box, centre, side, used_slots[p.box])
             drop_xy = centre + np.array(slot)
-            drop = np.array([drop_xy[0], drop_xy[1], scene.TABLE_TOP + scene.BOX_HEIGHT + 0.015 + 0.077])
+            drop = np.array([drop_xy[0], drop_xy[1], scene.TABLE_TOP + scene.BOX_HEIGHT + 0.005 + 0.077])
             box_gaze = np.array([centre[0], centre[1], scene.TABLE_TOP + 0.03])
             # Reaching across the body, a person turns the hand toward the target.
             shoulder_y = s * robot.SHOULDER_OFFSET[1]

@@ -6,3 +6,5 @@ root: book/intro
 chapters:
   - file: book/simulated_g1
   - file: book/recording
+  - file: book/sensor_masking
+  - file: book/augmented_act

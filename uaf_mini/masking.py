@@ -650,10 +650,13 @@ def make_synthetic_master_dataset(
     Returns:
         ``root`` as a ``Path``.
     """
+    import datasets
     from lerobot.datasets import LeRobotDataset
 
     root = Path(root)
     rng = np.random.default_rng(seed)
+    bars_were_on = datasets.utils.logging.is_progress_bar_enabled()
+    datasets.utils.logging.disable_progress_bar()  # one "Map" bar per episode otherwise
     h, w = image_size
     if use_videos and min(h, w) < 24:
         # SVT-AV1 (lerobot's default codec) crashed the encoder process on 16x16 frames.
@@ -713,4 +716,6 @@ def make_synthetic_master_dataset(
             ds.save_episode()
     finally:
         ds.finalize()
+        if bars_were_on:
+            datasets.utils.logging.enable_progress_bar()
     return root

@@ -24,8 +24,13 @@ what else runs on it (the load average is printed with the results).
 
 from __future__ import annotations
 
-import argparse
 import os
+
+# Before torch is imported: idle OpenMP threads sleep instead of spinning, which
+# matters a lot on a CPU shared with other jobs (override by setting the variable).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse  # noqa: E402
 import sys
 import tempfile
 import time
@@ -111,8 +116,9 @@ def bench_policy(root: Path, name: str, scale, steps: int, latency_calls: int, s
     opt = make_optimizer(policy)
     policy.train()
     g = torch.Generator().manual_seed(seed)
-    data_s, step_s = [], []
+    data_s, step_s, cpu_s = [], [], []
     for s in range(steps + 1):  # the first step is a warm-up
+        c0 = time.process_time()
         t0 = time.perf_counter()
         rows = torch.randint(0, len(data), (preset.batch_size,), generator=g)
         batch = pre(data.get_batch(rows))
@@ -126,6 +132,7 @@ def bench_policy(root: Path, name: str, scale, steps: int, latency_calls: int, s
         if s > 0:
             data_s.append(t1 - t0)
             step_s.append(t2 - t0)
+            cpu_s.append(time.process_time() - c0)
 
     # inference on a full observation (all six cameras, 110-D state), as from the simulator
     h, w = meta.features[data.cfg.image_keys[0]]["shape"][:2]
@@ -149,6 +156,7 @@ def bench_policy(root: Path, name: str, scale, steps: int, latency_calls: int, s
         "tokens": token_count(policy.config)["total"],
         "params_m": count_parameters(policy)["total"] / 1e6,
         "step_s": float(np.median(step_s)),
+        "cpu_s": float(np.median(cpu_s)),
         "data_frac": float(np.sum(data_s) / np.sum(step_s)),
         "sps": preset.batch_size / float(np.median(step_s)),
         "latency_ms": 1000 * float(np.median(lat)),
@@ -208,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
           f"(batch {preset.batch_size}, chunk {preset.chunk_size}, images /{preset.image_downsample}, "
           f"dim {preset.dim_model}, median of {args.steps} steps) ==")
     head = f"{'policy':15s} {'cams':>4s} {'state':>5s} {'tokens':>6s} {'params M':>8s} {'step s':>7s} " \
-           f"{'samples/s':>9s} {'data wait':>9s} {'infer ms':>8s}"
+           f"{'cpu s':>6s} {'samples/s':>9s} {'data wait':>9s} {'infer ms':>8s}"
     print(head)
     print("-" * len(head))
     rows = {}
@@ -216,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
         r = bench_policy(root, name, scale, args.steps, args.latency_calls, args.seed)
         rows[name] = r
         print(f"{name:15s} {r['cams']:4d} {r['state']:5d} {r['tokens']:6d} {r['params_m']:8.2f} "
-              f"{r['step_s']:7.3f} {r['sps']:9.1f} {100 * r['data_frac']:8.2f}% {r['latency_ms']:8.1f}",
+              f"{r['step_s']:7.3f} {r['cpu_s']:6.3f} {r['sps']:9.1f} {100 * r['data_frac']:8.2f}% "
+              f"{r['latency_ms']:8.1f}",
               flush=True)
     worst = max(r["data_frac"] for r in rows.values())
     print(f"max data-wait fraction: {100 * worst:.2f} % (target < 5 %)")
@@ -224,12 +233,16 @@ def main(argv: list[str] | None = None) -> int:
     # 3. projection of the 15 Table I runs
     if all(n in rows for runs in TABLE_I_RUNS.values() for n in runs):
         val_frac = preset.val_batches / preset.val_every  # validation forward passes per step (no backward)
-        total = 0.0
+        wall = cpu = 0.0
         for runs in TABLE_I_RUNS.values():
             for n in runs:
-                total += preset.steps * rows[n]["step_s"] * (1 + val_frac / 3)
+                wall += preset.steps * rows[n]["step_s"] * (1 + val_frac / 3)
+                cpu += preset.steps * rows[n]["cpu_s"] * (1 + val_frac / 3)
         print(f"\nprojected training time of the 15 Table I runs at {preset.steps} steps: "
-              f"{total / 3600:.2f} h (+ dataset caching and checkpoints)")
+              f"{wall / 3600:.2f} h from the measured wall time per step;")
+        print(f"  {cpu / threads / 3600:.2f} h if the process had its {threads} thread(s) to itself "
+              f"(CPU time per step / threads, an optimistic bound on a shared machine); "
+              f"+ dataset caching and checkpoints")
     print(f"\n{_load()}")
     if tmp is not None:
         tmp.cleanup()

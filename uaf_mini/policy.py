@@ -152,9 +152,10 @@ PRESETS: dict[str, ActPreset] = {
     ),
     # course: 2 s of actions at 10 fps (= the paper's 60 steps at 30 fps); the
     # ensembling coefficient is scaled by 3 so the weights fall off equally fast
-    # per second; a narrow transformer because the ResNet18 dominates CPU time;
-    # lr 1e-4 / backbone 1e-4 because the backbone usually starts from scratch
-    # here (no ImageNet download offline) and has only a few thousand steps.
+    # per second; a narrow transformer and half-size images because the ResNet18
+    # dominates CPU time; 1200 steps of batch 8 so that the 15 Table I runs fit
+    # in about 3 h on 2 cores (scripts/bench_train.py); lr 1e-4 for the backbone
+    # too because it usually starts from scratch here (no ImageNet offline).
     "course": ActPreset(
         chunk_size=20,
         n_action_steps=1,
@@ -172,12 +173,12 @@ PRESETS: dict[str, ActPreset] = {
         lr_backbone=1e-4,
         weight_decay=1e-4,
         batch_size=8,
-        steps=1500,
+        steps=1200,
         pretrained_backbone=True,
         log_every=25,
-        val_every=250,
+        val_every=200,
         val_batches=4,
-        checkpoint_every=250,
+        checkpoint_every=200,
         image_downsample=2,
     ),
     "smoke": ActPreset(

@@ -288,6 +288,8 @@ def train_policy(
     run_dir = Path(out_dir)
     identity = {"policy": str(cfg), "dataset": str(dataset_root.resolve()), "scale": sc.name, "seed": int(seed)}
     prev = _check_run_dir(run_dir, resume, identity)
+    if threads is None and prev is not None and prev.get("threads"):
+        threads = int(prev["threads"])  # same thread count as before: same floating-point reductions
     n_threads = set_torch_threads(threads)
 
     # Data first: a missing stream fails here, before any model is built.

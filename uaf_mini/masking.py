@@ -347,6 +347,21 @@ def _decode_video_episode(key: str, path: Path, timestamps: list[float], toleran
     return frames.permute(0, 2, 3, 1).contiguous().numpy()
 
 
+def _available_memory() -> int | None:
+    """Available physical memory in bytes (Linux/macOS), or ``None`` if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - platform without sysconf
+        return None
+
+
 def _human_bytes(n: float) -> str:
     for unit in ("B", "KB", "MB", "GB"):
         if n < 1024 or unit == "GB":
@@ -455,10 +470,7 @@ class MaskedDataset(torch.utils.data.Dataset):
             return table[name].to_numpy().astype(dtype)
 
         def col_2d(name: str) -> torch.Tensor:
-            arr = table[name].combine_chunks()
-            flat = arr.values.to_numpy(zero_copy_only=False) if hasattr(arr, "values") else None
-            if flat is None:  # pragma: no cover - defensive
-                flat = np.stack(arr.to_pylist())
+            flat = table[name].combine_chunks().flatten().to_numpy(zero_copy_only=False)  # respects offsets
             return torch.from_numpy(np.asarray(flat, dtype=np.float32).reshape(self.n_frames, -1).copy())
 
         self._state_full = col_2d(layout.STATE_KEY)
@@ -477,7 +489,6 @@ class MaskedDataset(torch.utils.data.Dataset):
         self._ep_from = torch.from_numpy(ep_from[ep])
         self._ep_to = torch.from_numpy(ep_to[ep])
         abs_idx = self._index.numpy()
-        self._row_of_abs = {int(a): r for r, a in enumerate(abs_idx)}
         lo = int(abs_idx.min()) if len(abs_idx) else 0
         lut = np.full(int(abs_idx.max()) - lo + 1 if len(abs_idx) else 1, -1, dtype=np.int64)
         lut[abs_idx - lo] = np.arange(len(abs_idx))
@@ -495,6 +506,12 @@ class MaskedDataset(torch.utils.data.Dataset):
                 f"x {h}x{w}x3 uint8 = {_human_bytes(nbytes)} in memory "
                 f"(skipping {len(layout.CAMERAS) - len(self.cfg.image_keys)} masked camera(s))",
                 flush=True,
+            )
+        avail = _available_memory()
+        if avail is not None and nbytes > 0.8 * avail:
+            raise MemoryError(
+                f"the uint8 cache of {self.cfg} needs {_human_bytes(nbytes)}, but only {_human_bytes(avail)} "
+                "of memory is available; use fewer episodes (episodes=...) or a smaller image size"
             )
         self._images: dict[str, torch.Tensor] = {}
         for key in image_cols:
@@ -573,7 +590,7 @@ class MaskedDataset(torch.utils.data.Dataset):
         if not -self.n_frames <= i < self.n_frames:
             raise IndexError(f"index {i} out of range for {self.n_frames} frames")
         batch = self.get_batch([i % self.n_frames])
-        return {k: (v[0] if k != "task" else v[0]) for k, v in batch.items()}
+        return {k: v[0] for k, v in batch.items()}
 
     def iter_batches(
         self,

@@ -123,6 +123,11 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
     spec.visual.global_.offheight = max(480, int(h))
     spec.visual.quality.offsamples = 0  # no MSAA: ~30x faster offscreen rendering on CPU
     spec.visual.quality.shadowsize = 0
+    # Coarser tessellation of capsules, cylinders and spheres: at 96x128 the
+    # difference is invisible and a frame renders about 2.5x faster on CPU.
+    spec.visual.quality.numslices = 12
+    spec.visual.quality.numstacks = 6
+    spec.visual.quality.numquads = 1
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
     wb = spec.worldbody

@@ -296,9 +296,18 @@ def _align_episode_meta(root: Path, done: int, task: str, seed: int, env, run_de
 
 
 def _version() -> str:
+    """Package version plus the git commit of the checkout, when there is one."""
+    import subprocess
+
     from uaf_mini import __version__
 
-    return __version__
+    try:
+        here = Path(__file__).resolve().parent
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                             timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    return f"{__version__}+{rev}" if rev else __version__
 
 
 def add_cli(subparsers) -> None:

@@ -61,6 +61,12 @@ class OperatorStyle:
     gaze_noise: float = 0.006
 
 
+#: A can's bottom lies this far below the grasp point (grasped 2 cm above its centre).
+CAN_BELOW_GRASP = 0.077
+#: Height of a can's bottom above the box rim when it is let go (m).
+CAN_DROP_CLEARANCE = 0.01
+#: Pause over the slot before opening the hand (s).
+CAN_SETTLE = 0.3
 GRASP_LIFT = 0.002  # pinch 2 mm above the cube's centre
 SQUEEZE = 0.06  # close the pads this far past the cube's faces
 
@@ -183,7 +189,8 @@ class EmulatedOperator:
             centre = np.array(scene.SORT_BOXES[p.colour][0])
             slot = self._pick_slot(p.box, centre, side, used_slots[p.box])
             drop_xy = centre + np.array(slot)
-            drop = np.array([drop_xy[0], drop_xy[1], scene.TABLE_TOP + scene.BOX_HEIGHT + 0.005 + 0.077])
+            drop = np.array([drop_xy[0], drop_xy[1],
+                             scene.TABLE_TOP + scene.BOX_HEIGHT + CAN_DROP_CLEARANCE + CAN_BELOW_GRASP])
             box_gaze = np.array([centre[0], centre[1], scene.TABLE_TOP + 0.03])
             # Reaching across the body, a person turns the hand toward the target.
             shoulder_y = s * robot.SHOULDER_OFFSET[1]
@@ -202,6 +209,8 @@ class EmulatedOperator:
             self._add(Segment("transport", self._dur(1.0), np.array([drop[0], drop[1], carry_z]), closed, box_gaze,
                               side, rot_box, i))
             self._add(Segment("lower", self._dur(0.5), drop, closed, box_gaze, side, rot_box, i))
+            if CAN_SETTLE > 0:  # hold still over the slot before letting go
+                self.segments.append(Segment("settle", CAN_SETTLE, drop, closed, box_gaze, side, rot_box, i))
             self._add(Segment("release", self._dur(0.6), drop, open_pose(side), box_gaze, side, rot_box, i))
             self._add(Segment("retreat", self._dur(0.6), drop + np.array([0.0, 0.0, 0.10]), open_pose(side),
                               box_gaze, side, rot_box, i))

@@ -12,7 +12,8 @@
 # stops), and picks MUJOCO_GL (egl, else osmesa) by a quick rendering probe.
 #
 # Environment knobs (all optional):
-#   UAF_SCALE         smoke | course | paper. `test` defaults to smoke, `book` to course.
+#   UAF_SCALE         smoke | course | paper. Both `test` and `book` default to smoke;
+#                     `UAF_SCALE=course` builds the course-scale book (long).
 #   UAF_PYTHON        a Python 3.12 interpreter to use instead of searching for one.
 #   UAF_VENV          where the virtual environment lives (default: <repo>/.venv).
 #   UAF_CELL_TIMEOUT  seconds per notebook cell (default: 900 smoke, 3600 course, none paper).
@@ -270,7 +271,9 @@ case "$MODE" in
     say "All tests passed (unit tests, notebooks, strict book build)."
     ;;
   book)
-    export UAF_SCALE="${UAF_SCALE:-course}"
+    # smoke by default: the chapters read the committed course-scale results
+    # from data/; UAF_SCALE=course re-records and re-trains at course scale.
+    export UAF_SCALE="${UAF_SCALE:-smoke}"
     build_book
     say "The book (UAF_SCALE=$UAF_SCALE) is at $ROOT/_build/html/index.html"
     ;;

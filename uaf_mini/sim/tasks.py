@@ -81,6 +81,7 @@ class Task:
             bname = f"box_{key}" if self.name == "sort_cans" else "box"
             self.box_centre[bname] = np.array(c)
             self.box_half[bname] = np.array(h)
+        self.table_geom = model.geom("table_top").id
         self.box_height = scene.BOX_HEIGHT if self.name == "sort_cans" else scene.CUBE_BOX_HEIGHT
         self.rim_geoms = {i for i in range(model.ngeom) if "_rim_" in (model.geom(i).name or "")}
         self.box_geoms = {i: model.geom(i).name.split("_rim_")[0] if "_rim_" in model.geom(i).name
@@ -163,7 +164,6 @@ class Task:
 
     def update(self, data: mujoco.MjData) -> list[str]:
         """Update the scores from the current state; return new contact events."""
-        m = self.model
         touching: dict[str, set] = {o: set() for o in self.obj_geom}
         new_events: list[str] = []
         current: set = set()
@@ -180,6 +180,8 @@ class Task:
                     continue
                 if gb in self.rim_geoms:
                     current.add(("rim_contact", ga, gb))
+                if gb == self.table_geom and ga in self.geom_obj and self.geom_obj[ga] in holding:
+                    current.add(("table_contact_while_holding", ga, gb))
                 if gb in self.geom_obj and self.geom_obj[gb] in placed and self.geom_obj.get(ga) != self.geom_obj[gb]:
                     current.add(("placed_object_contact", ga, gb))
         for ev in current - self._active_contacts:

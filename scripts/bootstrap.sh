@@ -256,6 +256,8 @@ ensure_system_packages
 ensure_venv
 export PATH="$VENV/bin:$PATH"
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-2}"
+# Idle OpenMP threads sleep instead of spinning: much faster when the CPU is shared.
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"
 choose_gl
 
 case "$MODE" in

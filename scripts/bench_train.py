@@ -46,6 +46,7 @@ from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS, parse
 from uaf_mini.policy import (
     act_config,
     build_policy,
+    control_latencies,
     count_parameters,
     get_preset,
     make_optimizer,
@@ -103,8 +104,6 @@ def bench_policy(root: Path, name: str, scale, steps: int, latency_calls: int, s
     """Training step time, data-wait fraction and inference latency of one policy."""
     from lerobot.datasets import LeRobotDatasetMetadata
 
-    from uaf_mini.masking import mask_observation
-
     preset = get_preset(scale)
     meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
     torch.manual_seed(seed)
@@ -139,15 +138,7 @@ def bench_policy(root: Path, name: str, scale, steps: int, latency_calls: int, s
     rng = np.random.default_rng(seed)
     obs = {layout.image_key(c): rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for c in layout.CAMERAS}
     obs[layout.STATE_KEY] = rng.normal(size=layout.STATE_DIM).astype(np.float32)
-    policy.eval()
-    policy.reset()
-    lat = []
-    with torch.no_grad():
-        for i in range(latency_calls + 2):
-            t = time.perf_counter()
-            post(policy.select_action(pre(mask_observation(obs, name, image_size=image_size))))
-            if i >= 2:
-                lat.append(time.perf_counter() - t)
+    lat = control_latencies(policy, pre, post, obs, name, image_size, latency_calls)
     cfg = parse(name)
     return {
         "policy": name,

@@ -444,6 +444,31 @@ def token_count(policy_config) -> dict[str, int]:
     }
 
 
+def control_latencies(policy, pre, post, obs: dict, cfg: SensorConfig | str, image_size, calls: int,
+                      warmup: int = 2) -> list[float]:
+    """Seconds per control step (mask, pre-process, ``select_action``, post-process).
+
+    Args:
+        policy: An ``ACTPolicy``; it is put in eval mode and reset.
+        pre: Its pre-processor.
+        post: Its post-processor.
+        obs: One full observation (six cameras, 110-D state), as from the simulator.
+        cfg: The policy's sensor configuration.
+        image_size: Image size the policy takes (see :func:`uaf_mini.masking.policy_image_size`).
+        calls: Timed calls after ``warmup`` untimed ones.
+    """
+    policy.eval()
+    policy.reset()
+    out = []
+    with torch.no_grad():
+        for i in range(calls + warmup):
+            t = time.perf_counter()
+            post(policy.select_action(pre(mask_observation(obs, cfg, image_size=image_size))))
+            if i >= warmup:
+                out.append(time.perf_counter() - t)
+    return out
+
+
 def time_policy(
     cfg: SensorConfig | str,
     scale: str | Scale | None = None,
@@ -492,15 +517,7 @@ def time_policy(
         if i > 0:
             steps.append(time.perf_counter() - t)
     one = {k: v[0] for k, v in full.items()}
-    policy.eval()
-    policy.reset()
-    lat = []
-    with torch.no_grad():
-        for i in range(latency_calls + 2):
-            t = time.perf_counter()
-            post(policy.select_action(pre(mask_observation(one, cfg, image_size=img_size))))
-            if i >= 2:
-                lat.append(time.perf_counter() - t)
+    lat = control_latencies(policy, pre, post, one, cfg, img_size, latency_calls)
     params = count_parameters(policy)
     return {
         "policy": str(cfg),

@@ -102,7 +102,7 @@ class G1TaskEnv(gym.Env):
         self._overview_rig: CameraRig | None = None
         self.task = Task(self.model, self.scene_info)
         pcfg = pressure or PressureConfig()
-        self.pressure = PressureSensor(self.model, pcfg.scaled(pressure_noise) if pressure_noise != 1.0 else pcfg)
+        self.pressure = PressureSensor(self.model, pcfg.scaled(pressure_noise))
         self.torque = TorqueEstimator(self.model, torque)
         self.act_ids = actuator_order(self.model)
         self.ctrl_lo = self.model.actuator_ctrlrange[self.act_ids, 0].astype(np.float32)
@@ -123,7 +123,7 @@ class G1TaskEnv(gym.Env):
         self.steps = 0
         self.episode_meta: dict = {}
         self._done_time: float | None = None
-        self._last_action = self.home_action.copy()
+        self._left_home = False
         #: Seconds spent in physics, sensors and rendering (read by benchmarks).
         self.timers: dict[str, float] = defaultdict(float)
 
@@ -190,7 +190,6 @@ class G1TaskEnv(gym.Env):
         self.steps = 0
         self._done_time = None
         self._left_home = False
-        self._last_action = self.home_action.copy()
         self.task.update(self.data)
         obs = self._observe()
         return obs, self._info([])
@@ -202,7 +201,6 @@ class G1TaskEnv(gym.Env):
         if not np.all(np.isfinite(a)):
             raise ValueError("action contains NaN or infinite values")
         a = np.clip(a, self.ctrl_lo, self.ctrl_hi)
-        self._last_action = a
         self.data.ctrl[self.act_ids] = a
         t0 = time.perf_counter()
         for _ in range(self.n_sub):

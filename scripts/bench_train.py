@@ -49,6 +49,7 @@ from uaf_mini.policy import (
     control_latencies,
     count_parameters,
     get_preset,
+    gradient_step,
     make_optimizer,
     set_torch_threads,
     token_count,
@@ -122,11 +123,7 @@ def bench_policy(root: Path, name: str, scale, steps: int, latency_calls: int, s
         rows = torch.randint(0, len(data), (preset.batch_size,), generator=g)
         batch = pre(data.get_batch(rows))
         t1 = time.perf_counter()
-        loss, _ = policy.forward(batch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), preset.grad_clip)
-        opt.step()
+        gradient_step(policy, opt, batch, preset.grad_clip)
         t2 = time.perf_counter()
         if s > 0:
             data_s.append(t1 - t0)

@@ -444,6 +444,27 @@ def token_count(policy_config) -> dict[str, int]:
     }
 
 
+def gradient_step(policy, optimizer, batch: dict, grad_clip: float | None) -> tuple[torch.Tensor, dict]:
+    """One optimisation step of ACT: forward, backward, gradient clipping, update.
+
+    Args:
+        policy: An ``ACTPolicy`` in train mode.
+        optimizer: Its optimizer.
+        batch: A pre-processed batch.
+        grad_clip: Maximum gradient norm, or ``None`` for no clipping.
+
+    Returns:
+        The loss tensor and lerobot's info dict (``l1_loss``, ``kld_loss``).
+    """
+    loss, info = policy.forward(batch)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip:
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
+    optimizer.step()
+    return loss, info
+
+
 def control_latencies(policy, pre, post, obs: dict, cfg: SensorConfig | str, image_size, calls: int,
                       warmup: int = 2) -> list[float]:
     """Seconds per control step (mask, pre-process, ``select_action``, post-process).
@@ -510,10 +531,7 @@ def time_policy(
     steps = []
     for i in range(train_steps + 1):
         t = time.perf_counter()
-        loss, _ = policy.forward(batch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        gradient_step(policy, opt, batch, grad_clip=None)
         if i > 0:
             steps.append(time.perf_counter() - t)
     one = {k: v[0] for k, v in full.items()}

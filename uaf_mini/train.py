@@ -29,7 +29,7 @@ import random
 import shutil
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,7 @@ from uaf_mini.policy import (
     build_policy,
     count_parameters,
     get_preset,
+    gradient_step,
     make_optimizer,
     set_torch_threads,
     token_count,
@@ -385,11 +386,7 @@ def train_policy(
             t0 = time.perf_counter()
             batch = pre(data.get_batch(batch_rows(train_rows, p.batch_size, seed, step)))
             t1 = time.perf_counter()
-            loss, info = policy.forward(batch)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(policy.parameters(), p.grad_clip)
-            optimizer.step()
+            loss, info = gradient_step(policy, optimizer, batch, p.grad_clip)
             t2 = time.perf_counter()
             step += 1
             acc["loss"] += float(loss.detach())

@@ -10,7 +10,8 @@ import torch
 
 from uaf_mini import cli, layout, train
 from uaf_mini.naming import TABLE_I_POLICIES, parse
-from uaf_mini.policy import SENSOR_FILE, PolicyRunner
+from uaf_mini.policy import SENSOR_FILE
+from uaf_mini.runner import PolicyRunner
 
 # tiny runs: a 1-camera policy, few steps, frequent checkpoints
 QUICK = dict(batch_size=4, log_every=2, val_every=4, val_batches=1, checkpoint_every=4)

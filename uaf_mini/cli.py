@@ -1,4 +1,4 @@
-"""The ``uaf`` command line: ``uaf record``, ``uaf train`` and friends."""
+"""The ``uaf`` command line: ``uaf record``, ``uaf train``, ``uaf eval``."""
 
 from __future__ import annotations
 
@@ -11,29 +11,30 @@ def build_parser() -> argparse.ArgumentParser:
         prog="uaf",
         description="Unified Ablation Framework on a simulated Unitree G1 (uaf_mini).",
     )
+    parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from uaf_mini import record
+    from uaf_mini import evaluate, record, train
 
     record.add_cli(sub)
-    try:
-        from uaf_mini import train
-    except ImportError:  # pragma: no cover - during development only
-        train = None
-    if train is not None and hasattr(train, "add_cli"):
-        train.add_cli(sub)
+    train.add_cli(sub)
+    evaluate.add_cli(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("\nInterrupted. Everything saved so far is kept; rerun with --resume to continue.",
               file=sys.stderr)
         return 130
-    except (ValueError, FileExistsError, FileNotFoundError) as err:
+    except (ValueError, OSError) as err:
+        if args.debug:
+            raise
         print(f"uaf {args.command}: error: {err}", file=sys.stderr)
         return 2
 

@@ -117,8 +117,11 @@ class G1TaskEnv(gym.Env):
         self.action_space = gym.spaces.Box(self.ctrl_lo, self.ctrl_hi, dtype=np.float32)
         self.home_action = self._compute_home()
         self._pending_seed = seed
-        self._np_random = np.random.default_rng(seed)
-        self.sensor_rng = np.random.default_rng(seed)
+        self._rendered: tuple[str, ...] = tuple(layout.CAMERAS) if render_cameras else ()
+        self._black: np.ndarray | None = None
+        # The same generators as reset(seed=seed) makes (gymnasium's seeding).
+        self._np_random, _ = gym.utils.seeding.np_random(seed)
+        self.sensor_rng = self._sensor_rng(seed)
         self.t = 0.0
         self.steps = 0
         self.episode_meta: dict = {}
@@ -126,6 +129,31 @@ class G1TaskEnv(gym.Env):
         self._left_home = False
         #: Seconds spent in physics, sensors and rendering (read by benchmarks).
         self.timers: dict[str, float] = defaultdict(float)
+
+    @staticmethod
+    def _sensor_rng(seed: int | None) -> np.random.Generator:
+        """The sensor-noise generator of a trial: its own stream, derived from the seed."""
+        return np.random.default_rng(None if seed is None else [int(seed), 1])
+
+    def set_rendered_cameras(self, cameras=None) -> None:
+        """Choose which dataset cameras :meth:`step` renders.
+
+        Args:
+            cameras: Camera names, or ``None`` for all six. Cameras not in the
+                list appear as black images (rendering is about a third of a
+                control step, so a policy's rollout renders only what it sees).
+                Has no effect when the environment was made with
+                ``render_cameras=False``.
+        """
+        if not self.render_cameras:
+            return
+        if cameras is None:
+            self._rendered = tuple(layout.CAMERAS)
+            return
+        unknown = [c for c in cameras if c not in layout.CAMERAS]
+        if unknown:
+            raise ValueError(f"unknown camera(s) {unknown}; the dataset cameras are {list(layout.CAMERAS)}")
+        self._rendered = tuple(c for c in layout.CAMERAS if c in cameras)
 
     @staticmethod
     def _check_size(size) -> tuple[int, int]:
@@ -171,9 +199,10 @@ class G1TaskEnv(gym.Env):
         """Start a trial. ``seed`` fixes the object layout and all sensor noise."""
         if seed is None:
             seed, self._pending_seed = self._pending_seed, None
+        # gymnasium's seeding sets self.np_random (the object layout) from the seed.
+        super().reset(seed=seed)
         if seed is not None:
-            self._np_random = np.random.default_rng(seed)
-            self.sensor_rng = np.random.default_rng([seed, 1])
+            self.sensor_rng = self._sensor_rng(seed)
         mujoco.mj_resetData(self.model, self.data)
         self._set_robot(self.home_action)
         self.episode_meta = self.task.reset(self.data, self._np_random, self.n_cans)
@@ -261,16 +290,14 @@ class G1TaskEnv(gym.Env):
         obs = {layout.STATE_KEY: self.state_parts().to_vector()}
         t1 = time.perf_counter()
         self.timers["sensors"] += t1 - t0
-        if self.render_cameras:
-            if self._rig is None:
-                self._rig = CameraRig(self.model, self.image_size)
-            for cam in layout.CAMERAS:
-                obs[layout.image_key(cam)] = self._rig.render(self.data, cam)
+        if self._black is None:
+            self._black = np.zeros((*self.image_size, 3), np.uint8)
+        if self._rendered and self._rig is None:
+            self._rig = CameraRig(self.model, self.image_size)
+        for cam in layout.CAMERAS:
+            obs[layout.image_key(cam)] = self._rig.render(self.data, cam) if cam in self._rendered else self._black
+        if self._rendered:
             self.timers["render"] += time.perf_counter() - t1
-        else:
-            h, w = self.image_size
-            for cam in layout.CAMERAS:
-                obs[layout.image_key(cam)] = np.zeros((h, w, 3), np.uint8)
         return obs
 
     def render(self):

@@ -18,7 +18,7 @@ LeRobotDataset (six cameras, 110-D state, 30-D action, see
 
 :func:`mask_observation` is the one function that maps a full observation
 (simulator or real robot, master layout) to the policy's inputs. The view uses
-it for every batch, and :class:`uaf_mini.policy.PolicyRunner` uses it at
+it for every batch, and :class:`uaf_mini.runner.PolicyRunner` uses it at
 inference.
 """
 

@@ -12,8 +12,8 @@ ACT (Action Chunking with Transformers) receives
 
 and predicts a chunk of future 30-D actions. This module holds the presets by
 scale (:data:`PRESETS`), builds the lerobot config, policy and processors, and
-offers :class:`PolicyRunner`, which loads a checkpoint with lerobot alone and
-drives a robot through :func:`uaf_mini.masking.mask_observation`.
+times training steps and control latency. :class:`uaf_mini.runner.PolicyRunner`
+loads a checkpoint with lerobot alone and drives a robot.
 
 Presets:
 
@@ -92,6 +92,12 @@ class ActPreset:
         val_fraction: Fraction of episodes held out for validation.
         image_downsample: Integer factor by which camera frames are
             area-downsampled before the backbone (1: native resolution).
+        backbone_norm: ``"batchnorm"`` trains real BatchNorm layers in a
+            backbone that starts from random weights (folded back into
+            lerobot's ``FrozenBatchNorm2d`` on saving, see
+            :mod:`uaf_mini.backbone_norm`); ``"frozen"`` keeps lerobot's frozen
+            layers as they are (identity statistics from a random start).
+            With ImageNet weights the layers always stay frozen.
     """
 
     chunk_size: int
@@ -119,6 +125,28 @@ class ActPreset:
     checkpoint_every: int = 1000
     val_fraction: float = 0.1
     image_downsample: int = 1
+    backbone_norm: str = "batchnorm"
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name in ("chunk_size", "n_action_steps", "dim_model", "n_heads", "dim_feedforward",
+                     "n_encoder_layers", "n_decoder_layers", "latent_dim", "batch_size", "steps",
+                     "log_every", "val_every", "checkpoint_every", "image_downsample"):
+            if int(getattr(self, name)) < 1:
+                problems.append(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.n_action_steps > self.chunk_size:
+            problems.append(f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size ({self.chunk_size})")
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            problems.append("temporal ensembling needs n_action_steps = 1 "
+                            f"(got {self.n_action_steps}); set temporal_ensemble_coeff to None")
+        if self.dim_model % max(int(self.n_heads), 1):
+            problems.append(f"dim_model ({self.dim_model}) must be a multiple of n_heads ({self.n_heads})")
+        if not 0.0 <= self.val_fraction < 1.0:
+            problems.append(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.backbone_norm not in ("batchnorm", "frozen"):
+            problems.append(f"backbone_norm must be 'batchnorm' or 'frozen', got {self.backbone_norm!r}")
+        if problems:
+            raise ValueError("invalid ACT preset: " + "; ".join(problems))
 
     def to_dict(self) -> dict:
         """Return the preset as a plain dict (for JSON)."""
@@ -153,9 +181,10 @@ PRESETS: dict[str, ActPreset] = {
     # course: 2 s of actions at 10 fps (= the paper's 60 steps at 30 fps); the
     # ensembling coefficient is scaled by 3 so the weights fall off equally fast
     # per second; a narrow transformer and half-size images because the ResNet18
-    # dominates CPU time; 1200 steps of batch 8 so that the 15 Table I runs fit
-    # in about 3 h on 2 cores (scripts/bench_train.py); lr 1e-4 for the backbone
-    # too because it usually starts from scratch here (no ImageNet offline).
+    # dominates CPU time; lr 1e-4 for the backbone too, and trained BatchNorm,
+    # because it starts from scratch here (no ImageNet weights offline); 3000
+    # steps of batch 8 (1200 were far too few, see the book's evaluation
+    # chapter for the closed-loop figures).
     "course": ActPreset(
         chunk_size=20,
         n_action_steps=1,
@@ -173,12 +202,12 @@ PRESETS: dict[str, ActPreset] = {
         lr_backbone=1e-4,
         weight_decay=1e-4,
         batch_size=8,
-        steps=1200,
-        pretrained_backbone=True,
+        steps=3000,
+        pretrained_backbone=False,
         log_every=25,
-        val_every=200,
+        val_every=250,
         val_batches=4,
-        checkpoint_every=200,
+        checkpoint_every=500,
         image_downsample=2,
     ),
     "smoke": ActPreset(
@@ -368,25 +397,38 @@ def act_config(
     )
 
 
-def build_policy(policy_config, stats: Mapping | None = None):
+def build_policy(policy_config, stats: Mapping | None = None, backbone_norm: str = "frozen"):
     """Build ``ACTPolicy`` and its processors from an ``ACTConfig``.
 
-    After construction the config's ``pretrained_backbone_weights`` is set to
-    ``None``: the backbone is already initialised, and a saved checkpoint then
-    never asks torchvision for a download when it is loaded.
+    After construction the policy's own copy of the config has
+    ``pretrained_backbone_weights = None``: the backbone is already
+    initialised, and a saved checkpoint then never asks torchvision for a
+    download when it is loaded. The ``policy_config`` passed in is left as it
+    is, so callers can still read which weights the backbone started from.
 
     Args:
         policy_config: From :func:`act_config`.
         stats: Masked normalisation statistics (``MaskedDataset.stats``).
+        backbone_norm: ``"batchnorm"`` swaps trainable BatchNorm layers into a
+            backbone that starts from random weights
+            (:func:`uaf_mini.backbone_norm.use_trainable_batchnorm`);
+            ``"frozen"`` keeps lerobot's layers.
 
     Returns:
         ``(policy, preprocessor, postprocessor)``.
     """
+    import copy
+
     from lerobot.policies import make_pre_post_processors
     from lerobot.policies.act import ACTPolicy
 
-    policy = ACTPolicy(policy_config)
+    random_start = policy_config.pretrained_backbone_weights is None
+    policy = ACTPolicy(copy.deepcopy(policy_config))
     policy.config.pretrained_backbone_weights = None
+    if backbone_norm == "batchnorm" and random_start:
+        from uaf_mini.backbone_norm import use_trainable_batchnorm
+
+        use_trainable_batchnorm(policy)
     pre, post = make_pre_post_processors(policy.config, dataset_stats=_stats_to_torch(stats))
     return policy, pre, post
 
@@ -517,7 +559,7 @@ def time_policy(
     features = layout.dataset_features(sc.image_size)
     p = get_preset(sc, **overrides)
     pc = act_config(cfg, sc, features=features, preset=p)
-    policy, pre, post = build_policy(pc, None)
+    policy, pre, post = build_policy(pc, None, backbone_norm=p.backbone_norm)
     opt = make_optimizer(policy)
     img_size = policy_image_size(features, p.image_downsample)
     rng = np.random.default_rng(seed)
@@ -560,75 +602,3 @@ def write_sensor_file(directory: str | Path, cfg: SensorConfig, extra: Mapping |
     if extra:
         data.update(extra)
     Path(directory, SENSOR_FILE).write_text(json.dumps(data, indent=2))
-
-
-# -------------------------------------------------------------- inference
-class PolicyRunner:
-    """Run a trained checkpoint on full master-layout observations.
-
-    Loads with lerobot alone (``ACTPolicy.from_pretrained`` and
-    ``make_pre_post_processors(pretrained_path=...)``); the sensor
-    configuration comes from :data:`SENSOR_FILE` in the checkpoint folder, or
-    from ``policy_name``.
-
-    Args:
-        checkpoint: A folder written by :func:`uaf_mini.train.train_policy`
-            (a ``checkpoints/<step>`` folder or the run's ``final`` folder).
-        policy_name: Sensor configuration to use if the folder has no
-            :data:`SENSOR_FILE`.
-        device: Torch device.
-
-    Example:
-        >>> runner = PolicyRunner("runs/WA-P/final")        # doctest: +SKIP
-        >>> runner.reset(); action = runner(env_observation)  # doctest: +SKIP
-    """
-
-    def __init__(self, checkpoint: str | Path, policy_name: str | None = None, device: str = "cpu") -> None:
-        from lerobot.policies import make_pre_post_processors
-        from lerobot.policies.act import ACTPolicy
-
-        path = Path(checkpoint)
-        if not (path / "config.json").is_file():
-            raise FileNotFoundError(f"no lerobot policy checkpoint at {path} (config.json missing)")
-        source_names = None
-        if (path / SENSOR_FILE).is_file():
-            info = json.loads((path / SENSOR_FILE).read_text())
-            self.cfg = parse(policy_name or info["policy"])
-            source_names = info.get("source_state_names")
-        elif policy_name is not None:
-            self.cfg = parse(policy_name)
-        else:
-            raise ValueError(f"{path} has no {SENSOR_FILE}; pass policy_name")
-        self.source_state_names = tuple(source_names) if source_names else tuple(layout.STATE_NAMES)
-        self._index = state_indices(self.cfg, self.source_state_names)
-        self.policy = ACTPolicy.from_pretrained(path)
-        self.policy.config.device = device
-        self.policy.to(device)
-        self.policy.eval()
-        self.pre, self.post = make_pre_post_processors(
-            self.policy.config,
-            pretrained_path=str(path),
-            preprocessor_overrides={"device_processor": {"device": device}},
-        )
-        want = set(self.cfg.image_keys)
-        have = set(self.policy.config.image_features)
-        if want != have or self.policy.config.robot_state_feature.shape != (self.cfg.state_dim,):
-            raise ValueError(
-                f"checkpoint {path} expects cameras {sorted(have)} and a "
-                f"{self.policy.config.robot_state_feature.shape} state, but policy {self.cfg} gives "
-                f"{sorted(want)} and ({self.cfg.state_dim},)"
-            )
-
-        shapes = {tuple(f.shape[1:]) for f in self.policy.config.image_features.values()}
-        self.image_size: tuple[int, int] | None = shapes.pop() if len(shapes) == 1 else None
-
-    def reset(self) -> None:
-        """Clear the action queue / ensembler; call at every episode start."""
-        self.policy.reset()
-
-    @torch.no_grad()
-    def __call__(self, observation: Mapping) -> np.ndarray:
-        """Return the 30-D action (float32 numpy) for one full observation."""
-        batch = mask_observation(observation, self.cfg, self.source_state_names, self._index, self.image_size)
-        action = self.post(self.policy.select_action(self.pre(batch)))
-        return action.reshape(-1, layout.ACTION_DIM)[0].detach().cpu().numpy().astype(np.float32)

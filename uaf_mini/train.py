@@ -22,6 +22,7 @@ machine with the same number of threads.
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
@@ -38,8 +39,9 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
+from uaf_mini.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, load_into_trainable
 from uaf_mini.masking import MaskedDataset, as_config, policy_image_size, split_episodes
-from uaf_mini.naming import TABLE_I_POLICIES
+from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS
 from uaf_mini.policy import (
     ActPreset,
     act_config,
@@ -115,7 +117,10 @@ def batch_rows(train_rows: np.ndarray, batch_size: int, seed: int, step: int) ->
 
 # ------------------------------------------------------------- checkpoints
 def _save_lerobot(directory: Path, policy, pre, post, cfg, extra: dict) -> None:
-    policy.save_pretrained(directory)
+    # Trained BatchNorm layers are written as lerobot's FrozenBatchNorm2d with
+    # their running statistics, so plain ACTPolicy.from_pretrained reloads it.
+    with frozen_batchnorm(policy):
+        policy.save_pretrained(directory)
     pre.save_pretrained(directory)
     post.save_pretrained(directory)
     write_sensor_file(directory, cfg, extra)
@@ -209,6 +214,17 @@ def validation_l1(policy, pre, dataset: MaskedDataset, rows: np.ndarray, batch_s
     return total / max(n, 1)
 
 
+#: Preset fields that may differ on resume: a run can be extended to more steps.
+RESUMABLE_FIELDS = ("steps",)
+
+
+def run_identity(policy: str, dataset_root: Path, scale: str, seed: int, preset: ActPreset) -> dict:
+    """What must be equal for ``--resume`` to continue a run (the whole preset but ``steps``)."""
+    fixed = {k: v for k, v in preset.to_dict().items() if k not in RESUMABLE_FIELDS}
+    return {"policy": policy, "dataset": str(Path(dataset_root).resolve()), "scale": scale, "seed": int(seed),
+            "preset_fixed": fixed}
+
+
 def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
     """Refuse to overwrite; on resume, check the run matches. Returns run.json or None."""
     run_json = run_dir / "run.json"
@@ -218,7 +234,15 @@ def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
                 raise FileExistsError(f"{run_dir} is not a uaf training run (no run.json); cannot resume")
             return None
         info = json.loads(run_json.read_text())
+        if "preset_fixed" not in info and "preset" in info:  # runs written before preset_fixed existed
+            info["preset_fixed"] = {k: v for k, v in info["preset"].items() if k not in RESUMABLE_FIELDS}
         diff = {k: (info.get(k), v) for k, v in identity.items() if info.get(k) != v}
+        if "preset_fixed" in diff:
+            a, b = diff.pop("preset_fixed")
+            a, b = a or {}, b or {}
+            for k in sorted(set(a) | set(b)):
+                if a.get(k) != b.get(k):
+                    diff[f"preset.{k}"] = (a.get(k), b.get(k))
         if diff:
             desc = ", ".join(f"{k}: run has {a!r}, asked {b!r}" for k, (a, b) in diff.items())
             raise ValueError(f"cannot resume {run_dir}: it was started with different settings ({desc})")
@@ -246,6 +270,7 @@ def train_policy(
     progress: bool = True,
     verbose: bool = True,
     callback: Callable[[int, dict], None] | None = None,
+    device: str = "cpu",
 ) -> TrainResult:
     """Train one policy of the ablation on the master dataset.
 
@@ -265,6 +290,8 @@ def train_policy(
         callback: Called as ``callback(step, info)`` after every step
             (``step`` counts finished steps); may raise ``KeyboardInterrupt``
             to stop the run like Ctrl-C.
+        device: Torch device (``auto``: a GPU if there is one). A run started
+            on one device can be resumed on another.
 
     Returns:
         A :class:`TrainResult`.
@@ -279,15 +306,17 @@ def train_policy(
 
     cfg = as_config(policy_name)
     sc = get_scale(scale)
-    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
+    # None means "keep the preset's value"; "off" switches an optional field off.
+    overrides = {k: (None if v == "off" else v) for k, v in (overrides or {}).items() if v is not None}
     if steps is not None:
         overrides["steps"] = int(steps)
-    p = replace(preset, **overrides) if preset is not None else get_preset(sc, **overrides)
-    if p.steps < 1:
-        raise ValueError(f"steps must be >= 1, got {p.steps}")
+    unknown = set(overrides) - set(ActPreset.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"unknown preset field(s) {sorted(unknown)}")
+    p = replace(preset if preset is not None else get_preset(sc), **overrides)
     dataset_root = Path(dataset_root)
     run_dir = Path(out_dir)
-    identity = {"policy": str(cfg), "dataset": str(dataset_root.resolve()), "scale": sc.name, "seed": int(seed)}
+    identity = run_identity(str(cfg), dataset_root, sc.name, seed, p)
     prev = _check_run_dir(run_dir, resume, identity)
     if threads is None and prev is not None and prev.get("threads"):
         threads = int(prev["threads"])  # same thread count as before: same floating-point reductions
@@ -308,7 +337,10 @@ def train_policy(
     torch.manual_seed(seed)
     np.random.seed(seed)
     random.seed(seed)
-    policy_config = act_config(cfg, sc, features=meta.features, preset=p)
+    from uaf_mini.runner import resolve_device
+
+    device = resolve_device(device)
+    policy_config = act_config(cfg, sc, features=meta.features, preset=p, device=device)
     delta = {layout.ACTION_KEY: [i / meta.fps for i in policy_config.action_delta_indices]}
     data = MaskedDataset(dataset_root, cfg, delta_timestamps=delta, verbose=verbose, image_size=image_size)
     train_rows = data.rows_of_episodes(split.train)
@@ -319,11 +351,22 @@ def train_policy(
     if per_epoch == 0:
         raise ValueError(f"{len(train_rows)} training frames are fewer than one batch of {p.batch_size}")
 
-    policy, pre, post = build_policy(policy_config, data.stats)
     backbone_pretrained = policy_config.pretrained_backbone_weights is not None
-    policy.config.pretrained_backbone_weights = None
+    policy, pre, post = build_policy(policy_config, data.stats, backbone_norm=p.backbone_norm)
+    policy.to(device)
+    trainable_bn = has_trainable_batchnorm(policy)
     optimizer = make_optimizer(policy)
-    sensor_extra = {"scale": sc.name, "seed": int(seed), "image_size": list(image_size) if image_size else None}
+    recording = _recording_info(dataset_root)
+    sensor_extra = {
+        "scale": sc.name,
+        "seed": int(seed),
+        "image_size": list(image_size) if image_size else None,
+        # What the simulator must match at evaluation (checked by uaf eval).
+        "task": recording.get("task"),
+        "dataset_image_size": list(meta.features[cfg.image_keys[0]]["shape"][:2]) if cfg.image_keys else None,
+        "fps": int(meta.fps),
+        "n_cans": recording.get("n_cans") if recording.get("task") == "sort_cans" else None,
+    }
 
     start_step, wall_before = 0, 0.0
     ckpt = latest_checkpoint(run_dir) if resume else None
@@ -331,9 +374,9 @@ def train_policy(
         from lerobot.policies.act import ACTPolicy
 
         loaded = ACTPolicy.from_pretrained(ckpt)
-        policy.load_state_dict(loaded.state_dict())
+        load_into_trainable(policy, loaded.state_dict())
         del loaded
-        state = torch.load(ckpt / STATE_FILE, weights_only=False)
+        state = torch.load(ckpt / STATE_FILE, weights_only=False, map_location=device)
         optimizer.load_state_dict(state["optimizer"])
         _set_rng_state(state["rng"])
         start_step, wall_before = int(state["step"]), float(state["wall_time_s"])
@@ -361,7 +404,9 @@ def train_policy(
         "parameters": params,
         "tokens": tokens["total"],
         "backbone_pretrained": backbone_pretrained if prev is None else prev.get("backbone_pretrained"),
+        "backbone_norm_trained": trainable_bn,
         "threads": n_threads,
+        "device": device,
         "torch": torch.__version__,
     }
     (run_dir / "run.json").write_text(json.dumps(run_info, indent=2))
@@ -458,6 +503,7 @@ def train_policy(
         "final_l1": l1s[-1] if l1s else None,
         "final_val_l1": vals[-1] if vals else None,
         "backbone_pretrained": run_info["backbone_pretrained"],
+        "backbone_norm_trained": trainable_bn,
         "final_dir": str(final_dir),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -480,19 +526,56 @@ def train_policy(
 
 
 # -------------------------------------------------------------------- CLI
-def _policy_list(text: str) -> list[str]:
+def _recording_info(dataset_root: str | Path) -> dict:
+    """``meta/uaf_recording.json`` of a master dataset (``{}`` if absent or unreadable)."""
+    from uaf_mini.record import RECORDING_FILE
+
+    path = Path(dataset_root) / RECORDING_FILE
+    try:
+        return json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def dataset_task(dataset_root: str | Path) -> str | None:
+    """The task a master dataset was recorded for (from ``meta/uaf_recording.json``), if known."""
+    from uaf_mini.record import RECORDING_FILE
+
+    path = Path(dataset_root) / RECORDING_FILE
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text()).get("task")
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def policy_list(text: str, dataset_root: str | Path | None = None) -> list[str]:
+    """Expand ``--policy``: a name, a comma list, or ``table-i``.
+
+    ``table-i`` gives the Table I policies of the dataset's task (8 for
+    ``sort_cans``, 7 for ``cube_in_box``); for a dataset of unknown task, all 11.
+    """
     if text.strip().lower() in ("table-i", "table1", "all"):
-        return list(TABLE_I_POLICIES)
+        task = dataset_task(dataset_root) if dataset_root is not None else None
+        return list(TABLE_I_RUNS[task]) if task in TABLE_I_RUNS else list(TABLE_I_POLICIES)
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
 def _run_cli(args) -> int:
-    names = _policy_list(args.policy)
+    names = policy_list(args.policy, args.dataset)
     if not names:
         raise ValueError("--policy is empty")
     for n in names:  # fail on a bad name before training anything
         as_config(n)
-    overrides = {"batch_size": args.batch_size}
+    info = Path(args.dataset) / "meta" / "info.json"
+    if info.is_file():  # every policy's streams are checked before the first one trains
+        from uaf_mini.masking import check_streams
+
+        features = json.loads(info.read_text())["features"]
+        for n in names:
+            check_streams(as_config(n), features, where=f"the dataset at {args.dataset}")
+    overrides = {name: getattr(args, name) for name in _PRESET_FLAGS if getattr(args, name, None) is not None}
     out = Path(args.out)
     for name in names:
         run_dir = out if len(names) == 1 else out / as_config(name).name
@@ -507,8 +590,50 @@ def _run_cli(args) -> int:
             overrides=overrides,
             threads=args.threads,
             progress=not args.no_progress,
+            device=args.device,
         )
     return 0
+
+
+#: Preset fields with a ``uaf train`` flag of their own (``steps`` is ``--steps``).
+_PRESET_FLAGS = tuple(n for n in ActPreset.__dataclass_fields__ if n != "steps")
+
+
+def _parse_bool(text: str) -> bool:
+    t = str(text).strip().lower()
+    if t in ("1", "true", "yes", "on"):
+        return True
+    if t in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _parse_optional_float(text: str) -> float | str:
+    t = str(text).strip().lower()
+    if t in ("none", "off"):
+        return "off"
+    try:
+        return float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'off', got {text!r}") from None
+
+
+def _flag_type(annotation):
+    a = str(annotation)
+    if a == "bool":
+        return _parse_bool
+    if "None" in a and "float" in a:
+        return _parse_optional_float
+    if a == "int":
+        return int
+    if a == "float":
+        return float
+    return str
+
+
+def _flag_metavar(annotation) -> str:
+    a = str(annotation)
+    return {"bool": "BOOL", "int": "N", "float": "X", "str": "TEXT"}.get(a, "X|off")
 
 
 def add_cli(subparsers) -> None:
@@ -519,8 +644,8 @@ def add_cli(subparsers) -> None:
         description=(
             "Train augmented-ACT policies of the sensor ablation on one master LeRobotDataset. "
             "--policy takes a policy name of the grammar (A, WA-P, S_LWA-PV_AT_A, ...), a comma "
-            "separated list, or 'table-i' for all 11 policies of the paper's Table I (then each "
-            "run goes to OUT/<policy>)."
+            "separated list, or 'table-i' for the Table I policies of the dataset's task (8 for "
+            "sort_cans, 7 for cube_in_box; each run goes to OUT/<policy>)."
         ),
     )
     p.add_argument("--policy", required=True, help="policy name, comma list, or 'table-i'")
@@ -529,8 +654,13 @@ def add_cli(subparsers) -> None:
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
-    p.add_argument("--batch-size", type=int, default=None, help="override the preset's batch size")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores, max 8)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, mps or auto (default: cpu)")
+    g = p.add_argument_group("preset fields", "override any field of the scale's ACT preset (uaf_mini.policy.PRESETS)")
+    for name in _PRESET_FLAGS:
+        f = ActPreset.__dataclass_fields__[name]
+        g.add_argument("--" + name.replace("_", "-"), dest=name, type=_flag_type(f.type), default=None,
+                       metavar=_flag_metavar(f.type))
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_cli)

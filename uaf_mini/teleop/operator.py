@@ -354,9 +354,56 @@ class EmulatedOperator:
         return self.env.home_action[layout.action_slice(f"{side}_arm")].astype(float)
 
 
+class OperatorAgent:
+    """The emulated operator as an agent of :func:`uaf_mini.rollout.rollout`.
+
+    The operator reads the scene's ground truth, not pixels, so by default no
+    camera needs rendering (``cameras = ()``); a recorder passes
+    ``cameras=None`` to render all six for the dataset.
+
+    Args:
+        env: The environment the operator acts in.
+        style: Movement parameters.
+        operator_seed: Seed of the operator's variability (default: the
+            trial seed given to :meth:`reset`).
+        cameras: Cameras to render during the trial (``None``: all six).
+    """
+
+    def __init__(self, env: G1TaskEnv, style: OperatorStyle | None = None, operator_seed: int | None = None,
+                 cameras: tuple[str, ...] | None = ()):
+        self.env = env
+        self.style = style
+        self.operator_seed = operator_seed
+        self.cameras = cameras
+        self.operator: EmulatedOperator | None = None
+
+    def reset(self, seed: int | None = None) -> None:
+        """Plan the demonstration of the trial the environment was just reset to."""
+        s = seed if self.operator_seed is None else self.operator_seed
+        self.operator = EmulatedOperator(self.env, seed=s, style=self.style)
+        self.operator.reset()
+
+    def act(self, observation=None) -> np.ndarray:
+        """The next action (the operator ignores the observation)."""
+        return self.operator.act()
+
+    @property
+    def done(self) -> bool:
+        """The plan has ended (the rollout then lets the scene settle)."""
+        return self.operator is not None and self.operator.done
+
+    @property
+    def phase(self) -> str:
+        return "idle" if self.operator is None else self.operator.phase
+
+
 def run_demonstration(env: G1TaskEnv, seed: int, operator_seed: int | None = None, callback=None,
-                      style: OperatorStyle | None = None) -> dict:
+                      style: OperatorStyle | None = None, cameras: tuple[str, ...] | None = None) -> dict:
     """Reset ``env`` with ``seed`` and let the operator perform one trial.
+
+    A thin wrapper over :func:`uaf_mini.rollout.rollout` with an
+    :class:`OperatorAgent`: after the plan ends, the scene settles for
+    :data:`uaf_mini.rollout.SETTLE_S` seconds unless the task finishes first.
 
     Args:
         env: The environment.
@@ -366,30 +413,13 @@ def run_demonstration(env: G1TaskEnv, seed: int, operator_seed: int | None = Non
             tick *before* the action is applied, with the observation the
             action was chosen from; this is what a recorder stores.
         style: Operator style.
+        cameras: Cameras to render (``None``: all six, as a recorder needs).
 
     Returns:
-        The final ``info`` dict plus ``steps`` and ``metadata``.
+        The final ``info`` dict plus ``steps``, ``terminated``, ``truncated``
+        and ``metadata``.
     """
-    obs, info = env.reset(seed=seed)
-    op = EmulatedOperator(env, seed=seed if operator_seed is None else operator_seed, style=style)
-    op.reset()
-    steps = 0
-    terminated = truncated = False
-    while True:
-        action = op.act()
-        if callback is not None:
-            callback(obs, action, info)
-        obs, _, terminated, truncated, info = env.step(action)
-        steps += 1
-        if terminated or truncated or (op.done and steps > 0 and _settled(env, op)):
-            break
-    out = dict(info)
-    out.update(steps=steps, terminated=terminated, truncated=truncated, metadata=dict(env.episode_meta))
-    return out
+    from uaf_mini.rollout import rollout
 
-
-def _settled(env: G1TaskEnv, op: EmulatedOperator) -> bool:
-    """After the plan ends, wait until the task reports completion or 1.5 s pass."""
-    op._tail = getattr(op, "_tail", 0) + 1
-    return op._tail * op.dt >= 1.5
-
+    agent = OperatorAgent(env, style=style, operator_seed=operator_seed, cameras=cameras)
+    return rollout(env, agent, seed, callback=callback).as_dict()

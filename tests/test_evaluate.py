@@ -1,0 +1,204 @@
+"""Closed-loop evaluation: statistics, the rollout loop, uaf eval (fields, determinism, resume, errors)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import uaf_mini
+from uaf_mini import evaluate as ev
+from uaf_mini import layout
+from uaf_mini.record import episode_seed, record_dataset
+from uaf_mini.rollout import rollout, rollout_batch
+from uaf_mini.teleop.operator import OperatorAgent, run_demonstration
+
+
+# ------------------------------------------------------------------ statistics
+def test_wilson_interval_matches_published_values():
+    lo, hi = ev.wilson_interval(25, 50)
+    assert lo == pytest.approx(0.366, abs=0.002) and hi == pytest.approx(0.634, abs=0.002)
+    lo, hi = ev.wilson_interval(5, 50)
+    assert lo == pytest.approx(0.043, abs=0.002) and hi == pytest.approx(0.214, abs=0.002)
+    lo, hi = ev.wilson_interval(0, 3)
+    assert lo == 0.0 and hi == pytest.approx(0.561, abs=0.002)
+
+
+def test_bootstrap_interval_is_reproducible_and_brackets_the_mean():
+    x = np.random.default_rng(0).uniform(size=40)
+    a, b = ev.bootstrap_ci(x), ev.bootstrap_ci(x)
+    assert a == b
+    assert a[0] < x.mean() < a[1]
+    assert ev.bootstrap_ci([0.5]) == (0.5, 0.5)
+    # More trials, narrower interval.
+    wide = np.subtract(*ev.bootstrap_ci(x[:10])[::-1])
+    narrow = np.subtract(*ev.bootstrap_ci(np.tile(x, 10))[::-1])
+    assert narrow < wide
+
+
+def test_eval_seeds_are_disjoint_from_recorded_episode_seeds():
+    seeds = set(ev.eval_seeds(200))
+    assert len(seeds) == 200
+    recorded = {episode_seed(s, k) for s in range(5) for k in range(1000)}
+    assert seeds.isdisjoint(recorded)
+    with pytest.raises(ValueError, match="at least 1"):
+        ev.eval_seeds(0)
+
+
+# ------------------------------------------------------------------ rollout loop
+def test_operator_rollout_matches_run_demonstration_and_lockstep_changes_nothing():
+    envs = [uaf_mini.make_env("cube_in_box", scale="smoke", render_cameras=False) for _ in range(2)]
+    single = [run_demonstration(envs[0], s) for s in (11, 12)]
+    batch = rollout_batch(envs, [11, 12], agents=[OperatorAgent(e) for e in envs])
+    for a, b in zip(single, batch):
+        assert a["steps"] == b.steps and a["success"] == b.success
+        assert a["subtasks"] == b.info["subtasks"]
+    for e in envs:
+        e.close()
+
+
+def test_rollout_renders_only_the_agents_cameras():
+    env = uaf_mini.make_env("cube_in_box", scale="smoke")
+    seen = []
+
+    class LookOnce:
+        cameras = ("cam_left_active",)
+
+        def reset(self, seed=None):
+            self.k = 0
+
+        def act(self, obs):
+            seen.append({c: int(obs[layout.image_key(c)].max()) for c in layout.CAMERAS})
+            return env.home_action
+
+        @property
+        def done(self):
+            return len(seen) >= 3
+
+    res = rollout(env, LookOnce(), seed=3, trajectory=True, settle_s=0.0)
+    env.close()
+    assert seen[0]["cam_left_active"] > 0
+    assert all(v == 0 for c, v in seen[0].items() if c != "cam_left_active")
+    traj = res.trajectory.arrays()
+    assert traj["ee_left"].shape == (res.steps + 1, 3) and traj["gaze"].shape == (res.steps + 1, 2)
+
+
+# ------------------------------------------------------------------ uaf eval
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A smoke-scale cube_in_box dataset and an A policy trained on it for a few steps."""
+    from uaf_mini import train
+
+    root = tmp_path_factory.mktemp("evalds")
+    ds = record_dataset("cube_in_box", root / "ds", episodes=2, scale="smoke", progress=False)
+    res = train.train_policy("A", ds, root / "A", scale="smoke", seed=0, steps=4,
+                             overrides=dict(batch_size=4, log_every=2, val_every=4, val_batches=1,
+                                            checkpoint_every=4),
+                             threads=1, progress=False, verbose=False)
+    return res.final_dir
+
+
+def _eval(ck, out, **kw):
+    kw.setdefault("trials", 2)
+    kw.setdefault("batch", 2)
+    return ev.evaluate(ck, "cube_in_box", out, progress=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def first_eval(tiny_checkpoint, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "A"
+    return out, _eval(tiny_checkpoint, out)
+
+
+def test_eval_writes_every_field(first_eval):
+    out, s = first_eval
+    for key in ("trials", "mean_success", "success_ci95", "completed", "completed_fraction", "completed_ci95",
+                "mean_execution_time_s", "truncations", "inference_ms_per_step", "subtask_means", "manifest"):
+        assert key in s, key
+    assert s["trials"] == 2 and s["policy"] == "A" and s["task"] == "cube_in_box"
+    assert s["inference_ms_per_step"] > 0
+    for key in ("command", "checkpoint", "training", "scale", "seeds", "code_version", "machine", "wall_time_s"):
+        assert key in s["manifest"], key
+    assert s["manifest"]["training"]["policy"] == "A"
+    trials = ev.load_trials(out)
+    assert list(trials["seed"]) == ev.eval_seeds(2)
+    row = trials.iloc[0]
+    assert set(row["subtasks"][0]) == {"move_to_object", "grasp", "move_to_box", "in_box"}
+    assert row["success"] == pytest.approx(np.mean(list(row["subtasks"][0].values())))
+    for key in ("returned_home", "execution_time", "truncated", "event_counts", "steps"):
+        assert key in row.index
+    traj = np.load(out / row["trajectory"])
+    assert {"t", "ee_left", "ee_right", "gaze", "object_cube", "success"} <= set(traj.files)
+    assert traj["ee_left"].shape[0] == row["steps"] + 1
+    assert (out / "trials.csv").is_file()
+    assert any((out / "videos").glob("*.gif"))
+
+
+def test_eval_is_deterministic(tiny_checkpoint, first_eval, tmp_path):
+    out, _ = first_eval
+    _eval(tiny_checkpoint, tmp_path / "again", videos=False)
+    a = (out / ev.TRIALS_FILE).read_text()
+    b = (tmp_path / "again" / ev.TRIALS_FILE).read_text()
+    assert a == b
+    ta = np.load(out / "trajectories" / f"seed_{ev.EVAL_SEED_BASE}.npz")
+    tb = np.load(tmp_path / "again" / "trajectories" / f"seed_{ev.EVAL_SEED_BASE}.npz")
+    np.testing.assert_array_equal(ta["ee_right"], tb["ee_right"])
+
+
+def test_eval_resumes_where_it_stopped(tiny_checkpoint, first_eval, tmp_path):
+    out, _ = first_eval
+    part = tmp_path / "part"
+    _eval(tiny_checkpoint, part, batch=1, trials=1, videos=False)
+    # Same settings but more trials is another evaluation; resume needs the same command.
+    with pytest.raises(ValueError, match="other settings"):
+        _eval(tiny_checkpoint, part, batch=1, trials=2, videos=False)
+    full = tmp_path / "full"
+    _eval(tiny_checkpoint, full, batch=1, videos=False)
+    lines = (full / ev.TRIALS_FILE).read_text().splitlines()
+    # A crash after the first trial, in the middle of writing the second line.
+    (full / ev.TRIALS_FILE).write_text(lines[0] + "\n" + lines[1][:20])
+    s = _eval(tiny_checkpoint, full, batch=1, videos=False)
+    assert s["trials"] == 2
+    assert (full / ev.TRIALS_FILE).read_text().splitlines() == lines
+
+
+def test_eval_refuses_a_checkpoint_of_another_task(tiny_checkpoint, tmp_path):
+    with pytest.raises(ValueError, match="trained on cube_in_box"):
+        ev.evaluate(tiny_checkpoint, "sort_cans", tmp_path / "x", trials=1, progress=False)
+    with pytest.raises(ValueError, match="trained on 48x64"):
+        ev.evaluate(tiny_checkpoint, "cube_in_box", tmp_path / "y", trials=1, scale="course", progress=False)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        ev.evaluate(tmp_path / "missing", "cube_in_box", tmp_path / "z", trials=1, progress=False)
+
+
+def test_expert_on_the_same_seeds(tmp_path):
+    s = ev.evaluate("expert", "cube_in_box", tmp_path / "expert", trials=2, batch=2, scale="smoke",
+                    progress=False, videos=False)
+    assert s["policy"] == "expert" and s["mean_success"] > 0.9
+    assert list(ev.load_trials(tmp_path / "expert")["seed"]) == ev.eval_seeds(2)
+
+
+def test_ensembling_override(tiny_checkpoint):
+    from uaf_mini.runner import PolicyRunner
+
+    r = PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=3)
+    assert r.execution["temporal_ensemble_coeff"] is None and r.execution["n_action_steps"] == 3
+    r.set_execution(0.01)
+    assert r.execution == {"temporal_ensemble_coeff": 0.01, "n_action_steps": 1, "chunk_size": 5}
+    obs = {layout.image_key(c): np.zeros((48, 64, 3), np.uint8) for c in layout.CAMERAS}
+    obs[layout.STATE_KEY] = np.zeros(layout.STATE_DIM, np.float32)
+    assert r.act(obs).shape == (layout.ACTION_DIM,)
+    r.reset()  # the batch size is fixed between resets (the ensembler keeps one row per robot)
+    assert r.act_batch([obs, obs]).shape == (2, layout.ACTION_DIM)
+
+
+def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "uaf_mini.cli", "eval", "--checkpoint", str(tmp_path / "nope"),
+                        "--task", "cube_in_box", "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2
+    assert "Traceback" not in p.stderr
+    assert "uaf eval: error: no checkpoint" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr

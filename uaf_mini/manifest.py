@@ -1,0 +1,67 @@
+"""Where a committed result came from: command, code version, machine, wall time."""
+
+from __future__ import annotations
+
+import os
+import platform
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+
+def code_version() -> str:
+    """Package version plus the git commit of the checkout (``+dirty`` if the library has local edits)."""
+    from uaf_mini import __version__
+
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "."], cwd=here, capture_output=True,
+                               text=True, timeout=5).stdout.strip() if rev else ""
+    except (OSError, subprocess.SubprocessError):
+        rev, dirty = "", ""
+    if not rev:
+        return __version__
+    return f"{__version__}+{rev}" + (".dirty" if dirty else "")
+
+
+def machine() -> str:
+    """A short description of this machine (CPU count, architecture, accelerator)."""
+    desc = f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}"
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            desc += f", GPU {torch.cuda.get_device_name(0)}"
+        else:
+            desc += ", no GPU"
+    except ImportError:  # pragma: no cover
+        pass
+    return desc
+
+
+def command_line(argv: list[str] | None = None, prog: str | None = None) -> str:
+    """The command that is running, as a user would type it."""
+    args = sys.argv[1:] if argv is None else argv
+    prog = prog or Path(sys.argv[0]).name
+    return " ".join([prog, *(shlex.quote(a) for a in args)])
+
+
+def make_manifest(command: str, scale: str, seeds, wall_time_s: float, **extra) -> dict:
+    """The manifest that every committed result carries."""
+    import torch
+
+    return {
+        "command": command,
+        "scale": scale,
+        "seeds": seeds,
+        "code_version": code_version(),
+        "machine": machine(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "wall_time_s": round(float(wall_time_s), 1),
+        **extra,
+    }

@@ -1,0 +1,190 @@
+"""A trained checkpoint, reloaded with plain lerobot, as an agent.
+
+:class:`PolicyRunner` loads a folder written by :func:`uaf_mini.train.train_policy`
+with lerobot alone (``ACTPolicy.from_pretrained`` and
+``make_pre_post_processors(pretrained_path=...)``), masks every full
+master-layout observation with :func:`uaf_mini.masking.mask_observation` (the
+function that prepared the training batches) and returns 30-D actions. It
+implements both agent protocols of :mod:`uaf_mini.rollout`: one trial
+(``reset`` / ``act``) and several trials in lockstep (``reset(seeds)`` /
+``act_batch``), where one forward pass answers all of them.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uaf_mini import layout
+from uaf_mini.masking import mask_observation, state_indices
+from uaf_mini.naming import parse
+from uaf_mini.policy import SENSOR_FILE
+
+
+def resolve_device(device: str | None = "auto") -> str:
+    """``auto`` picks ``cuda`` if available, else ``mps``, else ``cpu``; other names pass through."""
+    if device in (None, "", "auto"):
+        if torch.cuda.is_available():
+            return "cuda"
+        if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
+            return "mps"
+        return "cpu"
+    return str(device)
+
+
+def read_sensor_file(checkpoint: str | Path) -> dict:
+    """The :data:`~uaf_mini.policy.SENSOR_FILE` of a checkpoint folder (``{}`` if absent)."""
+    path = Path(checkpoint) / SENSOR_FILE
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is damaged ({err}); retrain or restore the checkpoint") from None
+
+
+class PolicyRunner:
+    """Run a trained checkpoint on full master-layout observations.
+
+    Args:
+        checkpoint: A folder written by :func:`uaf_mini.train.train_policy`
+            (a ``checkpoints/<step>`` folder or the run's ``final`` folder).
+        policy_name: Sensor configuration to use if the folder has no
+            :data:`~uaf_mini.policy.SENSOR_FILE`.
+        device: Torch device, or ``auto``.
+        temporal_ensemble_coeff: Override how chunks are executed: a
+            coefficient switches temporal ensembling on (one action per
+            query); ``"off"`` executes chunks open loop, ``n_action_steps`` at a
+            time. ``None`` keeps the checkpoint's setting.
+        n_action_steps: Actions executed per query when ensembling is off
+            (default: the whole chunk).
+
+    Example:
+        >>> runner = PolicyRunner("runs/WA-P/final")        # doctest: +SKIP
+        >>> runner.reset(); action = runner.act(env_observation)  # doctest: +SKIP
+    """
+
+    def __init__(self, checkpoint: str | Path, policy_name: str | None = None, device: str = "cpu",
+                 temporal_ensemble_coeff: float | str | None = None, n_action_steps: int | None = None) -> None:
+        from lerobot.policies import make_pre_post_processors
+        from lerobot.policies.act import ACTPolicy
+
+        path = Path(checkpoint)
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(
+                f"no lerobot policy checkpoint at {path} (config.json missing); pass a run's 'final' "
+                "folder or one of its 'checkpoints/<step>' folders"
+            )
+        device = resolve_device(device)
+        info = read_sensor_file(path)
+        self.info = info
+        if info:
+            self.cfg = parse(policy_name or info["policy"])
+        elif policy_name is not None:
+            self.cfg = parse(policy_name)
+        else:
+            raise ValueError(f"{path} has no {SENSOR_FILE}; pass policy_name")
+        source_names = info.get("source_state_names")
+        self.source_state_names = tuple(source_names) if source_names else tuple(layout.STATE_NAMES)
+        self._index = state_indices(self.cfg, self.source_state_names)
+        self.policy = ACTPolicy.from_pretrained(path)
+        self.policy.config.device = device
+        self.policy.to(device)
+        self.policy.eval()
+        self.device = device
+        self.pre, self.post = make_pre_post_processors(
+            self.policy.config,
+            pretrained_path=str(path),
+            preprocessor_overrides={"device_processor": {"device": device}},
+        )
+        want = set(self.cfg.image_keys)
+        have = set(self.policy.config.image_features)
+        state_feat = self.policy.config.robot_state_feature
+        if want != have or state_feat is None or tuple(state_feat.shape) != (self.cfg.state_dim,):
+            raise ValueError(
+                f"checkpoint {path} expects cameras {sorted(have)} and a "
+                f"{None if state_feat is None else tuple(state_feat.shape)} state, but policy {self.cfg} "
+                f"gives {sorted(want)} and ({self.cfg.state_dim},)"
+            )
+        shapes = {tuple(f.shape[1:]) for f in self.policy.config.image_features.values()}
+        self.image_size: tuple[int, int] | None = shapes.pop() if len(shapes) == 1 else None
+        if temporal_ensemble_coeff is not None or n_action_steps is not None:
+            self.set_execution(temporal_ensemble_coeff, n_action_steps)
+        #: Seconds spent in inference (mask, pre-process, select_action, post-process).
+        self.inference_s = 0.0
+        self.inference_calls = 0
+
+    # ---------------------------------------------------------------- config
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The dataset cameras this policy looks at (the only ones a rollout renders)."""
+        return tuple(self.cfg.cameras)
+
+    @property
+    def execution(self) -> dict:
+        """How chunks are executed: ``temporal_ensemble_coeff`` and ``n_action_steps``."""
+        c = self.policy.config
+        return {"temporal_ensemble_coeff": c.temporal_ensemble_coeff, "n_action_steps": c.n_action_steps,
+                "chunk_size": c.chunk_size}
+
+    def set_execution(self, temporal_ensemble_coeff: float | str | None, n_action_steps: int | None = None) -> None:
+        """Switch temporal ensembling on (a coefficient) or off (``"off"``); see the class docs."""
+        from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
+
+        c = self.policy.config
+        if isinstance(temporal_ensemble_coeff, str):
+            if temporal_ensemble_coeff.strip().lower() not in ("off", "none"):
+                temporal_ensemble_coeff = float(temporal_ensemble_coeff)
+            else:
+                temporal_ensemble_coeff = "off"
+        if temporal_ensemble_coeff == "off":
+            k = int(n_action_steps or c.chunk_size)
+            if not 1 <= k <= c.chunk_size:
+                raise ValueError(f"n_action_steps must be 1..{c.chunk_size} (the chunk size), got {k}")
+            c.temporal_ensemble_coeff = None
+            c.n_action_steps = k
+        elif temporal_ensemble_coeff is not None:
+            c.temporal_ensemble_coeff = float(temporal_ensemble_coeff)
+            c.n_action_steps = 1
+            self.policy.temporal_ensembler = ACTTemporalEnsembler(c.temporal_ensemble_coeff, c.chunk_size)
+        elif n_action_steps is not None:
+            if c.temporal_ensemble_coeff is not None:
+                raise ValueError("n_action_steps applies only with temporal ensembling off")
+            c.n_action_steps = int(n_action_steps)
+        self.policy.reset()
+
+    # ---------------------------------------------------------------- agent
+    def reset(self, seed=None) -> None:
+        """Clear the action queue / ensembler; call at every episode start."""
+        self.policy.reset()
+
+    @torch.no_grad()
+    def act_batch(self, observations: Sequence[Mapping] | Mapping) -> np.ndarray:
+        """Actions ``(B, 30)`` for ``B`` full observations (a list, or one dict of stacked arrays).
+
+        ``B`` must stay the same until the next :meth:`reset`: the action
+        queue and the temporal ensembler keep one row per robot.
+        """
+        t = time.perf_counter()
+        if isinstance(observations, Mapping):
+            stacked = observations
+        else:
+            keys = [*self.cfg.image_keys, layout.STATE_KEY]
+            stacked = {k: np.stack([np.asarray(o[k]) for o in observations]) for k in keys}
+        batch = mask_observation(stacked, self.cfg, self.source_state_names, self._index, self.image_size)
+        action = self.post(self.policy.select_action(self.pre(batch)))
+        out = action.reshape(-1, layout.ACTION_DIM).detach().cpu().numpy().astype(np.float32)
+        self.inference_s += time.perf_counter() - t
+        self.inference_calls += 1
+        return out
+
+    def act(self, observation: Mapping) -> np.ndarray:
+        """The 30-D action (float32) for one full observation."""
+        return self.act_batch([observation])[0]
+
+    __call__ = act

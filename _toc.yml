@@ -8,3 +8,4 @@ chapters:
   - file: book/recording
   - file: book/sensor_masking
   - file: book/augmented_act
+  - file: book/evaluation

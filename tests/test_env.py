@@ -119,3 +119,16 @@ def test_bad_action_is_refused(cube_env):
         cube_env.step(np.zeros(7))
     with pytest.raises(ValueError, match="NaN"):
         cube_env.step(np.full(30, np.nan))
+
+
+def test_constructor_seed_and_reset_seed_give_the_same_trial():
+    """reset(seed=...) goes through gymnasium's seeding; the seed given to the constructor is the same path."""
+    a = uaf_mini.make_env("cube_in_box", seed=21, image_size=SIZE, render_cameras=False)
+    b = uaf_mini.make_env("cube_in_box", image_size=SIZE, render_cameras=False)
+    oa, _ = a.reset()
+    ob, _ = b.reset(seed=21)
+    np.testing.assert_array_equal(oa[layout.STATE_KEY], ob[layout.STATE_KEY])
+    assert a.episode_meta == b.episode_meta
+    assert a.np_random_seed == b.np_random_seed == 21
+    a.close()
+    b.close()

@@ -131,12 +131,10 @@ def test_reload_with_lerobot_alone_and_run(full_run, master_dataset):
 
 
 def test_policy_runner_steps_the_simulated_robot(full_run):
-    env_mod = pytest.importorskip("uaf_mini.env")
-    try:
-        env = env_mod.make_env("cube_in_box", seed=0, image_size=(24, 32), scale="smoke")
-        obs, _ = env.reset(seed=0)
-    except Exception as err:  # the simulator is developed in parallel
-        pytest.skip(f"simulator not usable yet: {type(err).__name__}: {err}")
+    from uaf_mini.env import make_env
+
+    env = make_env("cube_in_box", seed=0, image_size=(24, 32), scale="smoke")
+    obs, _ = env.reset(seed=0)
     runner = PolicyRunner(full_run.final_dir)
     runner.reset()
     for _ in range(3):
@@ -221,3 +219,50 @@ def test_cli_trains_every_table_i_policy_at_smoke_scale(master_dataset, tmp_path
         assert summary["state_dim"] == parse(name).state_dim
         assert summary["n_cameras"] == len(parse(name).cameras)
         assert (out / name / "final" / "model.safetensors").is_file()
+
+
+def test_resume_with_another_preset_is_refused(full_run, master_dataset):
+    """The resume identity covers the whole preset (only the step count may grow)."""
+    with pytest.raises(ValueError, match="preset.batch_size"):
+        train.train_policy("A_L-P", master_dataset, full_run.run_dir, scale="smoke", seed=3, steps=8, resume=True,
+                           overrides=dict(QUICK, batch_size=2), threads=1, progress=False, verbose=False)
+    with pytest.raises(ValueError, match="preset.lr"):
+        train.train_policy("A_L-P", master_dataset, full_run.run_dir, scale="smoke", seed=3, steps=8, resume=True,
+                           overrides=dict(QUICK, lr=5e-4), threads=1, progress=False, verbose=False)
+
+
+def test_table_i_is_the_datasets_task(tmp_path):
+    from uaf_mini.naming import TABLE_I_RUNS
+    from uaf_mini.record import RECORDING_FILE
+
+    for task in ("sort_cans", "cube_in_box"):
+        root = tmp_path / task
+        (root / "meta").mkdir(parents=True)
+        (root / RECORDING_FILE).write_text(json.dumps({"task": task}))
+        assert train.policy_list("table-i", root) == list(TABLE_I_RUNS[task])
+    assert len(train.policy_list("table-i", tmp_path / "sort_cans")) == 8
+    assert len(train.policy_list("table-i", tmp_path / "cube_in_box")) == 7
+    assert train.policy_list("table-i", tmp_path / "unknown") == list(TABLE_I_POLICIES)
+    assert train.policy_list("A, WA-P") == ["A", "WA-P"]
+
+
+def test_build_policy_leaves_the_callers_config_alone():
+    from uaf_mini.policy import act_config, build_policy
+
+    pc = act_config("A_L", "smoke", features=layout.dataset_features((24, 32)))
+    pc.pretrained_backbone_weights = None
+    policy, _, _ = build_policy(pc, None)
+    assert policy.config is not pc
+
+
+def test_preset_flags_reach_the_run(master_dataset, tmp_path, uaf_cli):
+    out = tmp_path / "flags"
+    rc = uaf_cli(["train", "--policy", "A_L", "--dataset", str(master_dataset), "--out", str(out), "--scale", "smoke",
+                  "--steps", "2", "--batch-size", "2", "--chunk-size", "4", "--n-action-steps", "4",
+                  "--backbone-norm", "frozen", "--threads", "1", "--no-progress"])
+    assert rc == 0
+    preset = json.loads((out / "run.json").read_text())["preset"]
+    assert preset["chunk_size"] == 4 and preset["batch_size"] == 2 and preset["backbone_norm"] == "frozen"
+    assert uaf_cli(["train", "--policy", "A_L", "--dataset", str(master_dataset), "--out", str(tmp_path / "bad"),
+                    "--scale", "smoke", "--batch-size", "0"]) == 2
+    assert not (tmp_path / "bad").exists()

@@ -183,10 +183,12 @@ def record_dataset(
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets import LeRobotDataset
 
+    env_options = _to_jsonable(dict(env_options or {}))
     if resume:
         info = json.loads((root / RECORDING_FILE).read_text()) if (root / RECORDING_FILE).is_file() else {}
-        for key, want in (("task", task), ("seed", int(seed)), ("image_size", list(env.image_size)),
-                          ("fps", env.fps)):
+        identity = {"task": task, "seed": int(seed), "image_size": list(env.image_size), "fps": env.fps,
+                    "n_cans": env.n_cans, "use_videos": bool(use_videos), "env_options": env_options}
+        for key, want in identity.items():
             if key in info and info[key] != want:
                 raise ValueError(
                     f"cannot resume: the dataset in {root} was recorded with {key}={info[key]}, "
@@ -195,7 +197,7 @@ def record_dataset(
         ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav",
                                            image_writer_threads=IMAGE_WRITER_THREADS)
         done = int(ds.meta.total_episodes)
-        _align_episode_meta(root, done, task, seed, env, run_demonstration)
+        _align_episode_meta(root, done, task, seed, env, run_demonstration, env_options)
     else:
         if root.exists():
             root.rmdir()  # empty (checked above); lerobot creates it itself
@@ -213,7 +215,8 @@ def record_dataset(
         )
         (root / RECORDING_FILE).write_text(json.dumps({
             "task": task, "seed": int(seed), "scale": sc.name, "image_size": list(env.image_size),
-            "fps": env.fps, "n_cans": env.n_cans, "use_videos": use_videos, "repo_id": repo_id,
+            "fps": env.fps, "n_cans": env.n_cans, "use_videos": bool(use_videos), "repo_id": repo_id,
+            "env_options": env_options,
             "uaf_mini_version": _version(),
         }, indent=2))
         done = 0
@@ -230,7 +233,7 @@ def record_dataset(
                 frame["task"] = task_string
                 _ds.add_frame(frame)
 
-            out = run_demonstration(env, s, callback=store)
+            out = run_demonstration(env, s, callback=store)  # all six cameras rendered
             ds.save_episode()
             ds.finalize()
             _remove_empty_dirs(root / "images")
@@ -274,7 +277,8 @@ def _write_recording_time(root: Path, seconds: float) -> None:
     path.write_text(json.dumps(info, indent=2))
 
 
-def _align_episode_meta(root: Path, done: int, task: str, seed: int, env, run_demonstration) -> None:
+def _align_episode_meta(root: Path, done: int, task: str, seed: int, env, run_demonstration,
+                        env_options: dict | None = None) -> None:
     """Make ``uaf_episodes.jsonl`` list exactly the ``done`` saved episodes.
 
     A crash between saving an episode and writing its metadata leaves the
@@ -283,8 +287,9 @@ def _align_episode_meta(root: Path, done: int, task: str, seed: int, env, run_de
     """
     records = _read_episode_meta(root)[:done]
     if len(records) < done:
+        opts = {k: v for k, v in (env_options or {}).items() if k not in ("image_size", "fps", "n_cans")}
         replay = type(env)(task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans,
-                           render_cameras=False)
+                           render_cameras=False, **opts)
         for k in range(len(records), done):
             s = episode_seed(seed, k)
             records.append(_episode_record(k, s, task, run_demonstration(replay, s)))

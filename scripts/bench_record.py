@@ -20,6 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="cube_in_box")
@@ -29,22 +30,29 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+    from lerobot.datasets import LeRobotDataset
+
     import uaf_mini
     from uaf_mini import layout
     from uaf_mini.record import IMAGE_WRITER_THREADS, TASK_STRINGS, episode_seed
     from uaf_mini.teleop.operator import EmulatedOperator
-
-    from lerobot.datasets import LeRobotDataset
 
     scale = uaf_mini.get_scale("course")
     size = tuple(args.image_size) if args.image_size else scale.image_size
     env = uaf_mini.make_env(args.task, image_size=size, fps=scale.fps, scale="course")
     tmp = Path(tempfile.mkdtemp(prefix="uaf_bench_"))
     root = tmp / "ds"
-    ds = LeRobotDataset.create("uaf_mini/bench", fps=env.fps, features=layout.dataset_features(size, args.video),
-                               root=root, robot_type=layout.ROBOT_TYPE, use_videos=args.video,
-                               metadata_buffer_size=1, video_backend="pyav",
-                               image_writer_threads=IMAGE_WRITER_THREADS)
+    ds = LeRobotDataset.create(
+        "uaf_mini/bench",
+        fps=env.fps,
+        features=layout.dataset_features(size, args.video),
+        root=root,
+        robot_type=layout.ROBOT_TYPE,
+        use_videos=args.video,
+        metadata_buffer_size=1,
+        video_backend="pyav",
+        image_writer_threads=IMAGE_WRITER_THREADS,
+    )
     timers = {"operator": 0.0, "write": 0.0}
     steps = 0
     t_start = time.perf_counter()
@@ -71,22 +79,30 @@ def main(argv=None) -> int:
         ds.save_episode()
         ds.finalize()
         if k + 1 < args.episodes:
-            ds = LeRobotDataset.resume("uaf_mini/bench", root=root, video_backend="pyav",
-                                       image_writer_threads=IMAGE_WRITER_THREADS)
+            ds = LeRobotDataset.resume(
+                "uaf_mini/bench", root=root, video_backend="pyav", image_writer_threads=IMAGE_WRITER_THREADS
+            )
         timers["write"] += time.perf_counter() - t0
     total = time.perf_counter() - t_start
     env.close()
-    parts = {"physics": env.timers["physics"], "sensors": env.timers["sensors"], "render": env.timers["render"],
-             **timers}
+    parts = {
+        "physics": env.timers["physics"],
+        "sensors": env.timers["sensors"],
+        "render": env.timers["render"],
+        **timers,
+    }
     other = total - sum(parts.values())
-    print(f"task {args.task}, {args.episodes} episodes, {steps} control steps, 6 cameras at {size[0]}x{size[1]}, "
-          f"{'video' if args.video else 'png'} storage, {os.cpu_count()} CPU cores")
+    print(
+        f"task {args.task}, {args.episodes} episodes, {steps} control steps, "
+        f"6 cameras at {size[0]}x{size[1]}, "
+        f"{'video' if args.video else 'png'} storage, {os.cpu_count()} CPU cores"
+    )
     print(f"throughput: {steps / total:.1f} control steps/s  (target >= 40)")
     print(f"{'stage':<10} {'ms/step':>8} {'share':>7}")
     for name, sec in list(parts.items()) + [("other", other)]:
         print(f"{name:<10} {1000 * sec / steps:8.2f} {100 * sec / total:6.1f}%")
     print(f"render per camera frame: {1000 * parts['render'] / (6 * steps):.2f} ms")
-    size_mb = sum(p.stat().st_size for p in root.rglob('*') if p.is_file()) / 1e6
+    size_mb = sum(p.stat().st_size for p in root.rglob("*") if p.is_file()) / 1e6
     print(f"dataset size: {size_mb:.1f} MB ({size_mb / steps * 1000:.1f} kB per step)")
     import shutil
 

@@ -59,18 +59,22 @@ from uaf_mini.scale import get_scale
 
 def _load() -> str:
     try:
-        return "load average %.2f %.2f %.2f" % os.getloadavg()
+        return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
     except OSError:  # pragma: no cover
         return "load average n/a"
 
 
-def bench_loader(root: Path, policy: str, chunk: int, fps: int, n_items: int, batch_size: int, seed: int) -> dict:
+def bench_loader(
+    root: Path, policy: str, chunk: int, fps: int, n_items: int, batch_size: int, seed: int
+) -> dict:
     """Samples/s of plain LeRobotDataset items vs. the masked view (items and batches)."""
     from lerobot.datasets import LeRobotDataset
 
     delta = {layout.ACTION_KEY: [i / fps for i in range(chunk)]}
     rng = np.random.default_rng(seed)
-    plain = LeRobotDataset(f"local/{root.name}", root=root, delta_timestamps=delta, video_backend=VIDEO_BACKEND)
+    plain = LeRobotDataset(
+        f"local/{root.name}", root=root, delta_timestamps=delta, video_backend=VIDEO_BACKEND
+    )
     idx = rng.integers(0, len(plain), n_items)
     plain[int(idx[0])]  # warm-up (opens the arrow files)
     t = time.perf_counter()
@@ -176,45 +180,69 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(tmp.name) / "synthetic_master"
         t = time.perf_counter()
         make_synthetic_master_dataset(
-            root, n_episodes=args.episodes, frames_per_episode=args.frames, image_size=scale.image_size,
-            fps=scale.fps, seed=args.seed,
+            root,
+            n_episodes=args.episodes,
+            frames_per_episode=args.frames,
+            image_size=scale.image_size,
+            fps=scale.fps,
+            seed=args.seed,
         )
-        print(f"synthetic master dataset: {args.episodes} episodes x {args.frames} frames, "
-              f"{scale.image_size[0]}x{scale.image_size[1]} px, 6 cameras (PNG), built in "
-              f"{time.perf_counter() - t:.1f} s", flush=True)
+        print(
+            f"synthetic master dataset: {args.episodes} episodes x {args.frames} frames, "
+            f"{scale.image_size[0]}x{scale.image_size[1]} px, 6 cameras (PNG), built in "
+            f"{time.perf_counter() - t:.1f} s",
+            flush=True,
+        )
     else:
         root = args.dataset
         print(f"master dataset: {root}", flush=True)
     print(f"torch {torch.__version__}, {threads} thread(s), {os.cpu_count()} CPU(s), {_load()}", flush=True)
 
     # 1. loader
-    lo = bench_loader(root, args.loader_policy, preset.chunk_size, scale.fps, args.loader_items,
-                      preset.batch_size, args.seed)
-    print("\n== loader (action chunk %d) ==" % preset.chunk_size)
+    lo = bench_loader(
+        root,
+        args.loader_policy,
+        preset.chunk_size,
+        scale.fps,
+        args.loader_items,
+        preset.batch_size,
+        args.seed,
+    )
+    print(f"\n== loader (action chunk {preset.chunk_size}) ==")
     print(f"plain LeRobotDataset.__getitem__ (decodes all 6 cameras): {lo['plain_sps']:8.1f} samples/s")
-    print(f"masked view {lo['policy']}, __getitem__ from cache:       {lo['item_sps']:8.1f} samples/s "
-          f"({lo['item_sps'] / lo['plain_sps']:.1f}x)")
-    print(f"masked view {lo['policy']}, get_batch (training path):   {lo['batch_sps']:8.1f} samples/s "
-          f"({lo['batch_sps'] / lo['plain_sps']:.1f}x)")
+    print(
+        f"masked view {lo['policy']}, __getitem__ from cache:       {lo['item_sps']:8.1f} samples/s "
+        f"({lo['item_sps'] / lo['plain_sps']:.1f}x)"
+    )
+    print(
+        f"masked view {lo['policy']}, get_batch (training path):   {lo['batch_sps']:8.1f} samples/s "
+        f"({lo['batch_sps'] / lo['plain_sps']:.1f}x)"
+    )
     print(f"one-time cache fill: {lo['fill_s']:.2f} s for {lo['frames']} frames ({lo['cache_mb']:.1f} MB)")
 
     # 2. per policy
     names = [n.strip() for n in args.policies.split(",") if n.strip()]
-    print(f"\n== training and inference at {scale.name} scale "
-          f"(batch {preset.batch_size}, chunk {preset.chunk_size}, images /{preset.image_downsample}, "
-          f"dim {preset.dim_model}, median of {args.steps} steps) ==")
-    head = f"{'policy':15s} {'cams':>4s} {'state':>5s} {'tokens':>6s} {'params M':>8s} {'step s':>7s} " \
-           f"{'cpu s':>6s} {'samples/s':>9s} {'data wait':>9s} {'infer ms':>8s}"
+    print(
+        f"\n== training and inference at {scale.name} scale "
+        f"(batch {preset.batch_size}, chunk {preset.chunk_size}, images /{preset.image_downsample}, "
+        f"dim {preset.dim_model}, median of {args.steps} steps) =="
+    )
+    head = (
+        f"{'policy':15s} {'cams':>4s} {'state':>5s} {'tokens':>6s} {'params M':>8s} {'step s':>7s} "
+        f"{'cpu s':>6s} {'samples/s':>9s} {'data wait':>9s} {'infer ms':>8s}"
+    )
     print(head)
     print("-" * len(head))
     rows = {}
     for name in names:
         r = bench_policy(root, name, scale, args.steps, args.latency_calls, args.seed)
         rows[name] = r
-        print(f"{name:15s} {r['cams']:4d} {r['state']:5d} {r['tokens']:6d} {r['params_m']:8.2f} "
-              f"{r['step_s']:7.3f} {r['cpu_s']:6.3f} {r['sps']:9.1f} {100 * r['data_frac']:8.2f}% "
-              f"{r['latency_ms']:8.1f}",
-              flush=True)
+        print(
+            f"{name:15s} {r['cams']:4d} {r['state']:5d} {r['tokens']:6d} {r['params_m']:8.2f} "
+            f"{r['step_s']:7.3f} {r['cpu_s']:6.3f} {r['sps']:9.1f} {100 * r['data_frac']:8.2f}% "
+            f"{r['latency_ms']:8.1f}",
+            flush=True,
+        )
     worst = max(r["data_frac"] for r in rows.values())
     print(f"max data-wait fraction: {100 * worst:.2f} % (target < 5 %)")
 
@@ -226,11 +254,15 @@ def main(argv: list[str] | None = None) -> int:
             for n in runs:
                 wall += preset.steps * rows[n]["step_s"] * (1 + val_frac / 3)
                 cpu += preset.steps * rows[n]["cpu_s"] * (1 + val_frac / 3)
-        print(f"\nprojected training time of the 15 Table I runs at {preset.steps} steps: "
-              f"{wall / 3600:.2f} h from the measured wall time per step;")
-        print(f"  {cpu / threads / 3600:.2f} h if the process had its {threads} thread(s) to itself "
-              f"(CPU time per step / threads, an optimistic bound on a shared machine); "
-              f"+ dataset caching and checkpoints")
+        print(
+            f"\nprojected training time of the 15 Table I runs at {preset.steps} steps: "
+            f"{wall / 3600:.2f} h from the measured wall time per step;"
+        )
+        print(
+            f"  {cpu / threads / 3600:.2f} h if the process had its {threads} thread(s) to itself "
+            f"(CPU time per step / threads, an optimistic bound on a shared machine); "
+            f"+ dataset caching and checkpoints"
+        )
     print(f"\n{_load()}")
     if tmp is not None:
         tmp.cleanup()

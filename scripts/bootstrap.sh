@@ -266,6 +266,9 @@ case "$MODE" in
     ;;
   test)
     export UAF_SCALE="${UAF_SCALE:-smoke}"
+    say "Lint and format check (ruff)"
+    "$VENV/bin/ruff" check uaf_mini tests scripts
+    "$VENV/bin/ruff" format --check uaf_mini tests scripts
     say "Unit tests (UAF_SCALE=$UAF_SCALE)"
     # shellcheck disable=SC2086
     "$VENV/bin/python" -m pytest tests ${UAF_PYTEST_ARGS:-}

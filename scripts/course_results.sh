@@ -1,62 +1,84 @@
 #!/usr/bin/env bash
 # The course-scale results of the evaluation chapter, end to end, in the order
-# they were made (cube_in_box). Each step skips what is already complete, so
-# the script can be run again after an interruption. Heavy jobs run one at a
-# time (they would halve each other on 2 cores).
+# they were made. Each step skips what is already complete, so the script can
+# be run again after an interruption. Heavy jobs run one at a time (they would
+# halve each other on 2 cores).
 #
-#   bash scripts/course_results.sh            # everything below, about 1.5 h on 2 cores
+#   bash scripts/course_results.sh            # everything below, about 2.5 h on 2 cores
 #   bash scripts/course_results.sh collect    # only copy finished results into data/
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 export UAF_SCALE=course OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}" MUJOCO_GL="${MUJOCO_GL:-egl}"
-TASK=cube_in_box
-DS=runs/course/$TASK
-TR=runs/course/train/$TASK
-EV=runs/course/eval/$TASK
-OUT=data/course_eval/$TASK
 
-record() { [[ -f $DS/meta/uaf_recording.json && $(wc -l <"$DS/meta/uaf_episodes.jsonl") -ge 60 ]] ||
-  uaf record --task $TASK --scale course --root $DS $([[ -d $DS ]] && echo --resume); }
+use() {  # task: set the folders of one task
+  TASK=$1
+  DS=runs/course/$TASK
+  TR=runs/course/train/$TASK
+  EV=runs/course/eval/$TASK
+  OUT=data/course_eval/$TASK
+}
+record() {
+  local n; n=$(python -c "from uaf_mini.scale import get_scale; print(get_scale('course').episodes['$TASK'])")
+  [[ -f $DS/meta/uaf_episodes.jsonl && $(wc -l <"$DS/meta/uaf_episodes.jsonl") -ge $n ]] ||
+    uaf record --task "$TASK" --scale course --root "$DS" $([[ -d $DS ]] && echo --resume)
+}
 train() {  # name policy [extra flags]
   local name=$1 p=$2; shift 2
-  [[ -f $TR/$name/summary.json ]] || uaf train --policy "$p" --dataset $DS --scale course --seed 0 \
-    --out $TR/$name --no-progress $([[ -d $TR/$name ]] && echo --resume) "$@"
+  [[ -f $TR/$name/summary.json ]] || uaf train --policy "$p" --dataset "$DS" --scale course --seed 0 \
+    --out "$TR/$name" --no-progress $([[ -d $TR/$name ]] && echo --resume) "$@"
 }
 evaluate() {  # name checkpoint trials [extra flags]
   local name=$1 ck=$2 n=$3; shift 3
-  [[ -f $EV/$name/summary.json ]] || uaf eval --checkpoint "$ck" --task $TASK --scale course \
-    --trials "$n" --out $EV/$name --no-progress "$@"
+  [[ -f $EV/$name/summary.json ]] || uaf eval --checkpoint "$ck" --task "$TASK" --scale course \
+    --trials "$n" --out "$EV/$name" --no-progress "$@"
 }
 collect() {
-  mkdir -p $OUT
-  for d in $EV/*/; do
-    [[ -f $d/summary.json ]] || continue
-    n=$(basename "$d"); mkdir -p "$OUT/$n"
-    cp "$d"/summary.json "$d"/eval.json "$d"/trials.jsonl "$d"/trials.csv "$OUT/$n/"
-    [[ -d $d/videos ]] && cp -r "$d"/videos "$OUT/$n/"
-    [[ -d $d/trajectories ]] && cp -r "$d"/trajectories "$OUT/$n/"
-  done
-  for r in $TR/*/; do
-    [[ -f $r/summary.json ]] || continue
-    n=$(basename "$r"); mkdir -p "$OUT/train/$n"
-    cp "$r"/run.json "$r"/summary.json "$r"/log.csv "$OUT/train/$n/"
+  local t d r n
+  for t in cube_in_box sort_cans; do
+    use $t
+    [[ -d $EV ]] || continue
+    mkdir -p "$OUT"
+    for d in "$EV"/*/; do
+      [[ -f $d/summary.json ]] || continue
+      n=$(basename "$d"); rm -rf "${OUT:?}/$n"; mkdir -p "$OUT/$n"
+      cp "$d"/summary.json "$d"/eval.json "$d"/trials.jsonl "$d"/trials.csv "$OUT/$n/"
+      [[ -d $d/videos ]] && cp -r "$d"/videos "$OUT/$n/"
+      [[ -d $d/trajectories ]] && cp -r "$d"/trajectories "$OUT/$n/"
+    done
+    for r in "$TR"/*/; do
+      [[ -f $r/summary.json ]] || continue
+      n=$(basename "$r"); mkdir -p "$OUT/train/$n"
+      cp "$r"/run.json "$r"/summary.json "$r"/log.csv "$OUT/train/$n/"
+    done
   done
 }
 [[ "${1:-}" == collect ]] && { collect; exit 0; }
 
+use cube_in_box
 record
 train A A                                                   # BatchNorm, 3000 steps (the course preset)
-evaluate A $TR/A/final 50                                   # ensembling as trained (coefficient 0.015)
+evaluate A "$TR/A/final" 50                                 # ensembling as trained (coefficient 0.015)
 evaluate expert expert 50
-evaluate A_no_ensembling $TR/A/final 50 --ensemble off --n-action-steps 10
+evaluate A_no_ensembling "$TR/A/final" 50 --ensemble off --n-action-steps 10
 collect
 train WA-P WA-P
-evaluate WA-P $TR/WA-P/final 50
+evaluate WA-P "$TR/WA-P/final" 50
+evaluate A@1000 "$TR/A/checkpoints/001000" 20               # learning curve
+evaluate A@2000 "$TR/A/checkpoints/002000" 20
 collect
-evaluate A@1000 $TR/A/checkpoints/001000 20                 # learning curve
-evaluate A@2000 $TR/A/checkpoints/002000 20
+
+use sort_cans
+record
+train A A
+evaluate A "$TR/A/final" 20
+evaluate expert expert 20
 collect
-train A_frozen A --backbone-norm frozen                       # normalisation comparison
-evaluate A_frozen $TR/A_frozen/final 50
+train WA-P WA-P
+evaluate WA-P "$TR/WA-P/final" 20
 collect
-echo "course results complete: $OUT"
+
+use cube_in_box
+train A_frozen A --backbone-norm frozen                     # normalisation comparison
+evaluate A_frozen "$TR/A_frozen/final" 50
+collect
+echo "course results complete"

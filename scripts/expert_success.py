@@ -24,10 +24,12 @@ import numpy as np
 
 def git_version() -> str:
     try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "uaf_mini"], capture_output=True, text=True,
-                               check=True).stdout.strip()
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "uaf_mini"], capture_output=True, text=True, check=True
+        ).stdout.strip()
         return rev + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -59,9 +61,16 @@ def main(argv=None) -> int:
         for k in tqdm(range(args.seeds), desc=task, unit="trial"):
             s = episode_seed(0, k)
             out = run_demonstration(env, s)
-            rows.append({"seed": s, "success": out["success"], "execution_time": out["execution_time"],
-                         "returned_home": out["returned_home"], "steps": out["steps"],
-                         "event_counts": out["event_counts"]})
+            rows.append(
+                {
+                    "seed": s,
+                    "success": out["success"],
+                    "execution_time": out["execution_time"],
+                    "returned_home": out["returned_home"],
+                    "steps": out["steps"],
+                    "event_counts": out["event_counts"],
+                }
+            )
         succ = np.array([r["success"] for r in rows])
         times = [r["execution_time"] for r in rows if r["execution_time"] is not None]
         results[task] = {
@@ -77,16 +86,20 @@ def main(argv=None) -> int:
         }
         env.close()
         r = results[task]
-        print(f"{task}: mean success {100 * r['mean_success']:.1f} % over {r['trials']} seeds "
-              f"(perfect trials {100 * r['perfect_trials']:.0f} %, worst {100 * r['min_success']:.0f} %, "
-              f"mean execution time {r['mean_execution_time_s'] or float('nan'):.1f} s)")
+        print(
+            f"{task}: mean success {100 * r['mean_success']:.1f} % over {r['trials']} seeds "
+            f"(perfect trials {100 * r['perfect_trials']:.0f} %, worst {100 * r['min_success']:.0f} %, "
+            f"mean execution time {r['mean_execution_time_s'] or float('nan'):.1f} s)"
+        )
     if args.out:
         manifest = {
-            "command": "python scripts/expert_success.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "command": "python scripts/expert_success.py "
+            + " ".join(argv if argv is not None else sys.argv[1:]),
             "scale": scale.name,
             "seeds": f"episode_seed(0, k) for k in range({args.seeds})",
             "code_version": git_version(),
-            "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, {__import__('os').cpu_count()} cores",
+            "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, "
+            f"{__import__('os').cpu_count()} cores",
             "python": platform.python_version(),
             "wall_time_s": round(time.time() - t_all, 1),
         }

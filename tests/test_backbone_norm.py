@@ -19,7 +19,9 @@ QUICK = dict(batch_size=4, log_every=2, val_every=4, val_batches=1, checkpoint_e
 
 def _obs(seed: int, image_size=(24, 32)) -> dict:
     rng = np.random.default_rng(seed)
-    obs = {layout.image_key(c): rng.integers(0, 256, (*image_size, 3), dtype=np.uint8) for c in layout.CAMERAS}
+    obs = {
+        layout.image_key(c): rng.integers(0, 256, (*image_size, 3), dtype=np.uint8) for c in layout.CAMERAS
+    }
     obs[layout.STATE_KEY] = rng.normal(size=layout.STATE_DIM).astype(np.float32)
     return obs
 
@@ -49,8 +51,18 @@ def test_swap_and_fold_compute_the_same_function():
 
 
 def test_running_stats_move_during_training(master_dataset, tmp_path):
-    res = train.train_policy("A_L", master_dataset, tmp_path / "bn", scale="smoke", seed=0, steps=4,
-                             overrides=QUICK, threads=1, progress=False, verbose=False)
+    res = train.train_policy(
+        "A_L",
+        master_dataset,
+        tmp_path / "bn",
+        scale="smoke",
+        seed=0,
+        steps=4,
+        overrides=QUICK,
+        threads=1,
+        progress=False,
+        verbose=False,
+    )
     info = json.loads((res.run_dir / "run.json").read_text())
     assert info["backbone_norm_trained"] is True
     assert info["backbone_pretrained"] is False
@@ -70,8 +82,19 @@ def test_plain_lerobot_reload_gives_the_trained_policys_actions(master_dataset, 
     def keep(step, info):
         captured["step"] = step
 
-    res = train.train_policy("A_L-P", master_dataset, tmp_path / "run", scale="smoke", seed=1, steps=4,
-                             overrides=QUICK, threads=1, progress=False, verbose=False, callback=keep)
+    res = train.train_policy(
+        "A_L-P",
+        master_dataset,
+        tmp_path / "run",
+        scale="smoke",
+        seed=1,
+        steps=4,
+        overrides=QUICK,
+        threads=1,
+        progress=False,
+        verbose=False,
+        callback=keep,
+    )
     # The in-memory trained policy: rebuild it as training did and load the trained weights
     # into its trainable BatchNorm layers.
     from lerobot.policies import make_pre_post_processors
@@ -96,9 +119,18 @@ def test_plain_lerobot_reload_gives_the_trained_policys_actions(master_dataset, 
 
 
 def test_frozen_preset_keeps_lerobots_layers(master_dataset, tmp_path):
-    res = train.train_policy("A_L", master_dataset, tmp_path / "frozen", scale="smoke", seed=0, steps=2,
-                             overrides=dict(QUICK, backbone_norm="frozen"), threads=1, progress=False,
-                             verbose=False)
+    res = train.train_policy(
+        "A_L",
+        master_dataset,
+        tmp_path / "frozen",
+        scale="smoke",
+        seed=0,
+        steps=2,
+        overrides=dict(QUICK, backbone_norm="frozen"),
+        threads=1,
+        progress=False,
+        verbose=False,
+    )
     assert json.loads((res.run_dir / "run.json").read_text())["backbone_norm_trained"] is False
 
 

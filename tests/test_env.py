@@ -46,10 +46,12 @@ def test_state_names_line_up_with_the_simulator(cube_env):
     obs, _ = cube_env.reset(seed=0)
     s = obs[layout.STATE_KEY]
     d = cube_env.data
-    np.testing.assert_allclose(s[layout.state_slice("left_arm", "qpos")], d.qpos[cube_env.qadr["left_arm"]],
-                               atol=1e-6)
-    np.testing.assert_allclose(s[layout.state_slice("camera", "qpos")], d.qpos[cube_env.qadr["camera"]],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        s[layout.state_slice("left_arm", "qpos")], d.qpos[cube_env.qadr["left_arm"]], atol=1e-6
+    )
+    np.testing.assert_allclose(
+        s[layout.state_slice("camera", "qpos")], d.qpos[cube_env.qadr["camera"]], atol=1e-6
+    )
     pres = s[layout.state_slice("right_hand", "pressure")]
     assert pres.shape == (12,) and np.all((pres == 3.0) | (pres >= 10.0))
 
@@ -77,7 +79,9 @@ def test_same_seed_same_trial():
     a = []
     for _ in range(2):
         states = []
-        run_demonstration(env, 11, callback=lambda o, act, i: states.append(o[layout.STATE_KEY].copy()))
+        run_demonstration(
+            env, 11, callback=lambda o, act, i, states=states: states.append(o[layout.STATE_KEY].copy())
+        )
         a.append(np.stack(states))
     env.close()
     assert a[0].shape == a[1].shape
@@ -101,13 +105,16 @@ def test_truncation_after_max_duration():
     assert info["elapsed_time"] == pytest.approx(1.0, abs=0.11)
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"task": "sort_bottles"}, "unknown task"),
-    ({"task": "cube_in_box", "image_size": (0, 64)}, "impossible"),
-    ({"task": "cube_in_box", "image_size": (5000, 64)}, "impossible"),
-    ({"task": "cube_in_box", "image_size": "big"}, "height, width"),
-    ({"task": "cube_in_box", "scale": "huge"}, "unknown scale"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"task": "sort_bottles"}, "unknown task"),
+        ({"task": "cube_in_box", "image_size": (0, 64)}, "impossible"),
+        ({"task": "cube_in_box", "image_size": (5000, 64)}, "impossible"),
+        ({"task": "cube_in_box", "image_size": "big"}, "height, width"),
+        ({"task": "cube_in_box", "scale": "huge"}, "unknown scale"),
+    ],
+)
 def test_bad_input_is_refused_clearly(kwargs, match):
     with pytest.raises(ValueError, match=match):
         uaf_mini.make_env(**kwargs)
@@ -122,7 +129,7 @@ def test_bad_action_is_refused(cube_env):
 
 
 def test_constructor_seed_and_reset_seed_give_the_same_trial():
-    """reset(seed=...) goes through gymnasium's seeding; the seed given to the constructor is the same path."""
+    """reset(seed=...) goes through gymnasium's seeding; a constructor seed takes the same path."""
     a = uaf_mini.make_env("cube_in_box", seed=21, image_size=SIZE, render_cameras=False)
     b = uaf_mini.make_env("cube_in_box", image_size=SIZE, render_cameras=False)
     oa, _ = a.reset()

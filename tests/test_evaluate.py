@@ -93,10 +93,18 @@ def tiny_checkpoint(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("evalds")
     ds = record_dataset("cube_in_box", root / "ds", episodes=2, scale="smoke", progress=False)
-    res = train.train_policy("A", ds, root / "A", scale="smoke", seed=0, steps=4,
-                             overrides=dict(batch_size=4, log_every=2, val_every=4, val_batches=1,
-                                            checkpoint_every=4),
-                             threads=1, progress=False, verbose=False)
+    res = train.train_policy(
+        "A",
+        ds,
+        root / "A",
+        scale="smoke",
+        seed=0,
+        steps=4,
+        overrides=dict(batch_size=4, log_every=2, val_every=4, val_batches=1, checkpoint_every=4),
+        threads=1,
+        progress=False,
+        verbose=False,
+    )
     return res.final_dir
 
 
@@ -114,12 +122,32 @@ def first_eval(tiny_checkpoint, tmp_path_factory):
 
 def test_eval_writes_every_field(first_eval):
     out, s = first_eval
-    for key in ("trials", "mean_success", "success_ci95", "completed", "completed_fraction", "completed_ci95",
-                "mean_execution_time_s", "truncations", "inference_ms_per_step", "subtask_means", "manifest"):
+    for key in (
+        "trials",
+        "mean_success",
+        "success_ci95",
+        "completed",
+        "completed_fraction",
+        "completed_ci95",
+        "mean_execution_time_s",
+        "truncations",
+        "inference_ms_per_step",
+        "subtask_means",
+        "manifest",
+    ):
         assert key in s, key
     assert s["trials"] == 2 and s["policy"] == "A" and s["task"] == "cube_in_box"
     assert s["inference_ms_per_step"] > 0
-    for key in ("command", "checkpoint", "training", "scale", "seeds", "code_version", "machine", "wall_time_s"):
+    for key in (
+        "command",
+        "checkpoint",
+        "training",
+        "scale",
+        "seeds",
+        "code_version",
+        "machine",
+        "wall_time_s",
+    ):
         assert key in s["manifest"], key
     assert s["manifest"]["training"]["policy"] == "A"
     trials = ev.load_trials(out)
@@ -174,8 +202,16 @@ def test_eval_refuses_a_checkpoint_of_another_task(tiny_checkpoint, tmp_path):
 
 
 def test_expert_on_the_same_seeds(tmp_path):
-    s = ev.evaluate("expert", "cube_in_box", tmp_path / "expert", trials=2, batch=2, scale="smoke",
-                    progress=False, videos=False)
+    s = ev.evaluate(
+        "expert",
+        "cube_in_box",
+        tmp_path / "expert",
+        trials=2,
+        batch=2,
+        scale="smoke",
+        progress=False,
+        videos=False,
+    )
     assert s["policy"] == "expert" and s["mean_success"] > 0.9
     assert list(ev.load_trials(tmp_path / "expert")["seed"]) == ev.eval_seeds(2)
 
@@ -195,9 +231,23 @@ def test_ensembling_override(tiny_checkpoint):
 
 
 def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "uaf_mini.cli", "eval", "--checkpoint", str(tmp_path / "nope"),
-                        "--task", "cube_in_box", "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "uaf_mini.cli",
+            "eval",
+            "--checkpoint",
+            str(tmp_path / "nope"),
+            "--task",
+            "cube_in_box",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 2
     assert "Traceback" not in p.stderr
     assert "uaf eval: error: no checkpoint" in p.stderr

@@ -17,7 +17,9 @@ DELTA = {"action": [i / 10 for i in range(CHUNK)]}
 def lerobot_ds(master_dataset):
     from lerobot.datasets import LeRobotDataset
 
-    return LeRobotDataset("synthetic/master", root=master_dataset, delta_timestamps=DELTA, video_backend="pyav")
+    return LeRobotDataset(
+        "synthetic/master", root=master_dataset, delta_timestamps=DELTA, video_backend="pyav"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +50,12 @@ def test_masked_features_match_the_grammar(views, lerobot_ds, name):
     idx = [layout.STATE_NAMES.index(n) for n in cfg.state_names]
     full = lerobot_ds.meta.stats
     for stat in ("mean", "std", "min", "max"):
-        np.testing.assert_array_equal(view.stats[layout.STATE_KEY][stat], np.asarray(full[layout.STATE_KEY][stat])[idx])
-        np.testing.assert_array_equal(view.stats[layout.ACTION_KEY][stat], np.asarray(full[layout.ACTION_KEY][stat]))
+        np.testing.assert_array_equal(
+            view.stats[layout.STATE_KEY][stat], np.asarray(full[layout.STATE_KEY][stat])[idx]
+        )
+        np.testing.assert_array_equal(
+            view.stats[layout.ACTION_KEY][stat], np.asarray(full[layout.ACTION_KEY][stat])
+        )
     assert {k for k in view.stats if k.startswith(layout.IMAGE_KEY_PREFIX)} == set(cfg.image_keys)
 
 
@@ -62,7 +68,11 @@ def test_items_agree_with_lerobot_getitem(views, lerobot_ds, name):
     for i in [0, 3, 12, 14, 15, 16, 47, len(view) - 1]:
         mine, ref = view[i], lerobot_ds[i]
         expected_keys = set(parse(name).image_keys) | {
-            layout.STATE_KEY, "action", "action_is_pad", "task", *masking.INDEX_COLUMNS
+            layout.STATE_KEY,
+            "action",
+            "action_is_pad",
+            "task",
+            *masking.INDEX_COLUMNS,
         }
         assert set(mine) == expected_keys
         for key, val in mine.items():
@@ -93,7 +103,9 @@ def test_batches_equal_stacked_items(views):
 
 
 def test_resampled_images_are_area_averages(master_dataset, lerobot_ds):
-    view = masking.MaskedDataset(master_dataset, "A", delta_timestamps=DELTA, verbose=False, image_size=(12, 16))
+    view = masking.MaskedDataset(
+        master_dataset, "A", delta_timestamps=DELTA, verbose=False, image_size=(12, 16)
+    )
     assert view.features["observation.images.cam_left_active"]["shape"] == (12, 16, 3)
     ref = lerobot_ds[7]["observation.images.cam_left_active"]
     want = torch.nn.functional.avg_pool2d(ref[None], 2)[0]
@@ -170,7 +182,9 @@ def test_mask_observation_on_a_full_observation():
     np.testing.assert_array_equal(out[layout.STATE_KEY].numpy(), want)
     img = out["observation.images.cam_left_high"]
     assert img.shape == (3, 24, 32) and img.dtype == torch.float32
-    np.testing.assert_allclose(img.permute(1, 2, 0).numpy() * 255, obs["observation.images.cam_left_high"], atol=1e-4)
+    np.testing.assert_allclose(
+        img.permute(1, 2, 0).numpy() * 255, obs["observation.images.cam_left_high"], atol=1e-4
+    )
     # batched input gives the same as one at a time
     batch = {k: np.stack([v, v]) for k, v in obs.items()}
     outb = masking.mask_observation(batch, cfg)
@@ -179,7 +193,9 @@ def test_mask_observation_on_a_full_observation():
     slim = {k: v for k, v in obs.items() if k in cfg.image_keys or k == layout.STATE_KEY}
     assert torch.equal(masking.mask_observation(slim, cfg)[layout.STATE_KEY], out[layout.STATE_KEY])
     with pytest.raises(ValueError, match="cam_left_high"):
-        masking.mask_observation({k: v for k, v in obs.items() if k != "observation.images.cam_left_high"}, cfg)
+        masking.mask_observation(
+            {k: v for k, v in obs.items() if k != "observation.images.cam_left_high"}, cfg
+        )
     with pytest.raises(ValueError, match="110"):
         masking.mask_observation({**obs, layout.STATE_KEY: np.zeros(50, np.float32)}, cfg)
     with pytest.raises(ValueError, match="uint8"):
@@ -197,11 +213,22 @@ def lacking_dataset(tmp_path_factory):
     names = [n for n in layout.STATE_NAMES if "pressure" not in n]
     feats[layout.STATE_KEY] = {"dtype": "float32", "shape": (len(names),), "names": names}
     root = tmp_path_factory.mktemp("lacking") / "lacking"
-    ds = LeRobotDataset.create("t/lacking", fps=10, features=feats, root=root, robot_type=layout.ROBOT_TYPE,
-                               use_videos=False, video_backend="pyav")
+    ds = LeRobotDataset.create(
+        "t/lacking",
+        fps=10,
+        features=feats,
+        root=root,
+        robot_type=layout.ROBOT_TYPE,
+        use_videos=False,
+        video_backend="pyav",
+    )
     for _ in range(2):
         for t in range(4):
-            frame = {k: np.full((8, 8, 3), 10 * t, np.uint8) for k in feats if k.startswith(layout.IMAGE_KEY_PREFIX)}
+            frame = {
+                k: np.full((8, 8, 3), 10 * t, np.uint8)
+                for k in feats
+                if k.startswith(layout.IMAGE_KEY_PREFIX)
+            }
             frame[layout.STATE_KEY] = np.arange(len(names), dtype=np.float32) + t
             frame[layout.ACTION_KEY] = np.full(30, t, np.float32)
             frame["task"] = "t"

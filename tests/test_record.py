@@ -133,13 +133,31 @@ def test_resume_recomputes_lost_metadata(cube_ds, tmp_path):
 
 def test_resume_with_other_settings_is_refused(cube_ds):
     with pytest.raises(ValueError, match="seed"):
-        record_dataset("cube_in_box", cube_ds, episodes=3, seed=6, image_size=SIZE, progress=False, resume=True)
+        record_dataset(
+            "cube_in_box", cube_ds, episodes=3, seed=6, image_size=SIZE, progress=False, resume=True
+        )
     with pytest.raises(ValueError, match="env_options"):
-        record_dataset("cube_in_box", cube_ds, episodes=3, seed=5, image_size=SIZE, progress=False, resume=True,
-                       env_options={"pressure_noise": 2.0})
+        record_dataset(
+            "cube_in_box",
+            cube_ds,
+            episodes=3,
+            seed=5,
+            image_size=SIZE,
+            progress=False,
+            resume=True,
+            env_options={"pressure_noise": 2.0},
+        )
     with pytest.raises(ValueError, match="use_videos"):
-        record_dataset("cube_in_box", cube_ds, episodes=3, seed=5, image_size=SIZE, progress=False, resume=True,
-                       use_videos=True)
+        record_dataset(
+            "cube_in_box",
+            cube_ds,
+            episodes=3,
+            seed=5,
+            image_size=SIZE,
+            progress=False,
+            resume=True,
+            use_videos=True,
+        )
 
 
 def test_bad_input_changes_nothing(tmp_path, cube_ds):

@@ -27,7 +27,15 @@ def test_model_compiles_with_all_actuated_joints(model):
 
 def test_joint_order_limits_and_torques_follow_g1(model):
     assert layout.PART_JOINTS["left_arm"][0] == "left_shoulder_pitch"
-    assert layout.HAND_JOINTS == ("thumb_0", "thumb_1", "thumb_2", "middle_0", "middle_1", "index_0", "index_1")
+    assert layout.HAND_JOINTS == (
+        "thumb_0",
+        "thumb_1",
+        "thumb_2",
+        "middle_0",
+        "middle_1",
+        "index_0",
+        "index_1",
+    )
     # Left elbow range and torque limits as on the G1 (rad, N m).
     np.testing.assert_allclose(model.joint("left_elbow").range, [-1.0472, 2.0944])
     assert model.actuator("left_wrist_pitch").forcerange[1] == pytest.approx(5.0)

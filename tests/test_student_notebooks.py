@@ -48,11 +48,7 @@ def test_solution_blocks_become_stubs(tool):
     student = tool.make_student_notebook(solution_notebook())
     sources = [c.source for c in student.cells]
     assert sources[1] == (
-        "def double(x):\n"
-        "    # YOUR CODE HERE\n"
-        "    raise NotImplementedError\n"
-        "\n"
-        "print(double(3))"
+        "def double(x):\n    # YOUR CODE HERE\n    raise NotImplementedError\n\nprint(double(3))"
     )
     assert sources[2] == "# YOUR CODE HERE\nraise NotImplementedError\nanswer"
     assert not any("2 * x" in s or "42" in s for s in sources)
@@ -78,7 +74,11 @@ def test_outputs_stripped_and_input_unchanged(tool):
 
 @pytest.mark.parametrize(
     "source",
-    ["# BEGIN SOLUTION\nx = 1", "x = 1\n# END SOLUTION", "# BEGIN SOLUTION\n# BEGIN SOLUTION\n# END SOLUTION"],
+    [
+        "# BEGIN SOLUTION\nx = 1",
+        "x = 1\n# END SOLUTION",
+        "# BEGIN SOLUTION\n# BEGIN SOLUTION\n# END SOLUTION",
+    ],
 )
 def test_unbalanced_markers_are_an_error(tool, source):
     with pytest.raises(tool.SolutionMarkerError):
@@ -92,7 +92,9 @@ def test_command_line_writes_output_folder(tmp_path):
     out = tmp_path / "student"
     proc = subprocess.run(
         [sys.executable, str(SCRIPT), str(tmp_path / "book"), "--out", str(out)],
-        capture_output=True, text=True, check=False,
+        capture_output=True,
+        text=True,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     written = nbformat.read(out / "part" / "ex.ipynb", as_version=4)
@@ -110,7 +112,9 @@ def test_command_line_reports_bad_markers(tmp_path):
     nbformat.write(nb, tmp_path / "bad.ipynb")
     proc = subprocess.run(
         [sys.executable, str(SCRIPT), str(tmp_path / "bad.ipynb"), "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, check=False,
+        capture_output=True,
+        text=True,
+        check=False,
     )
     assert proc.returncode == 1
     assert "bad.ipynb" in proc.stderr and "END SOLUTION" in proc.stderr

@@ -26,18 +26,36 @@ def _state(path):
 @pytest.fixture(scope="module")
 def full_run(master_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "full"
-    res = train.train_policy("A_L-P", master_dataset, out, scale="smoke", seed=3, steps=8,
-                             overrides=QUICK, threads=1, progress=False, verbose=False)
+    res = train.train_policy(
+        "A_L-P",
+        master_dataset,
+        out,
+        scale="smoke",
+        seed=3,
+        steps=8,
+        overrides=QUICK,
+        threads=1,
+        progress=False,
+        verbose=False,
+    )
     return res
 
 
 def test_overfit_loss_falls_by_a_large_factor(overfit_dataset, tmp_path):
     l1 = []
     res = train.train_policy(
-        "A_L", overfit_dataset, tmp_path / "overfit", scale="smoke", seed=0, steps=50,
-        overrides=dict(batch_size=8, val_fraction=0.0, log_every=10, checkpoint_every=1000, lr=1e-3,
-                       lr_backbone=1e-4),
-        threads=1, progress=False, verbose=False,
+        "A_L",
+        overfit_dataset,
+        tmp_path / "overfit",
+        scale="smoke",
+        seed=0,
+        steps=50,
+        overrides=dict(
+            batch_size=8, val_fraction=0.0, log_every=10, checkpoint_every=1000, lr=1e-3, lr_backbone=1e-4
+        ),
+        threads=1,
+        progress=False,
+        verbose=False,
         callback=lambda step, info: l1.append(info["l1_loss"]),
     )
     assert len(l1) == 50
@@ -61,12 +79,20 @@ def test_run_folder_contents(full_run):
     assert len(info["split"]["val"]) == 1  # smoke holds out 20 % of 6 episodes
     ckpts = sorted(p.name for p in (run / "checkpoints").iterdir())
     assert ckpts == ["000004", "000008"]
-    for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json",
-                 SENSOR_FILE, train.STATE_FILE):
+    for name in (
+        "config.json",
+        "model.safetensors",
+        "policy_preprocessor.json",
+        "policy_postprocessor.json",
+        SENSOR_FILE,
+        train.STATE_FILE,
+    ):
         assert (run / "checkpoints" / "000008" / name).is_file(), name
     log = train.read_log(run)
     assert log["val_l1"].notna().sum() == 2  # validation at steps 4 and 8
-    assert json.loads((run / "summary.json").read_text())["final_val_l1"] == pytest.approx(log["val_l1"].iloc[-1])
+    assert json.loads((run / "summary.json").read_text())["final_val_l1"] == pytest.approx(
+        log["val_l1"].iloc[-1]
+    )
 
 
 def test_resume_reaches_identical_weights(full_run, master_dataset, tmp_path):
@@ -77,12 +103,34 @@ def test_resume_reaches_identical_weights(full_run, master_dataset, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train.train_policy("A_L-P", master_dataset, out, scale="smoke", seed=3, steps=8,
-                           overrides=QUICK, threads=1, progress=False, verbose=False, callback=stop)
+        train.train_policy(
+            "A_L-P",
+            master_dataset,
+            out,
+            scale="smoke",
+            seed=3,
+            steps=8,
+            overrides=QUICK,
+            threads=1,
+            progress=False,
+            verbose=False,
+            callback=stop,
+        )
     assert train.latest_checkpoint(out).name == "000004"
     assert not (out / "final").exists()
-    res = train.train_policy("A_L-P", master_dataset, out, scale="smoke", seed=3, steps=8, resume=True,
-                             overrides=QUICK, threads=1, progress=False, verbose=False)
+    res = train.train_policy(
+        "A_L-P",
+        master_dataset,
+        out,
+        scale="smoke",
+        seed=3,
+        steps=8,
+        resume=True,
+        overrides=QUICK,
+        threads=1,
+        progress=False,
+        verbose=False,
+    )
     a, b = _state(full_run.final_dir), _state(res.final_dir)
     assert a.keys() == b.keys()
     for k in a:
@@ -92,8 +140,18 @@ def test_resume_reaches_identical_weights(full_run, master_dataset, tmp_path):
     assert la["step"].tolist() == lb["step"].tolist()
     np.testing.assert_array_equal(la["l1"].to_numpy(), lb["l1"].to_numpy())
     # and a run with another seed really differs
-    other = train.train_policy("A_L-P", master_dataset, tmp_path / "seed4", scale="smoke", seed=4, steps=2,
-                               overrides=QUICK, threads=1, progress=False, verbose=False)
+    other = train.train_policy(
+        "A_L-P",
+        master_dataset,
+        tmp_path / "seed4",
+        scale="smoke",
+        seed=4,
+        steps=2,
+        overrides=QUICK,
+        threads=1,
+        progress=False,
+        verbose=False,
+    )
     c = _state(other.final_dir)
     assert not all(torch.equal(a[k], c[k]) for k in a)
 
@@ -114,8 +172,11 @@ def test_reload_with_lerobot_alone_and_run(full_run, master_dataset):
     # a full 110-D / 6-camera observation, as the simulator gives it
     view = MaskedDataset(master_dataset, "SWA-PVT", verbose=False)
     item = view[3]
-    obs = {k: (v.permute(1, 2, 0) * 255).round().to(torch.uint8).numpy()
-           for k, v in item.items() if k.startswith(layout.IMAGE_KEY_PREFIX)}
+    obs = {
+        k: (v.permute(1, 2, 0) * 255).round().to(torch.uint8).numpy()
+        for k, v in item.items()
+        if k.startswith(layout.IMAGE_KEY_PREFIX)
+    }
     obs[layout.STATE_KEY] = item[layout.STATE_KEY].numpy()
 
     policy.reset()
@@ -146,11 +207,32 @@ def test_policy_runner_steps_the_simulated_robot(full_run):
 
 def test_refuses_to_overwrite_and_checks_resume(full_run, master_dataset):
     with pytest.raises(FileExistsError, match="--resume"):
-        train.train_policy("A_L-P", master_dataset, full_run.run_dir, scale="smoke", seed=3, steps=8,
-                           overrides=QUICK, threads=1, progress=False, verbose=False)
+        train.train_policy(
+            "A_L-P",
+            master_dataset,
+            full_run.run_dir,
+            scale="smoke",
+            seed=3,
+            steps=8,
+            overrides=QUICK,
+            threads=1,
+            progress=False,
+            verbose=False,
+        )
     with pytest.raises(ValueError, match="different settings"):
-        train.train_policy("WA", master_dataset, full_run.run_dir, scale="smoke", seed=3, steps=8, resume=True,
-                           overrides=QUICK, threads=1, progress=False, verbose=False)
+        train.train_policy(
+            "WA",
+            master_dataset,
+            full_run.run_dir,
+            scale="smoke",
+            seed=3,
+            steps=8,
+            resume=True,
+            overrides=QUICK,
+            threads=1,
+            progress=False,
+            verbose=False,
+        )
 
 
 def test_missing_stream_fails_before_training(tmp_path, monkeypatch):
@@ -159,11 +241,18 @@ def test_missing_stream_fails_before_training(tmp_path, monkeypatch):
     feats = layout.dataset_features((8, 8))
     del feats["observation.images.cam_right_active"]
     root = tmp_path / "noact"
-    ds = LeRobotDataset.create("t/noact", fps=10, features=feats, root=root, use_videos=False, video_backend="pyav")
+    ds = LeRobotDataset.create(
+        "t/noact", fps=10, features=feats, root=root, use_videos=False, video_backend="pyav"
+    )
     for t in range(3):
         frame = {k: np.zeros((8, 8, 3), np.uint8) for k in feats if k.startswith(layout.IMAGE_KEY_PREFIX)}
-        frame.update({layout.STATE_KEY: np.zeros(110, np.float32), layout.ACTION_KEY: np.zeros(30, np.float32),
-                      "task": "t"})
+        frame.update(
+            {
+                layout.STATE_KEY: np.zeros(110, np.float32),
+                layout.ACTION_KEY: np.zeros(30, np.float32),
+                "task": "t",
+            }
+        )
         ds.add_frame(frame)
     ds.save_episode()
     ds.finalize()
@@ -197,21 +286,67 @@ def uaf_cli(monkeypatch):
 
 
 def test_cli_errors_are_clean(master_dataset, tmp_path, capsys, uaf_cli):
-    assert uaf_cli(["train", "--policy", "WA-X", "--dataset", str(master_dataset), "--out", str(tmp_path / "x"),
-                     "--scale", "smoke"]) == 2
+    assert (
+        uaf_cli(
+            [
+                "train",
+                "--policy",
+                "WA-X",
+                "--dataset",
+                str(master_dataset),
+                "--out",
+                str(tmp_path / "x"),
+                "--scale",
+                "smoke",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "uaf train: error: invalid policy name 'WA-X'" in err and "grammar" in err
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "file").write_text("x")
-    assert uaf_cli(["train", "--policy", "A", "--dataset", str(master_dataset), "--out", str(tmp_path / "busy"),
-                     "--scale", "smoke"]) == 2
+    assert (
+        uaf_cli(
+            [
+                "train",
+                "--policy",
+                "A",
+                "--dataset",
+                str(master_dataset),
+                "--out",
+                str(tmp_path / "busy"),
+                "--scale",
+                "smoke",
+            ]
+        )
+        == 2
+    )
     assert "already exists" in capsys.readouterr().err
 
 
 def test_cli_trains_every_table_i_policy_at_smoke_scale(master_dataset, tmp_path, uaf_cli):
     out = tmp_path / "table1"
-    rc = uaf_cli(["train", "--policy", "table-i", "--dataset", str(master_dataset), "--out", str(out),
-                   "--scale", "smoke", "--steps", "1", "--batch-size", "2", "--threads", "1", "--no-progress"])
+    rc = uaf_cli(
+        [
+            "train",
+            "--policy",
+            "table-i",
+            "--dataset",
+            str(master_dataset),
+            "--out",
+            str(out),
+            "--scale",
+            "smoke",
+            "--steps",
+            "1",
+            "--batch-size",
+            "2",
+            "--threads",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     for name in TABLE_I_POLICIES:
         summary = json.loads((out / name / "summary.json").read_text())
@@ -224,11 +359,33 @@ def test_cli_trains_every_table_i_policy_at_smoke_scale(master_dataset, tmp_path
 def test_resume_with_another_preset_is_refused(full_run, master_dataset):
     """The resume identity covers the whole preset (only the step count may grow)."""
     with pytest.raises(ValueError, match="preset.batch_size"):
-        train.train_policy("A_L-P", master_dataset, full_run.run_dir, scale="smoke", seed=3, steps=8, resume=True,
-                           overrides=dict(QUICK, batch_size=2), threads=1, progress=False, verbose=False)
+        train.train_policy(
+            "A_L-P",
+            master_dataset,
+            full_run.run_dir,
+            scale="smoke",
+            seed=3,
+            steps=8,
+            resume=True,
+            overrides=dict(QUICK, batch_size=2),
+            threads=1,
+            progress=False,
+            verbose=False,
+        )
     with pytest.raises(ValueError, match="preset.lr"):
-        train.train_policy("A_L-P", master_dataset, full_run.run_dir, scale="smoke", seed=3, steps=8, resume=True,
-                           overrides=dict(QUICK, lr=5e-4), threads=1, progress=False, verbose=False)
+        train.train_policy(
+            "A_L-P",
+            master_dataset,
+            full_run.run_dir,
+            scale="smoke",
+            seed=3,
+            steps=8,
+            resume=True,
+            overrides=dict(QUICK, lr=5e-4),
+            threads=1,
+            progress=False,
+            verbose=False,
+        )
 
 
 def test_table_i_is_the_datasets_task(tmp_path):
@@ -257,12 +414,51 @@ def test_build_policy_leaves_the_callers_config_alone():
 
 def test_preset_flags_reach_the_run(master_dataset, tmp_path, uaf_cli):
     out = tmp_path / "flags"
-    rc = uaf_cli(["train", "--policy", "A_L", "--dataset", str(master_dataset), "--out", str(out), "--scale", "smoke",
-                  "--steps", "2", "--batch-size", "2", "--chunk-size", "4", "--n-action-steps", "4",
-                  "--backbone-norm", "frozen", "--threads", "1", "--no-progress"])
+    rc = uaf_cli(
+        [
+            "train",
+            "--policy",
+            "A_L",
+            "--dataset",
+            str(master_dataset),
+            "--out",
+            str(out),
+            "--scale",
+            "smoke",
+            "--steps",
+            "2",
+            "--batch-size",
+            "2",
+            "--chunk-size",
+            "4",
+            "--n-action-steps",
+            "4",
+            "--backbone-norm",
+            "frozen",
+            "--threads",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     preset = json.loads((out / "run.json").read_text())["preset"]
     assert preset["chunk_size"] == 4 and preset["batch_size"] == 2 and preset["backbone_norm"] == "frozen"
-    assert uaf_cli(["train", "--policy", "A_L", "--dataset", str(master_dataset), "--out", str(tmp_path / "bad"),
-                    "--scale", "smoke", "--batch-size", "0"]) == 2
+    assert (
+        uaf_cli(
+            [
+                "train",
+                "--policy",
+                "A_L",
+                "--dataset",
+                str(master_dataset),
+                "--out",
+                str(tmp_path / "bad"),
+                "--scale",
+                "smoke",
+                "--batch-size",
+                "0",
+            ]
+        )
+        == 2
+    )
     assert not (tmp_path / "bad").exists()

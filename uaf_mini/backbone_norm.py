@@ -145,4 +145,6 @@ def load_into_trainable(policy, state_dict: dict) -> None:
     missing, unexpected = policy.load_state_dict(state_dict, strict=False)
     missing = [k for k in missing if not k.endswith("num_batches_tracked")]
     if missing or unexpected:
-        raise RuntimeError(f"checkpoint does not match the policy: missing {missing}, unexpected {unexpected}")
+        raise RuntimeError(
+            f"checkpoint does not match the policy: missing {missing}, unexpected {unexpected}"
+        )

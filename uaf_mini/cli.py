@@ -29,8 +29,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        print("\nInterrupted. Everything saved so far is kept; rerun with --resume to continue.",
-              file=sys.stderr)
+        print(
+            "\nInterrupted. Everything saved so far is kept; rerun with --resume to continue.",
+            file=sys.stderr,
+        )
         return 130
     except (ValueError, OSError) as err:
         if args.debug:

@@ -75,11 +75,22 @@ class G1TaskEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, task: str, seed: int | None = None, image_size=None, fps=None, n_cans=None,
-                 scale: str | None = None, render_cameras: bool = True, pressure: PressureConfig | None = None,
-                 pressure_noise: float = 1.0, torque: TorqueConfig | None = None,
-                 max_duration: float | None = None, render_mode: str | None = "rgb_array",
-                 overview_size=(240, 320)):
+    def __init__(
+        self,
+        task: str,
+        seed: int | None = None,
+        image_size=None,
+        fps=None,
+        n_cans=None,
+        scale: str | None = None,
+        render_cameras: bool = True,
+        pressure: PressureConfig | None = None,
+        pressure_noise: float = 1.0,
+        torque: TorqueConfig | None = None,
+        max_duration: float | None = None,
+        render_mode: str | None = "rgb_array",
+        overview_size=(240, 320),
+    ):
         check_task(task)
         sc = get_scale(scale)
         self.task_name = task
@@ -109,7 +120,9 @@ class G1TaskEnv(gym.Env):
         self.ctrl_hi = self.model.actuator_ctrlrange[self.act_ids, 1].astype(np.float32)
         self.qadr = {p: joint_qpos_addr(self.model, layout.PART_JOINTS[p]) for p in layout.PARTS}
         self.dadr = {p: joint_dof_addr(self.model, layout.PART_JOINTS[p]) for p in layout.PARTS}
-        self.max_duration = float(max_duration if max_duration is not None else task_max_duration(task, self.n_cans))
+        self.max_duration = float(
+            max_duration if max_duration is not None else task_max_duration(task, self.n_cans)
+        )
         h, w = self.image_size
         spaces = {layout.image_key(c): gym.spaces.Box(0, 255, (h, w, 3), np.uint8) for c in layout.CAMERAS}
         spaces[layout.STATE_KEY] = gym.spaces.Box(-np.inf, np.inf, (layout.STATE_DIM,), np.float32)
@@ -272,8 +285,10 @@ class G1TaskEnv(gym.Env):
         tau = self.torque.read(d, rng)
         pres = self.pressure.read(d, 1.0 / self.fps, rng)
         q = {p: d.qpos[self.qadr[p]].astype(np.float32) for p in layout.PARTS}
-        dq = {p: (d.qvel[self.dadr[p]] + rng.normal(0, QVEL_NOISE, len(self.dadr[p]))).astype(np.float32)
-              for p in layout.PARTS}
+        dq = {
+            p: (d.qvel[self.dadr[p]] + rng.normal(0, QVEL_NOISE, len(self.dadr[p]))).astype(np.float32)
+            for p in layout.PARTS
+        }
         return layout.StateParts(
             arm_qpos={s: q[f"{s}_arm"] for s in layout.SIDES},
             arm_qvel={s: dq[f"{s}_arm"] for s in layout.SIDES},
@@ -295,7 +310,9 @@ class G1TaskEnv(gym.Env):
         if self._rendered and self._rig is None:
             self._rig = CameraRig(self.model, self.image_size)
         for cam in layout.CAMERAS:
-            obs[layout.image_key(cam)] = self._rig.render(self.data, cam) if cam in self._rendered else self._black
+            obs[layout.image_key(cam)] = (
+                self._rig.render(self.data, cam) if cam in self._rendered else self._black
+            )
         if self._rendered:
             self.timers["render"] += time.perf_counter() - t1
         return obs

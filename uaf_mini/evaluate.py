@@ -59,7 +59,9 @@ def eval_seeds(n: int) -> list[int]:
 
 
 # ------------------------------------------------------------------ statistics
-def bootstrap_ci(values, level: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> tuple[float, float]:
+def bootstrap_ci(
+    values, level: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0
+) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean of ``values``.
 
     Args:
@@ -185,7 +187,9 @@ def _check_target(target: EvalTarget, task: str, image_size, fps: int) -> None:
         )
     ck_fps = info.get("fps")
     if ck_fps is not None and int(ck_fps) != int(fps):
-        raise ValueError(f"checkpoint {target.checkpoint} was trained at {ck_fps} Hz, the evaluation runs at {fps} Hz")
+        raise ValueError(
+            f"checkpoint {target.checkpoint} was trained at {ck_fps} Hz, the evaluation runs at {fps} Hz"
+        )
 
 
 def _dataset_seeds(target: EvalTarget) -> set[int]:
@@ -205,21 +209,23 @@ def _trial_record(index: int, res, traj_file: str | None) -> dict:
     from uaf_mini.record import _to_jsonable
 
     info = res.info
-    return _to_jsonable({
-        "trial": index,
-        "seed": res.seed,
-        "success": float(info["success"]),
-        "completed": bool(info["success"] >= 1.0 - 1e-9),
-        "subtasks": info["subtasks"],
-        "returned_home": bool(info["returned_home"]),
-        "execution_time": info["execution_time"],
-        "elapsed_time": float(info["elapsed_time"]),
-        "steps": res.steps,
-        "terminated": res.terminated,
-        "truncated": res.truncated,
-        "event_counts": info["event_counts"],
-        "trajectory": traj_file,
-    })
+    return _to_jsonable(
+        {
+            "trial": index,
+            "seed": res.seed,
+            "success": float(info["success"]),
+            "completed": bool(info["success"] >= 1.0 - 1e-9),
+            "subtasks": info["subtasks"],
+            "returned_home": bool(info["returned_home"]),
+            "execution_time": info["execution_time"],
+            "elapsed_time": float(info["elapsed_time"]),
+            "steps": res.steps,
+            "terminated": res.terminated,
+            "truncated": res.truncated,
+            "event_counts": info["event_counts"],
+            "trajectory": traj_file,
+        }
+    )
 
 
 def _read_trials(path: Path) -> list[dict]:
@@ -328,8 +334,12 @@ def evaluate(
     if target.checkpoint is not None:
         from uaf_mini.runner import PolicyRunner
 
-        runner = PolicyRunner(target.checkpoint, device=device, temporal_ensemble_coeff=temporal_ensemble_coeff,
-                              n_action_steps=n_action_steps)
+        runner = PolicyRunner(
+            target.checkpoint,
+            device=device,
+            temporal_ensemble_coeff=temporal_ensemble_coeff,
+            n_action_steps=n_action_steps,
+        )
     elif temporal_ensemble_coeff is not None or n_action_steps is not None:
         raise ValueError("--ensemble and --n-action-steps apply to a policy checkpoint, not to the expert")
 
@@ -376,8 +386,9 @@ def evaluate(
         have_video = {"success": True, "failure": True}
 
     envs = [make_env(task, **env_kw) for _ in range(min(batch, n))]
-    bar = tqdm(total=n, initial=len(done), desc=f"eval {target.name} on {task}", unit="trial",
-               disable=not progress)
+    bar = tqdm(
+        total=n, initial=len(done), desc=f"eval {target.name} on {task}", unit="trial", disable=not progress
+    )
     t0 = time.time()
     try:
         for g0 in range(len(done), n, batch):
@@ -385,14 +396,23 @@ def evaluate(
             group_envs = envs[: len(idx)]
             want_video = not all(have_video.values())
             if runner is not None:
-                res = rollout_batch(group_envs, [seeds[i] for i in idx], agent_batch=_GroupRunner(runner, len(idx)),
-                                    trajectory=True, video_every=video_every if want_video else 0)
+                res = rollout_batch(
+                    group_envs,
+                    [seeds[i] for i in idx],
+                    agent_batch=_GroupRunner(runner, len(idx)),
+                    trajectory=True,
+                    video_every=video_every if want_video else 0,
+                )
             else:
                 from uaf_mini.teleop.operator import OperatorAgent
 
-                res = rollout_batch(group_envs, [seeds[i] for i in idx],
-                                    agents=[OperatorAgent(e) for e in group_envs],
-                                    trajectory=True, video_every=video_every if want_video else 0)
+                res = rollout_batch(
+                    group_envs,
+                    [seeds[i] for i in idx],
+                    agents=[OperatorAgent(e) for e in group_envs],
+                    trajectory=True,
+                    video_every=video_every if want_video else 0,
+                )
             records = []
             for i, r in zip(idx, res):
                 traj_dir = out / "trajectories"
@@ -405,8 +425,9 @@ def evaluate(
                 if r.frames and not have_video[kind]:
                     _write_gif(out / "videos" / f"{kind}.gif", r.frames, fps=sc.fps / video_every)
                     have_video[kind] = True
-                    (out / "videos" / f"{kind}.json").write_text(json.dumps({"seed": r.seed, "trial": i,
-                                                                              "success": rec["success"]}))
+                    (out / "videos" / f"{kind}.json").write_text(
+                        json.dumps({"seed": r.seed, "trial": i, "success": rec["success"]})
+                    )
             _append(trials_path, records)
             done.extend(records)
             bar.update(len(records))
@@ -423,15 +444,20 @@ def evaluate(
         "task": task,
         **summarize(done),
         "inference_ms_per_step": latency,
-        "batched_inference_ms_per_trial_step": (1000 * runner.inference_s / max(runner.inference_calls, 1)
-                                                / min(batch, n)) if runner and runner.inference_calls else None,
+        "batched_inference_ms_per_trial_step": (
+            1000 * runner.inference_s / max(runner.inference_calls, 1) / min(batch, n)
+        )
+        if runner and runner.inference_calls
+        else None,
         "execution": runner.execution if runner else None,
     }
     prev = _read_json(out / SUMMARY_FILE)
     wall_total = wall + float(prev.get("manifest", {}).get("wall_time_s", 0.0) or 0.0) if prev else wall
     summary["manifest"] = make_manifest(
         command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}",
-        sc.name, f"eval_seeds({n}) = {EVAL_SEED_BASE} + i, i < {n}", wall_total,
+        sc.name,
+        f"eval_seeds({n}) = {EVAL_SEED_BASE} + i, i < {n}",
+        wall_total,
         checkpoint=str(target.checkpoint) if target.checkpoint else EXPERT,
         training=_training_manifest(target),
         batch=int(batch),
@@ -478,8 +504,19 @@ def _single_latency(runner, task: str, env_kw: dict, calls: int = 10) -> float:
 def _training_manifest(target: EvalTarget) -> dict | None:
     if target.checkpoint is None:
         return None
-    keep = ("policy", "dataset", "scale", "seed", "n_episodes", "train_frames", "preset", "backbone_pretrained",
-            "backbone_norm_trained", "threads", "torch")
+    keep = (
+        "policy",
+        "dataset",
+        "scale",
+        "seed",
+        "n_episodes",
+        "train_frames",
+        "preset",
+        "backbone_pretrained",
+        "backbone_norm_trained",
+        "threads",
+        "torch",
+    )
     out = {k: target.run_info[k] for k in keep if k in target.run_info}
     for k in ("steps", "wall_time_s", "final_l1", "final_val_l1"):
         if k in target.train_summary:
@@ -488,8 +525,20 @@ def _training_manifest(target: EvalTarget) -> dict | None:
 
 
 def _write_csv(path: Path, trials: list[dict]) -> None:
-    cols = ["trial", "seed", "success", "completed", "returned_home", "execution_time", "elapsed_time", "steps",
-            "terminated", "truncated", "events", "subtasks"]
+    cols = [
+        "trial",
+        "seed",
+        "success",
+        "completed",
+        "returned_home",
+        "execution_time",
+        "elapsed_time",
+        "steps",
+        "terminated",
+        "truncated",
+        "events",
+        "subtasks",
+    ]
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
@@ -531,8 +580,11 @@ def add_cli(subparsers) -> None:
     p.add_argument("--trials", type=int, default=None, help="number of trials (default: the scale's)")
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: the checkpoint's)")
     p.add_argument("--batch", type=int, default=10, help="trials run in lockstep (one batched forward pass)")
-    p.add_argument("--ensemble", default=None,
-                   help="temporal ensembling: a coefficient, or 'off' (default: the checkpoint's setting)")
+    p.add_argument(
+        "--ensemble",
+        default=None,
+        help="temporal ensembling: a coefficient, or 'off' (default: the checkpoint's setting)",
+    )
     p.add_argument("--n-action-steps", type=int, default=None, help="actions per query with --ensemble off")
     p.add_argument("--device", default="auto", help="torch device (auto: a GPU if there is one)")
     p.add_argument("--no-video", action="store_true", help="write no videos")
@@ -547,7 +599,8 @@ def format_summary(s: dict) -> str:
     t = s["mean_execution_time_s"]
     lines = [
         f"{s['policy']} on {s['task']}: {s['trials']} trials",
-        f"  mean success    {100 * s['mean_success']:.1f} %  (95 % bootstrap {100 * lo:.1f}-{100 * hi:.1f} %)",
+        f"  mean success    {100 * s['mean_success']:.1f} %  "
+        f"(95 % bootstrap {100 * lo:.1f}-{100 * hi:.1f} %)",
         f"  completed       {s['completed']}/{s['trials']}  (95 % Wilson {100 * clo:.1f}-{100 * chi:.1f} %)",
         f"  execution time  {'-' if t is None else f'{t:.1f} s'} (completed trials)",
         f"  truncations     {s['truncations']}",
@@ -562,14 +615,33 @@ def _cli_eval(args: argparse.Namespace) -> int:
 
     if args.trials is not None and args.trials < 1:
         raise ValueError(f"--trials must be at least 1, got {args.trials}")
-    s = evaluate(args.checkpoint, args.task, args.out, trials=args.trials, scale=args.scale, batch=args.batch,
-                 temporal_ensemble_coeff=args.ensemble, n_action_steps=args.n_action_steps, device=args.device,
-                 videos=not args.no_video, progress=not args.no_progress,
-                 command=command_line(prog="uaf", argv=getattr(args, "argv", None)))
+    s = evaluate(
+        args.checkpoint,
+        args.task,
+        args.out,
+        trials=args.trials,
+        scale=args.scale,
+        batch=args.batch,
+        temporal_ensemble_coeff=args.ensemble,
+        n_action_steps=args.n_action_steps,
+        device=args.device,
+        videos=not args.no_video,
+        progress=not args.no_progress,
+        command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
+    )
     print(format_summary(s))
     print(f"wrote {args.out}/{SUMMARY_FILE}", file=sys.stderr)
     return 0
 
 
-__all__ = ["evaluate", "eval_seeds", "bootstrap_ci", "wilson_interval", "summarize", "load_trials",
-           "load_summary", "format_summary", "EXPERT"]
+__all__ = [
+    "evaluate",
+    "eval_seeds",
+    "bootstrap_ci",
+    "wilson_interval",
+    "summarize",
+    "load_trials",
+    "load_summary",
+    "format_summary",
+    "EXPERT",
+]

@@ -16,10 +16,16 @@ def code_version() -> str:
 
     here = Path(__file__).resolve().parent
     try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True,
-                             text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "."], cwd=here, capture_output=True,
-                               text=True, timeout=5).stdout.strip() if rev else ""
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        ).stdout.strip()
+        dirty = (
+            subprocess.run(
+                ["git", "status", "--porcelain", "."], cwd=here, capture_output=True, text=True, timeout=5
+            ).stdout.strip()
+            if rev
+            else ""
+        )
     except (OSError, subprocess.SubprocessError):
         rev, dirty = "", ""
     if not rev:

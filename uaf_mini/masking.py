@@ -130,7 +130,8 @@ def check_streams(cfg: SensorConfig | str, features: Mapping, where: str = "the 
     if missing:
         groups = list(dict.fromkeys(n.rsplit("_", 1)[0] for n in missing))  # master order
         problems.append(
-            f"state entries {', '.join(g + '_*' for g in groups)} ({len(missing)} values) in '{layout.STATE_KEY}'"
+            f"state entries {', '.join(g + '_*' for g in groups)} ({len(missing)} values) "
+            f"in '{layout.STATE_KEY}'"
         )
     act = features.get(layout.ACTION_KEY)
     if act is None:
@@ -240,9 +241,7 @@ def policy_features(
 def _image_to_chw_float(img, image_size: tuple[int, int] | None = None) -> torch.Tensor:
     t = torch.from_numpy(np.ascontiguousarray(img)) if isinstance(img, np.ndarray) else torch.as_tensor(img)
     if t.dtype != torch.uint8 or t.ndim < 3 or t.shape[-1] != 3:
-        raise ValueError(
-            f"camera images must be uint8 (..., H, W, 3), got {tuple(t.shape)} {t.dtype}"
-        )
+        raise ValueError(f"camera images must be uint8 (..., H, W, 3), got {tuple(t.shape)} {t.dtype}")
     out = t.movedim(-1, -3).to(torch.float32).div(255)
     if image_size is not None and tuple(out.shape[-2:]) != tuple(image_size):
         lead = out.shape[:-3]
@@ -434,7 +433,9 @@ class MaskedDataset(torch.utils.data.Dataset):
         if self.delta_timestamps:
             unknown = [k for k in self.delta_timestamps if k != layout.ACTION_KEY]
             if unknown:
-                raise ValueError(f"delta_timestamps are supported for '{layout.ACTION_KEY}' only, got {unknown}")
+                raise ValueError(
+                    f"delta_timestamps are supported for '{layout.ACTION_KEY}' only, got {unknown}"
+                )
             check_delta_timestamps(self.delta_timestamps, self.fps, tolerance_s)
             self.delta_indices = get_delta_indices(self.delta_timestamps, self.fps)
 
@@ -466,10 +467,10 @@ class MaskedDataset(torch.utils.data.Dataset):
         table = pa.concat_tables(tables)
         self.n_frames = table.num_rows
 
-        def col_np(name: str, dtype) -> np.ndarray:
+        def col_np(name: str, dtype, table=table) -> np.ndarray:
             return table[name].to_numpy().astype(dtype)
 
-        def col_2d(name: str) -> torch.Tensor:
+        def col_2d(name: str, table=table) -> torch.Tensor:
             flat = table[name].combine_chunks().flatten().to_numpy(zero_copy_only=False)  # respects offsets
             return torch.from_numpy(np.asarray(flat, dtype=np.float32).reshape(self.n_frames, -1).copy())
 
@@ -502,7 +503,8 @@ class MaskedDataset(torch.utils.data.Dataset):
         self.cache_bytes = nbytes
         if verbose:
             print(
-                f"[masking] {self.cfg}: caching {len(self.cfg.image_keys)} camera(s) x {self.n_frames} frames "
+                f"[masking] {self.cfg}: caching {len(self.cfg.image_keys)} camera(s) "
+                f"x {self.n_frames} frames "
                 f"x {h}x{w}x3 uint8 = {_human_bytes(nbytes)} in memory "
                 f"(skipping {len(layout.CAMERAS) - len(self.cfg.image_keys)} masked camera(s))",
                 flush=True,
@@ -520,7 +522,9 @@ class MaskedDataset(torch.utils.data.Dataset):
             self._images[key] = torch.from_numpy(_decode_png_column(key, blobs, threads))
             shape = tuple(self._images[key].shape[1:])
             if shape != tuple(self.meta.features[key]["shape"]):
-                raise ValueError(f"'{key}' frames have shape {shape}, features say {self.meta.features[key]['shape']}")
+                raise ValueError(
+                    f"'{key}' frames have shape {shape}, features say {self.meta.features[key]['shape']}"
+                )
         for key in video_cols:
             self._images[key] = torch.from_numpy(self._decode_video(key))
         del table, tables
@@ -537,7 +541,9 @@ class MaskedDataset(torch.utils.data.Dataset):
             info = self.meta.episodes[e]
             shift = float(info[f"videos/{key}/from_timestamp"])
             path = self.root / self.meta.get_video_file_path(e, key)
-            out[rows] = _decode_video_episode(key, path, [shift + float(t) for t in ts[rows]], self.tolerance_s)
+            out[rows] = _decode_video_episode(
+                key, path, [shift + float(t) for t in ts[rows]], self.tolerance_s
+            )
         return out
 
     # ---------------------------------------------------------- access
@@ -610,7 +616,9 @@ class MaskedDataset(torch.utils.data.Dataset):
             generator: Random source for shuffling.
             drop_last: Drop the last incomplete batch.
         """
-        rows_t = torch.as_tensor(np.arange(self.n_frames) if rows is None else np.asarray(rows), dtype=torch.long)
+        rows_t = torch.as_tensor(
+            np.arange(self.n_frames) if rows is None else np.asarray(rows), dtype=torch.long
+        )
         if shuffle:
             rows_t = rows_t[torch.randperm(len(rows_t), generator=generator)]
         n = len(rows_t)
@@ -710,22 +718,30 @@ def make_synthetic_master_dataset(
                 for part in layout.PARTS[:4]:
                     ac = layout.action_slice(part)
                     state[layout.state_slice(part, "qvel")] = vel[ac]
-                    state[layout.state_slice(part, "torque")] = 0.1 * (vel[ac] - prev_vel[ac]) + 0.05 * prev[ac]
+                    state[layout.state_slice(part, "torque")] = (
+                        0.1 * (vel[ac] - prev_vel[ac]) + 0.05 * prev[ac]
+                    )
                 for part in ("left_hand", "right_hand"):
                     grip = float(np.clip(smooth * 2 - 0.5, 0, 1))
-                    state[layout.state_slice(part, "pressure")] = grip * (1 + 0.1 * rng.normal(size=layout.N_PRESSURE))
+                    state[layout.state_slice(part, "pressure")] = grip * (
+                        1 + 0.1 * rng.normal(size=layout.N_PRESSURE)
+                    )
                 frame = {layout.STATE_KEY: state, layout.ACTION_KEY: action, "task": task}
                 for ci, cam in enumerate(layout.CAMERAS):
                     img = np.zeros((h, w, 3), np.uint8)
                     img[..., 2] = 40 + 20 * ci
                     cy = int((0.5 + 0.35 * goal[0] * (1 - 0.5 * smooth)) * (h - side))
-                    cx = int((0.1 + 0.8 * smooth) * (w - side)) if ci % 2 == 0 else int(
-                        (0.5 + 0.35 * goal[1]) * (w - side)
+                    cx = (
+                        int((0.1 + 0.8 * smooth) * (w - side))
+                        if ci % 2 == 0
+                        else int((0.5 + 0.35 * goal[1]) * (w - side))
                     )
                     cy, cx = int(np.clip(cy, 0, h - side)), int(np.clip(cx, 0, w - side))
                     img[cy : cy + side, cx : cx + side, 0] = 255
                     img[cy : cy + side, cx : cx + side, 1] = int(128 + 100 * goal[1])
-                    img[..., 1] = np.maximum(img[..., 1], ((xx + yy + 7 * ci) % 16 == 0) * 60).astype(np.uint8)
+                    img[..., 1] = np.maximum(img[..., 1], ((xx + yy + 7 * ci) % 16 == 0) * 60).astype(
+                        np.uint8
+                    )
                     frame[layout.image_key(cam)] = img
                 ds.add_frame(frame)
                 prev_vel = vel

@@ -167,6 +167,7 @@ class SensorConfig:
         Only the letter after an underscore becomes a subscript, as in the
         paper's plotting code.
         """
+
         def fmt(tokens: list[tuple[str, str]]) -> str:
             return "".join(f"{l}$_{s}$" if s else l for l, s in tokens)
 
@@ -227,10 +228,7 @@ class SensorConfig:
     def state_parts(self) -> tuple[tuple[str, str], ...]:
         """``(part, quantity)`` pairs kept in the state, in master order."""
         return tuple(
-            (part, q)
-            for part in layout.PARTS
-            for q in layout.PART_QUANTITIES[part]
-            if self._keeps(part, q)
+            (part, q) for part in layout.PARTS for q in layout.PART_QUANTITIES[part] if self._keeps(part, q)
         )
 
     @property
@@ -304,7 +302,9 @@ def parse(name: str) -> SensorConfig:
             hint = " (proprioception goes after '-')" if letter in _PROPRIO_ORDER else ""
             raise _fail(name, f"{letter!r} is not a camera letter; use S, W or A{hint}")
         if letter in seen:
-            raise _fail(name, f"camera {letter!r} appears twice (write it once; {letter} alone means both cameras)")
+            raise _fail(
+                name, f"camera {letter!r} appears twice (write it once; {letter} alone means both cameras)"
+            )
         if seen and list(CAMERA_GROUPS).index(letter) < list(CAMERA_GROUPS).index(seen[-1]):
             raise _fail(name, f"cameras must be written in the order S, W, A ({letter!r} after {seen[-1]!r})")
         seen.append(letter)

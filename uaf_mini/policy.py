@@ -41,16 +41,17 @@ import math
 import os
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.masking import as_config, mask_observation, policy_features, policy_image_size, state_indices
-from uaf_mini.naming import SensorConfig, parse
+from uaf_mini.masking import as_config, mask_observation, policy_features, policy_image_size
+from uaf_mini.naming import SensorConfig
 from uaf_mini.scale import Scale, get_scale
 
 #: File written next to lerobot's files in every checkpoint folder.
@@ -129,16 +130,33 @@ class ActPreset:
 
     def __post_init__(self) -> None:
         problems = []
-        for name in ("chunk_size", "n_action_steps", "dim_model", "n_heads", "dim_feedforward",
-                     "n_encoder_layers", "n_decoder_layers", "latent_dim", "batch_size", "steps",
-                     "log_every", "val_every", "checkpoint_every", "image_downsample"):
+        for name in (
+            "chunk_size",
+            "n_action_steps",
+            "dim_model",
+            "n_heads",
+            "dim_feedforward",
+            "n_encoder_layers",
+            "n_decoder_layers",
+            "latent_dim",
+            "batch_size",
+            "steps",
+            "log_every",
+            "val_every",
+            "checkpoint_every",
+            "image_downsample",
+        ):
             if int(getattr(self, name)) < 1:
                 problems.append(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.n_action_steps > self.chunk_size:
-            problems.append(f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size ({self.chunk_size})")
+            problems.append(
+                f"n_action_steps ({self.n_action_steps}) cannot exceed chunk_size ({self.chunk_size})"
+            )
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
-            problems.append("temporal ensembling needs n_action_steps = 1 "
-                            f"(got {self.n_action_steps}); set temporal_ensemble_coeff to None")
+            problems.append(
+                "temporal ensembling needs n_action_steps = 1 "
+                f"(got {self.n_action_steps}); set temporal_ensemble_coeff to None"
+            )
         if self.dim_model % max(int(self.n_heads), 1):
             problems.append(f"dim_model ({self.dim_model}) must be a multiple of n_heads ({self.n_heads})")
         if not 0.0 <= self.val_fraction < 1.0:
@@ -365,8 +383,10 @@ def act_config(
 
     cfg = as_config(cfg)
     sc = scale if isinstance(scale, Scale) else get_scale(scale)
-    p = replace(preset, **{k: v for k, v in overrides.items() if v is not None}) if preset else get_preset(
-        sc, **overrides
+    p = (
+        replace(preset, **{k: v for k, v in overrides.items() if v is not None})
+        if preset
+        else get_preset(sc, **overrides)
     )
     if features is None:
         features = layout.dataset_features(sc.image_size)
@@ -507,8 +527,9 @@ def gradient_step(policy, optimizer, batch: dict, grad_clip: float | None) -> tu
     return loss, info
 
 
-def control_latencies(policy, pre, post, obs: dict, cfg: SensorConfig | str, image_size, calls: int,
-                      warmup: int = 2) -> list[float]:
+def control_latencies(
+    policy, pre, post, obs: dict, cfg: SensorConfig | str, image_size, calls: int, warmup: int = 2
+) -> list[float]:
     """Seconds per control step (mask, pre-process, ``select_action``, post-process).
 
     Args:
@@ -564,7 +585,10 @@ def time_policy(
     img_size = policy_image_size(features, p.image_downsample)
     rng = np.random.default_rng(seed)
     h, w = sc.image_size
-    full = {layout.image_key(c): rng.integers(0, 256, (p.batch_size, h, w, 3), dtype=np.uint8) for c in layout.CAMERAS}
+    full = {
+        layout.image_key(c): rng.integers(0, 256, (p.batch_size, h, w, 3), dtype=np.uint8)
+        for c in layout.CAMERAS
+    }
     full[layout.STATE_KEY] = rng.normal(size=(p.batch_size, layout.STATE_DIM)).astype(np.float32)
     batch = mask_observation(full, cfg, image_size=img_size)
     batch[layout.ACTION_KEY] = torch.randn(p.batch_size, p.chunk_size, layout.ACTION_DIM)

@@ -89,18 +89,20 @@ def _to_jsonable(x):
 
 
 def _episode_record(index: int, seed: int, task: str, out: dict) -> dict:
-    return _to_jsonable({
-        "episode_index": index,
-        "seed": seed,
-        "task": task,
-        "steps": out["steps"],
-        "expert_success": out["success"],
-        "subtasks": out["subtasks"],
-        "returned_home": out["returned_home"],
-        "execution_time": out["execution_time"],
-        "event_counts": out["event_counts"],
-        **{k: v for k, v in out["metadata"].items() if k != "seed"},
-    })
+    return _to_jsonable(
+        {
+            "episode_index": index,
+            "seed": seed,
+            "task": task,
+            "steps": out["steps"],
+            "expert_success": out["success"],
+            "subtasks": out["subtasks"],
+            "returned_home": out["returned_home"],
+            "execution_time": out["execution_time"],
+            "event_counts": out["event_counts"],
+            **{k: v for k, v in out["metadata"].items() if k != "seed"},
+        }
+    )
 
 
 def _check_root(root: Path, resume: bool) -> None:
@@ -177,8 +179,9 @@ def record_dataset(
     from uaf_mini.env import make_env
     from uaf_mini.teleop.operator import run_demonstration
 
-    env = make_env(task, image_size=image_size or sc.image_size, fps=fps or sc.fps, scale=sc.name,
-                   **(env_options or {}))
+    env = make_env(
+        task, image_size=image_size or sc.image_size, fps=fps or sc.fps, scale=sc.name, **(env_options or {})
+    )
     repo_id = repo_id or f"uaf_mini/{task}_master"
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets import LeRobotDataset
@@ -186,16 +189,24 @@ def record_dataset(
     env_options = _to_jsonable(dict(env_options or {}))
     if resume:
         info = json.loads((root / RECORDING_FILE).read_text()) if (root / RECORDING_FILE).is_file() else {}
-        identity = {"task": task, "seed": int(seed), "image_size": list(env.image_size), "fps": env.fps,
-                    "n_cans": env.n_cans, "use_videos": bool(use_videos), "env_options": env_options}
+        identity = {
+            "task": task,
+            "seed": int(seed),
+            "image_size": list(env.image_size),
+            "fps": env.fps,
+            "n_cans": env.n_cans,
+            "use_videos": bool(use_videos),
+            "env_options": env_options,
+        }
         for key, want in identity.items():
             if key in info and info[key] != want:
                 raise ValueError(
                     f"cannot resume: the dataset in {root} was recorded with {key}={info[key]}, "
                     f"not {want}. Use the same settings or another --root."
                 )
-        ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav",
-                                           image_writer_threads=IMAGE_WRITER_THREADS)
+        ds = LeRobotDataset.resume(
+            repo_id, root=root, video_backend="pyav", image_writer_threads=IMAGE_WRITER_THREADS
+        )
         done = int(ds.meta.total_episodes)
         _align_episode_meta(root, done, task, seed, env, run_demonstration, env_options)
     else:
@@ -213,12 +224,23 @@ def record_dataset(
             video_backend="pyav",
             image_writer_threads=IMAGE_WRITER_THREADS,
         )
-        (root / RECORDING_FILE).write_text(json.dumps({
-            "task": task, "seed": int(seed), "scale": sc.name, "image_size": list(env.image_size),
-            "fps": env.fps, "n_cans": env.n_cans, "use_videos": bool(use_videos), "repo_id": repo_id,
-            "env_options": env_options,
-            "uaf_mini_version": _version(),
-        }, indent=2))
+        (root / RECORDING_FILE).write_text(
+            json.dumps(
+                {
+                    "task": task,
+                    "seed": int(seed),
+                    "scale": sc.name,
+                    "image_size": list(env.image_size),
+                    "fps": env.fps,
+                    "n_cans": env.n_cans,
+                    "use_videos": bool(use_videos),
+                    "repo_id": repo_id,
+                    "env_options": env_options,
+                    "uaf_mini_version": _version(),
+                },
+                indent=2,
+            )
+        )
         done = 0
     task_string = TASK_STRINGS[task]
     bar = tqdm(total=n_episodes, initial=done, desc=f"record {task}", unit="ep", disable=not progress)
@@ -241,8 +263,9 @@ def record_dataset(
             bar.update(1)
             bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
             if k + 1 < n_episodes:
-                ds = LeRobotDataset.resume(repo_id, root=root, video_backend="pyav",
-                                           image_writer_threads=IMAGE_WRITER_THREADS)
+                ds = LeRobotDataset.resume(
+                    repo_id, root=root, video_backend="pyav", image_writer_threads=IMAGE_WRITER_THREADS
+                )
     except BaseException:
         # Keep every saved episode: drop the unfinished one, close the files.
         try:
@@ -277,8 +300,9 @@ def _write_recording_time(root: Path, seconds: float) -> None:
     path.write_text(json.dumps(info, indent=2))
 
 
-def _align_episode_meta(root: Path, done: int, task: str, seed: int, env, run_demonstration,
-                        env_options: dict | None = None) -> None:
+def _align_episode_meta(
+    root: Path, done: int, task: str, seed: int, env, run_demonstration, env_options: dict | None = None
+) -> None:
     """Make ``uaf_episodes.jsonl`` list exactly the ``done`` saved episodes.
 
     A crash between saving an episode and writing its metadata leaves the
@@ -288,8 +312,9 @@ def _align_episode_meta(root: Path, done: int, task: str, seed: int, env, run_de
     records = _read_episode_meta(root)[:done]
     if len(records) < done:
         opts = {k: v for k, v in (env_options or {}).items() if k not in ("image_size", "fps", "n_cans")}
-        replay = type(env)(task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans,
-                           render_cameras=False, **opts)
+        replay = type(env)(
+            task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans, render_cameras=False, **opts
+        )
         for k in range(len(records), done):
             s = episode_seed(seed, k)
             records.append(_episode_record(k, s, task, run_demonstration(replay, s)))
@@ -308,8 +333,9 @@ def _version() -> str:
 
     try:
         here = Path(__file__).resolve().parent
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
-                             timeout=5).stdout.strip()
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         rev = ""
     return f"{__version__}+{rev}" if rev else __version__
@@ -337,8 +363,15 @@ def add_cli(subparsers) -> None:
 
 def _cli_record(args: argparse.Namespace) -> int:
     root = record_dataset(
-        args.task, args.root, episodes=args.episodes, scale=args.scale, seed=args.seed, resume=args.resume,
-        image_size=tuple(args.image_size) if args.image_size else None, fps=args.fps, use_videos=args.video,
+        args.task,
+        args.root,
+        episodes=args.episodes,
+        scale=args.scale,
+        seed=args.seed,
+        resume=args.resume,
+        image_size=tuple(args.image_size) if args.image_size else None,
+        fps=args.fps,
+        use_videos=args.video,
     )
     meta = load_episode_metadata(root)
     succ = [m["expert_success"] for m in meta]

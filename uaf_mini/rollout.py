@@ -71,8 +71,11 @@ class Trajectory:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Flat ``{name: array}`` for ``np.savez``."""
-        out = {"t": np.asarray(self.t, np.float32), "gaze": np.asarray(self.gaze, np.float32).reshape(-1, 2),
-               "success": np.asarray(self.success, np.float32)}
+        out = {
+            "t": np.asarray(self.t, np.float32),
+            "gaze": np.asarray(self.gaze, np.float32).reshape(-1, 2),
+            "success": np.asarray(self.success, np.float32),
+        }
         for s in layout.SIDES:
             out[f"ee_{s}"] = np.asarray(self.ee[s], np.float32).reshape(-1, 3)
         for name, rows in self.objects.items():
@@ -112,8 +115,12 @@ class RolloutResult:
     def as_dict(self) -> dict:
         """The final ``info`` plus ``steps``, ``terminated``, ``truncated`` and ``metadata``."""
         out = dict(self.info)
-        out.update(steps=self.steps, terminated=self.terminated, truncated=self.truncated,
-                   metadata=dict(self.metadata))
+        out.update(
+            steps=self.steps,
+            terminated=self.terminated,
+            truncated=self.truncated,
+            metadata=dict(self.metadata),
+        )
         return out
 
 
@@ -151,9 +158,17 @@ def rollout(
     Returns:
         A :class:`RolloutResult`.
     """
-    results = rollout_batch([env], agent_batch=None, agents=[agent], seeds=[seed],
-                            callbacks=[callback] if callback else None, trajectory=trajectory,
-                            video_every=video_every, video_size=video_size, settle_s=settle_s)
+    results = rollout_batch(
+        [env],
+        agent_batch=None,
+        agents=[agent],
+        seeds=[seed],
+        callbacks=[callback] if callback else None,
+        trajectory=trajectory,
+        video_every=video_every,
+        video_size=video_size,
+        settle_s=settle_s,
+    )
     return results[0]
 
 
@@ -219,8 +234,9 @@ def rollout_batch(
         if trajs[i] is not None:
             trajs[i].add(env, infos[i])
         if frames[i] is not None:
-            frames[i].append(_frame(env, obs[i], video_size, cams if agent_batch is not None
-                                    else agent_cameras(agents[i])))
+            frames[i].append(
+                _frame(env, obs[i], video_size, cams if agent_batch is not None else agent_cameras(agents[i]))
+            )
     steps = [0] * n
     tail = [0] * n
     active = [True] * n
@@ -243,8 +259,11 @@ def rollout_batch(
             if trajs[i] is not None:
                 trajs[i].add(env, infos[i])
             if frames[i] is not None and steps[i] % video_every == 0:
-                frames[i].append(_frame(env, obs[i], video_size, cams if agent_batch is not None
-                                        else agent_cameras(agents[i])))
+                frames[i].append(
+                    _frame(
+                        env, obs[i], video_size, cams if agent_batch is not None else agent_cameras(agents[i])
+                    )
+                )
             agent_done = agents is not None and bool(getattr(agents[i], "done", False))
             if agent_done:
                 tail[i] += 1
@@ -254,9 +273,16 @@ def rollout_batch(
         if on_step is not None:
             on_step(tick)
     return [
-        RolloutResult(seed=int(seeds[i]), steps=steps[i], info=infos[i], terminated=bool(term[i]),
-                      truncated=bool(trunc[i]), metadata=dict(envs[i].episode_meta), trajectory=trajs[i],
-                      frames=frames[i])
+        RolloutResult(
+            seed=int(seeds[i]),
+            steps=steps[i],
+            info=infos[i],
+            terminated=bool(term[i]),
+            truncated=bool(trunc[i]),
+            metadata=dict(envs[i].episode_meta),
+            trajectory=trajs[i],
+            frames=frames[i],
+        )
         for i in range(n)
     ]
 

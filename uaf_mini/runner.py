@@ -69,8 +69,14 @@ class PolicyRunner:
         >>> runner.reset(); action = runner.act(env_observation)  # doctest: +SKIP
     """
 
-    def __init__(self, checkpoint: str | Path, policy_name: str | None = None, device: str = "cpu",
-                 temporal_ensemble_coeff: float | str | None = None, n_action_steps: int | None = None) -> None:
+    def __init__(
+        self,
+        checkpoint: str | Path,
+        policy_name: str | None = None,
+        device: str = "cpu",
+        temporal_ensemble_coeff: float | str | None = None,
+        n_action_steps: int | None = None,
+    ) -> None:
         from lerobot.policies import make_pre_post_processors
         from lerobot.policies.act import ACTPolicy
 
@@ -129,10 +135,15 @@ class PolicyRunner:
     def execution(self) -> dict:
         """How chunks are executed: ``temporal_ensemble_coeff`` and ``n_action_steps``."""
         c = self.policy.config
-        return {"temporal_ensemble_coeff": c.temporal_ensemble_coeff, "n_action_steps": c.n_action_steps,
-                "chunk_size": c.chunk_size}
+        return {
+            "temporal_ensemble_coeff": c.temporal_ensemble_coeff,
+            "n_action_steps": c.n_action_steps,
+            "chunk_size": c.chunk_size,
+        }
 
-    def set_execution(self, temporal_ensemble_coeff: float | str | None, n_action_steps: int | None = None) -> None:
+    def set_execution(
+        self, temporal_ensemble_coeff: float | str | None, n_action_steps: int | None = None
+    ) -> None:
         """Switch temporal ensembling on (a coefficient) or off (``"off"``); see the class docs."""
         from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
 

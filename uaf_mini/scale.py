@@ -85,8 +85,7 @@ def get_scale(name: str | None = None) -> Scale:
     key = name.strip().lower()
     if key not in SCALES:
         raise ValueError(
-            f"unknown scale '{name}'. Use one of {', '.join(SCALES)} "
-            f"(set {SCALE_ENV} or pass --scale)."
+            f"unknown scale '{name}'. Use one of {', '.join(SCALES)} (set {SCALE_ENV} or pass --scale)."
         )
     return SCALES[key]
 

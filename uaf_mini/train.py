@@ -140,7 +140,9 @@ def _set_rng_state(state: dict) -> None:
     random.setstate(state["python"])
 
 
-def save_checkpoint(run_dir: Path, step: int, policy, pre, post, optimizer, cfg, wall_time_s: float, extra: dict) -> Path:
+def save_checkpoint(
+    run_dir: Path, step: int, policy, pre, post, optimizer, cfg, wall_time_s: float, extra: dict
+) -> Path:
     """Write ``checkpoints/<step>`` atomically (temporary folder, then rename)."""
     ckpt_root = run_dir / "checkpoints"
     ckpt_root.mkdir(parents=True, exist_ok=True)
@@ -221,8 +223,13 @@ RESUMABLE_FIELDS = ("steps",)
 def run_identity(policy: str, dataset_root: Path, scale: str, seed: int, preset: ActPreset) -> dict:
     """What must be equal for ``--resume`` to continue a run (the whole preset but ``steps``)."""
     fixed = {k: v for k, v in preset.to_dict().items() if k not in RESUMABLE_FIELDS}
-    return {"policy": policy, "dataset": str(Path(dataset_root).resolve()), "scale": scale, "seed": int(seed),
-            "preset_fixed": fixed}
+    return {
+        "policy": policy,
+        "dataset": str(Path(dataset_root).resolve()),
+        "scale": scale,
+        "seed": int(seed),
+        "preset_fixed": fixed,
+    }
 
 
 def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
@@ -425,7 +432,9 @@ def train_policy(
     last_val = float("nan")
     session_start = time.perf_counter()
     step = start_step
-    bar = tqdm(total=p.steps, initial=start_step, desc=f"train {cfg}", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=p.steps, initial=start_step, desc=f"train {cfg}", disable=not progress, dynamic_ncols=True
+    )
     try:
         while step < p.steps:
             t0 = time.perf_counter()
@@ -464,8 +473,15 @@ def train_policy(
                 acc = {k: 0.0 if k != "n" else 0 for k in acc}
             if step % p.checkpoint_every == 0 or step == p.steps:
                 save_checkpoint(
-                    run_dir, step, policy, pre, post, optimizer, cfg,
-                    wall_before + time.perf_counter() - session_start, sensor_extra,
+                    run_dir,
+                    step,
+                    policy,
+                    pre,
+                    post,
+                    optimizer,
+                    cfg,
+                    wall_before + time.perf_counter() - session_start,
+                    sensor_extra,
                 )
             if callback is not None:
                 callback(step, {"loss": float(loss.detach()), **info})
@@ -473,7 +489,11 @@ def train_policy(
         bar.close()
         last = latest_checkpoint(run_dir)
         where = f"the last checkpoint is {last}" if last else "no checkpoint was written yet"
-        print(f"\n[train] interrupted at step {step}; {where}. Resume with --resume.", file=sys.stderr, flush=True)
+        print(
+            f"\n[train] interrupted at step {step}; {where}. Resume with --resume.",
+            file=sys.stderr,
+            flush=True,
+        )
         raise
     bar.close()
 
@@ -656,11 +676,18 @@ def add_cli(subparsers) -> None:
     p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores, max 8)")
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, mps or auto (default: cpu)")
-    g = p.add_argument_group("preset fields", "override any field of the scale's ACT preset (uaf_mini.policy.PRESETS)")
+    g = p.add_argument_group(
+        "preset fields", "override any field of the scale's ACT preset (uaf_mini.policy.PRESETS)"
+    )
     for name in _PRESET_FLAGS:
         f = ActPreset.__dataclass_fields__[name]
-        g.add_argument("--" + name.replace("_", "-"), dest=name, type=_flag_type(f.type), default=None,
-                       metavar=_flag_metavar(f.type))
+        g.add_argument(
+            "--" + name.replace("_", "-"),
+            dest=name,
+            type=_flag_type(f.type),
+            default=None,
+            metavar=_flag_metavar(f.type),
+        )
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_cli)

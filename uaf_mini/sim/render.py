@@ -78,5 +78,5 @@ def mosaic(images: dict[str, np.ndarray], cols: int = 3) -> np.ndarray:
     out = np.zeros((rows * h, cols * w, c), dtype=arrs[0].dtype)
     for k, a in enumerate(arrs):
         r, cc = divmod(k, cols)
-        out[r * h:(r + 1) * h, cc * w:(cc + 1) * w] = a
+        out[r * h : (r + 1) * h, cc * w : (cc + 1) * w] = a
     return out

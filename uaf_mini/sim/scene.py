@@ -89,8 +89,14 @@ def _add_box(wb, name: str, centre, inner_half, rgba, height: float = BOX_HEIGHT
     hx, hy = inner_half
     body = wb.add_body(name=name, pos=[x, y, TABLE_TOP])
     t, h = BOX_WALL, height / 2
-    _world_geom(body, name=f"{name}_floor", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx + t, hy + t, 0.003],
-                pos=[0, 0, 0.003], rgba=rgba)
+    _world_geom(
+        body,
+        name=f"{name}_floor",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[hx + t, hy + t, 0.003],
+        pos=[0, 0, 0.003],
+        rgba=rgba,
+    )
     walls = {
         "front": ([hx + t, t / 2, h], [0, hy + t / 2, h]),
         "back": ([hx + t, t / 2, h], [0, -hy - t / 2, h]),
@@ -98,8 +104,9 @@ def _add_box(wb, name: str, centre, inner_half, rgba, height: float = BOX_HEIGHT
         "right": ([t / 2, hy, h], [-hx - t / 2, 0, h]),
     }
     for wname, (size, pos) in walls.items():
-        _world_geom(body, name=f"{name}_rim_{wname}", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos,
-                    rgba=rgba)
+        _world_geom(
+            body, name=f"{name}_rim_{wname}", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos, rgba=rgba
+        )
     body.add_site(name=f"{name}_centre", pos=[0, 0, height], size=[0.005, 0, 0], rgba=[0, 0, 0, 0])
 
 
@@ -131,21 +138,43 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
     wb = spec.worldbody
-    wb.add_light(name="sun", pos=[0.3, 0.2, 2.5], dir=[-0.1, -0.1, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-                 castshadow=False, diffuse=[0.6, 0.6, 0.6])
-    _world_geom(wb, name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], rgba=[0.42, 0.44, 0.47, 1])
+    wb.add_light(
+        name="sun",
+        pos=[0.3, 0.2, 2.5],
+        dir=[-0.1, -0.1, -1],
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+        castshadow=False,
+        diffuse=[0.6, 0.6, 0.6],
+    )
+    _world_geom(
+        wb, name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], rgba=[0.42, 0.44, 0.47, 1]
+    )
     # Table: top slab and four legs.
     tx0, tx1 = TABLE_X
     table = wb.add_body(name="table", pos=[(tx0 + tx1) / 2, 0, TABLE_TOP])
-    _world_geom(table, name="table_top", type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[(tx1 - tx0) / 2, TABLE_HALF_Y, 0.02], pos=[0, 0, -0.02], rgba=[0.86, 0.84, 0.80, 1],
-                friction=[0.9, 0.02, 0.002])
+    _world_geom(
+        table,
+        name="table_top",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[(tx1 - tx0) / 2, TABLE_HALF_Y, 0.02],
+        pos=[0, 0, -0.02],
+        rgba=[0.86, 0.84, 0.80, 1],
+        friction=[0.9, 0.02, 0.002],
+    )
     for sx in (-1, 1):
         for sy in (-1, 1):
-            _world_geom(table, type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.02, (TABLE_TOP - 0.04) / 2, 0],
-                        pos=[sx * ((tx1 - tx0) / 2 - 0.04), sy * (TABLE_HALF_Y - 0.04), -TABLE_TOP / 2 - 0.02],
-                        rgba=[0.3, 0.3, 0.3, 1], contype=0, conaffinity=0)
-    wb.add_camera(name="overview", pos=[1.25, 0.55, 1.45], xyaxes=[-0.40, 0.92, 0, -0.45, -0.2, 0.87], fovy=48)
+            _world_geom(
+                table,
+                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                size=[0.02, (TABLE_TOP - 0.04) / 2, 0],
+                pos=[sx * ((tx1 - tx0) / 2 - 0.04), sy * (TABLE_HALF_Y - 0.04), -TABLE_TOP / 2 - 0.02],
+                rgba=[0.3, 0.3, 0.3, 1],
+                contype=0,
+                conaffinity=0,
+            )
+    wb.add_camera(
+        name="overview", pos=[1.25, 0.55, 1.45], xyaxes=[-0.40, 0.92, 0, -0.45, -0.2, 0.87], fovy=48
+    )
     objects: list[str] = []
     if task == "sort_cans":
         boxes = tuple(SORT_BOXES)
@@ -154,17 +183,33 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
         for i, y in enumerate(can_row_y(n_cans)):
             b = wb.add_body(name=f"can_{i}", pos=[CAN_ROW_X, float(y), TABLE_TOP + CAN_HALF_HEIGHT])
             b.add_freejoint(name=f"can_{i}_free")
-            _world_geom(b, name=f"can_{i}_geom", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                        size=[CAN_RADIUS, CAN_HALF_HEIGHT, 0], mass=CAN_MASS, rgba=CAN_COLOURS["red"],
-                        friction=[CAN_FRICTION, 0.02, 0.002], condim=4, priority=1)
+            _world_geom(
+                b,
+                name=f"can_{i}_geom",
+                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                size=[CAN_RADIUS, CAN_HALF_HEIGHT, 0],
+                mass=CAN_MASS,
+                rgba=CAN_COLOURS["red"],
+                friction=[CAN_FRICTION, 0.02, 0.002],
+                condim=4,
+                priority=1,
+            )
             objects.append(f"can_{i}")
         boxes = tuple(f"box_{c}" for c in SORT_BOXES)
     elif task == "cube_in_box":
         _add_box(wb, "box", CUBE_BOX[0], CUBE_BOX[1], BOX_RGBA["box"], height=CUBE_BOX_HEIGHT)
         b = wb.add_body(name="cube", pos=[0.36, 0.12, TABLE_TOP + CUBE_HALF])
         b.add_freejoint(name="cube_free")
-        _world_geom(b, name="cube_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=[CUBE_HALF] * 3, mass=CUBE_MASS,
-                    rgba=CUBE_RGBA, friction=[2.0, 0.05, 0.003], condim=4)
+        _world_geom(
+            b,
+            name="cube_geom",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[CUBE_HALF] * 3,
+            mass=CUBE_MASS,
+            rgba=CUBE_RGBA,
+            friction=[2.0, 0.05, 0.003],
+            condim=4,
+        )
         objects.append("cube")
         boxes = ("box",)
     else:

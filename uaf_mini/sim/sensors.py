@@ -52,7 +52,7 @@ class PressureConfig:
     kernel: float = 0.007
     max_force: float = 24.5
 
-    def scaled(self, noise: float) -> "PressureConfig":
+    def scaled(self, noise: float) -> PressureConfig:
         """A copy with dropout, false positives and value noise multiplied by ``noise``.
 
         ``noise=0`` gives an ideal thresholded sensor; ``noise=1`` the default
@@ -142,7 +142,7 @@ class PressureSensor:
         """The true (noise-free, unfiltered) normal force on every taxel, in N."""
         m = self.model
         out = {side: np.zeros(layout.N_PRESSURE) for side in layout.SIDES}
-        sigma2 = 2.0 * self.cfg.kernel ** 2
+        sigma2 = 2.0 * self.cfg.kernel**2
         for i in range(data.ncon):
             c = data.contact[i]
             for gid in (c.geom1, c.geom2):
@@ -160,7 +160,7 @@ class PressureSensor:
                 d2 = np.sum((self.taxels_local[gid] - local) ** 2, axis=1)
                 w = np.exp(-d2 / sigma2)
                 w = w / max(w.sum(), 1e-12)
-                out[side][k * TAXELS_PER_PAD:(k + 1) * TAXELS_PER_PAD] += fn * w
+                out[side][k * TAXELS_PER_PAD : (k + 1) * TAXELS_PER_PAD] += fn * w
         return out
 
     def read(self, data: mujoco.MjData, dt: float, rng: np.random.Generator) -> dict[str, np.ndarray]:

@@ -84,18 +84,23 @@ class Task:
         self.table_geom = model.geom("table_top").id
         self.box_height = scene.BOX_HEIGHT if self.name == "sort_cans" else scene.CUBE_BOX_HEIGHT
         self.rim_geoms = {i for i in range(model.ngeom) if "_rim_" in (model.geom(i).name or "")}
-        self.box_geoms = {i: model.geom(i).name.split("_rim_")[0] if "_rim_" in model.geom(i).name
-                          else model.geom(i).name.replace("_floor", "")
-                          for i in range(model.ngeom)
-                          if (model.geom(i).name or "").startswith("box")}
+        self.box_geoms = {
+            i: model.geom(i).name.split("_rim_")[0]
+            if "_rim_" in model.geom(i).name
+            else model.geom(i).name.replace("_floor", "")
+            for i in range(model.ngeom)
+            if (model.geom(i).name or "").startswith("box")
+        }
         self.robot_geom_side = {}
         for i in range(model.ngeom):
             bname = model.body(model.geom_bodyid[i]).name
             for side in ("left", "right"):
                 if bname.startswith(side + "_"):
                     self.robot_geom_side[i] = side
-        self.grasp_site = {s: model.site(f"{s}_{'grasp' if self.name == 'sort_cans' else 'pinch'}").id
-                           for s in ("left", "right")}
+        self.grasp_site = {
+            s: model.site(f"{s}_{'grasp' if self.name == 'sort_cans' else 'pinch'}").id
+            for s in ("left", "right")
+        }
         self.progress: list[ObjectProgress] = []
         self.events: dict[str, int] = {}
         self._active_contacts: set = set()
@@ -119,16 +124,23 @@ class Task:
             for i, o in enumerate(self.info.objects):
                 if i < n_cans:
                     jitter = rng.uniform(-0.006, 0.006, size=2)
-                    pos = np.array([scene.CAN_ROW_X + jitter[0], ys[i] + jitter[1],
-                                    scene.TABLE_TOP + scene.CAN_HALF_HEIGHT])
+                    pos = np.array(
+                        [
+                            scene.CAN_ROW_X + jitter[0],
+                            ys[i] + jitter[1],
+                            scene.TABLE_TOP + scene.CAN_HALF_HEIGHT,
+                        ]
+                    )
                     self.model.geom_rgba[self.obj_geom[o]] = scene.CAN_COLOURS[colours[i]]
                     side = "left" if pos[1] > 0 else "right"
                     self.progress.append(ObjectProgress(o, f"box_{colours[i]}", side, colours[i], pos.copy()))
                 else:  # unused cans wait off the table
                     pos = np.array([0.0, 1.5 + 0.1 * i, 0.055])
                 self._set_pose(data, o, pos)
-            self.meta = {"colours": [p.colour for p in self.progress],
-                         "object_positions": [p.start.tolist() for p in self.progress]}
+            self.meta = {
+                "colours": [p.colour for p in self.progress],
+                "object_positions": [p.start.tolist() for p in self.progress],
+            }
         else:
             reg = scene.CUBE_REGION
             while True:
@@ -147,10 +159,10 @@ class Task:
 
     def _set_pose(self, data, obj, pos, yaw: float = 0.0):
         a = self.obj_qadr[obj]
-        data.qpos[a:a + 3] = pos
-        data.qpos[a + 3:a + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        data.qpos[a : a + 3] = pos
+        data.qpos[a + 3 : a + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
         d = self.obj_dadr[obj]
-        data.qvel[d:d + 6] = 0.0
+        data.qvel[d : d + 6] = 0.0
 
     # ----------------------------------------------------------------- update
     def _in_footprint(self, xy, box, margin=0.0) -> bool:
@@ -175,14 +187,20 @@ class Task:
             for ga, gb in ((g1, g2), (g2, g1)):
                 if ga in self.geom_obj and gb in self.robot_geom_side:
                     touching[self.geom_obj[ga]].add(gb)
-                is_actor = ga in self.robot_geom_side or (ga in self.geom_obj and self.geom_obj[ga] in holding)
+                is_actor = ga in self.robot_geom_side or (
+                    ga in self.geom_obj and self.geom_obj[ga] in holding
+                )
                 if not is_actor:
                     continue
                 if gb in self.rim_geoms:
                     current.add(("rim_contact", ga, gb))
                 if gb == self.table_geom and ga in self.geom_obj and self.geom_obj[ga] in holding:
                     current.add(("table_contact_while_holding", ga, gb))
-                if gb in self.geom_obj and self.geom_obj[gb] in placed and self.geom_obj.get(ga) != self.geom_obj[gb]:
+                if (
+                    gb in self.geom_obj
+                    and self.geom_obj[gb] in placed
+                    and self.geom_obj.get(ga) != self.geom_obj[gb]
+                ):
                     current.add(("placed_object_contact", ga, gb))
         for ev in current - self._active_contacts:
             self.events[ev[0]] += 1
@@ -193,7 +211,9 @@ class Task:
             site = data.site_xpos[self.grasp_site[p.side]]
             dist = self._dist_to_object(p.name, site, data)
             s = p.scores
-            s["move_to_object"] = max(s["move_to_object"], 1.0 if dist <= 0.03 else 0.5 if dist <= 0.06 else 0.0)
+            s["move_to_object"] = max(
+                s["move_to_object"], 1.0 if dist <= 0.03 else 0.5 if dist <= 0.06 else 0.0
+            )
             n_touch = len(touching[p.name])
             lifted = pos[2] - p.start[2] >= LIFT_HEIGHT
             held = p.name in holding
@@ -206,14 +226,20 @@ class Task:
                     s["move_to_box"] = 1.0
                 elif self._dist_to_footprint(pos[:2], p.box) <= 0.06:
                     s["move_to_box"] = max(s["move_to_box"], 0.5)
-            resting = (not held) and np.linalg.norm(data.qvel[self.obj_dadr[p.name]:self.obj_dadr[p.name] + 3]) < 0.05
+            resting = (not held) and np.linalg.norm(
+                data.qvel[self.obj_dadr[p.name] : self.obj_dadr[p.name] + 3]
+            ) < 0.05
             if resting:
                 # Resting inside the footprint, not stacked above the rim.
-                inside = self._in_footprint(pos[:2], p.box) and pos[2] < scene.TABLE_TOP + self.box_height + 0.01
+                inside = (
+                    self._in_footprint(pos[:2], p.box) and pos[2] < scene.TABLE_TOP + self.box_height + 0.01
+                )
                 if inside:
                     s["in_box"] = 1.0
                 else:
-                    on_rim = self._dist_to_footprint(pos[:2], p.box) <= 0.02 and pos[2] > scene.TABLE_TOP + 0.02
+                    on_rim = (
+                        self._dist_to_footprint(pos[:2], p.box) <= 0.02 and pos[2] > scene.TABLE_TOP + 0.02
+                    )
                     other = [b for b in self.box_centre if b != p.box and self._in_footprint(pos[:2], b)]
                     s["in_box"] = 0.25 if (on_rim or other) else 0.0
         return new_events
@@ -237,15 +263,19 @@ class Task:
             if other is None or other not in self.robot_geom_side:
                 continue
             body = self.model.body(self.model.geom_bodyid[other]).name
-            finger = "thumb" if "thumb" in body else "finger" if ("middle" in body or "index" in body) else "palm"
+            finger = (
+                "thumb" if "thumb" in body else "finger" if ("middle" in body or "index" in body) else "palm"
+            )
             sides.setdefault(self.robot_geom_side[other], set()).add(finger)
         return any({"thumb", "finger"} <= f for f in sides.values())
 
     # ---------------------------------------------------------------- queries
     def at_home(self, data: mujoco.MjData) -> bool:
         """Both grasp points within 5 cm of their home positions."""
-        return all(np.linalg.norm(data.site_xpos[self.grasp_site[s]] - HOME_SITE[s]) <= HOME_TOLERANCE
-                   for s in ("left", "right"))
+        return all(
+            np.linalg.norm(data.site_xpos[self.grasp_site[s]] - HOME_SITE[s]) <= HOME_TOLERANCE
+            for s in ("left", "right")
+        )
 
     def all_placed(self) -> bool:
         return all(p.scores["in_box"] >= 1.0 for p in self.progress)

@@ -53,7 +53,7 @@ def pad_targets(side: str, grasp: str, width: float) -> dict[str, np.ndarray]:
         # the cylinder closer to its axis along x than the thumb does.
         lateral = abs(robot.HAND_CHAIN["index_0"].pos[2])
         radius = half + r
-        fx = np.sqrt(max(radius ** 2 - lateral ** 2, 1e-6))
+        fx = np.sqrt(max(radius**2 - lateral**2, 1e-6))
         t = {
             "thumb": p + np.array([-(half + r), 0.0, 0.0]),
             "middle": p + np.array([fx, 0.0, -lateral]),
@@ -134,4 +134,3 @@ def open_pose(side: str) -> np.ndarray:
     if side == "left":
         return left
     return left * np.array([1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -1.0])
-

@@ -40,8 +40,15 @@ class ArmIK:
         posture_gain: Gain of the null-space pull toward ``q_rest``.
     """
 
-    def __init__(self, model: mujoco.MjModel, side: str, site: str | None = None, damping: float = 0.02,
-                 rot_weight: float = 0.25, posture_gain: float = 0.05):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        side: str,
+        site: str | None = None,
+        damping: float = 0.02,
+        rot_weight: float = 0.25,
+        posture_gain: float = 0.05,
+    ):
         self.model = model
         self.data = mujoco.MjData(model)
         self.side = side
@@ -62,10 +69,19 @@ class ArmIK:
         """Forward kinematics: site position and rotation matrix for a full qpos."""
         self.data.qpos[:] = qpos_full
         mujoco.mj_kinematics(self.model, self.data)
-        return self.data.site_xpos[self.site_id].copy(), self.data.site_xmat[self.site_id].reshape(3, 3).copy()
+        return self.data.site_xpos[self.site_id].copy(), self.data.site_xmat[self.site_id].reshape(
+            3, 3
+        ).copy()
 
-    def solve(self, qpos_full: np.ndarray, target_pos: np.ndarray, target_rot: np.ndarray | None,
-              q_rest: np.ndarray | None = None, iterations: int = 8, tol: float = 5e-4) -> IKResult:
+    def solve(
+        self,
+        qpos_full: np.ndarray,
+        target_pos: np.ndarray,
+        target_rot: np.ndarray | None,
+        q_rest: np.ndarray | None = None,
+        iterations: int = 8,
+        tol: float = 5e-4,
+    ) -> IKResult:
         """Solve for the arm joints, starting from ``qpos_full``.
 
         Args:
@@ -111,7 +127,7 @@ class ArmIK:
             err_p = float(np.linalg.norm(e_p))
             if err_p < tol and (target_rot is None or err_r < 0.02):
                 break
-            JJt = J @ J.T + (self.damping ** 2) * np.eye(J.shape[0])
+            JJt = J @ J.T + (self.damping**2) * np.eye(J.shape[0])
             dq = J.T @ np.linalg.solve(JJt, e)
             if q_rest is not None and self.posture_gain > 0:
                 # Null-space pull toward the rest posture.

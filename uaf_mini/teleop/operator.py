@@ -167,8 +167,17 @@ class EmulatedOperator:
     def _add(self, seg: Segment) -> None:
         if self.rng.random() < self.style.pause_prob:
             lo, hi = self.style.pause_range
-            self.segments.append(Segment("pause", float(self.rng.uniform(lo, hi)), None, None,
-                                         seg.gaze, seg.side, extra={"pause": True}))
+            self.segments.append(
+                Segment(
+                    "pause",
+                    float(self.rng.uniform(lo, hi)),
+                    None,
+                    None,
+                    seg.gaze,
+                    seg.side,
+                    extra={"pause": True},
+                )
+            )
         self.segments.append(seg)
 
     def _plan_cans(self) -> None:
@@ -189,8 +198,13 @@ class EmulatedOperator:
             centre = np.array(scene.SORT_BOXES[p.colour][0])
             slot = self._pick_slot(p.box, centre, side, used_slots[p.box])
             drop_xy = centre + np.array(slot)
-            drop = np.array([drop_xy[0], drop_xy[1],
-                             scene.TABLE_TOP + scene.BOX_HEIGHT + CAN_DROP_CLEARANCE + CAN_BELOW_GRASP])
+            drop = np.array(
+                [
+                    drop_xy[0],
+                    drop_xy[1],
+                    scene.TABLE_TOP + scene.BOX_HEIGHT + CAN_DROP_CLEARANCE + CAN_BELOW_GRASP,
+                ]
+            )
             box_gaze = np.array([centre[0], centre[1], scene.TABLE_TOP + 0.03])
             # Reaching across the body, a person turns the hand toward the target.
             shoulder_y = s * robot.SHOULDER_OFFSET[1]
@@ -200,27 +214,87 @@ class EmulatedOperator:
             self._add(Segment("approach", self._dur(1.4), pre, wide, can_gaze, side, rot, i))
             self._add(Segment("descend", self._dur(0.8), grasp, wide, can_gaze, side, rot, i))
             self._add(Segment("grasp", self._dur(0.6), grasp, closed, can_gaze, side, rot, i))
-            self._add(Segment("lift", self._dur(0.7), np.array([grasp[0] - 0.03, grasp[1], carry_z]), closed,
-                              can_gaze, side, rot, i))
+            self._add(
+                Segment(
+                    "lift",
+                    self._dur(0.7),
+                    np.array([grasp[0] - 0.03, grasp[1], carry_z]),
+                    closed,
+                    can_gaze,
+                    side,
+                    rot,
+                    i,
+                )
+            )
             # Back out of the row first, then across to the box: the two
             # boxes give each hand two distinct transport paths.
-            self._add(Segment("transport", self._dur(0.6), np.array([0.31, grasp[1], carry_z]), closed, box_gaze,
-                              side, rot, i))
-            self._add(Segment("transport", self._dur(1.0), np.array([drop[0], drop[1], carry_z]), closed, box_gaze,
-                              side, rot_box, i))
+            self._add(
+                Segment(
+                    "transport",
+                    self._dur(0.6),
+                    np.array([0.31, grasp[1], carry_z]),
+                    closed,
+                    box_gaze,
+                    side,
+                    rot,
+                    i,
+                )
+            )
+            self._add(
+                Segment(
+                    "transport",
+                    self._dur(1.0),
+                    np.array([drop[0], drop[1], carry_z]),
+                    closed,
+                    box_gaze,
+                    side,
+                    rot_box,
+                    i,
+                )
+            )
             self._add(Segment("lower", self._dur(0.5), drop, closed, box_gaze, side, rot_box, i))
             if CAN_SETTLE > 0:  # hold still over the slot before letting go
                 self.segments.append(Segment("settle", CAN_SETTLE, drop, closed, box_gaze, side, rot_box, i))
             self._add(Segment("release", self._dur(0.6), drop, open_pose(side), box_gaze, side, rot_box, i))
-            self._add(Segment("retreat", self._dur(0.6), drop + np.array([0.0, 0.0, 0.10]), open_pose(side),
-                              box_gaze, side, rot_box, i))
+            self._add(
+                Segment(
+                    "retreat",
+                    self._dur(0.6),
+                    drop + np.array([0.0, 0.0, 0.10]),
+                    open_pose(side),
+                    box_gaze,
+                    side,
+                    rot_box,
+                    i,
+                )
+            )
             nxt = env.task.progress[i + 1] if i + 1 < len(env.task.progress) else None
             if nxt is None or nxt.side != side:
-                self._add(Segment("home", self._dur(1.1), HOME_SITE[side], open_pose(side),
-                                  self._next_gaze(i), side, rot, None))
+                self._add(
+                    Segment(
+                        "home",
+                        self._dur(1.1),
+                        HOME_SITE[side],
+                        open_pose(side),
+                        self._next_gaze(i),
+                        side,
+                        rot,
+                        None,
+                    )
+                )
         # End: everything home, gaze back to the table centre.
-        self._add(Segment("return_home", self._dur(0.8), None, None,
-                          np.array([0.40, 0.0, scene.TABLE_TOP]), "left", None, None))
+        self._add(
+            Segment(
+                "return_home",
+                self._dur(0.8),
+                None,
+                None,
+                np.array([0.40, 0.0, scene.TABLE_TOP]),
+                "left",
+                None,
+                None,
+            )
+        )
 
     def _next_gaze(self, i: int) -> np.ndarray:
         prog = self.env.task.progress
@@ -231,11 +305,13 @@ class EmulatedOperator:
     @staticmethod
     def _pick_slot(box: str, centre, side: str, used: set) -> tuple[float, float]:
         s = 1.0 if side == "left" else -1.0
+
         # Prefer slots on the hand's own side (less reach across the body),
         # then the near row of the box.
         def key(slot):
             y = centre[1] + slot[1]
             return (-s * y, -slot[0])  # own side first, then the far row
+
         for slot in sorted(scene.BOX_SLOTS, key=key):
             if slot not in used:
                 used.add(slot)
@@ -269,18 +345,68 @@ class EmulatedOperator:
         self._add(Segment("approach", self._dur(1.5), pre, wide, cube, side, rot, 0))
         self._add(Segment("descend", self._dur(0.8), grasp, wide, cube, side, rot, 0))
         self._add(Segment("grasp", self._dur(0.6), grasp, closed, cube, side, rot, 0))
-        self._add(Segment("lift", self._dur(0.6), np.array([grasp[0] - 0.02, grasp[1], carry_z]), closed, box_gaze,
-                          side, rot, 0))
-        self._add(Segment("transport", self._dur(1.5), np.array([drop[0], drop[1], carry_z]), closed, box_gaze,
-                          side, rot, 0))
+        self._add(
+            Segment(
+                "lift",
+                self._dur(0.6),
+                np.array([grasp[0] - 0.02, grasp[1], carry_z]),
+                closed,
+                box_gaze,
+                side,
+                rot,
+                0,
+            )
+        )
+        self._add(
+            Segment(
+                "transport",
+                self._dur(1.5),
+                np.array([drop[0], drop[1], carry_z]),
+                closed,
+                box_gaze,
+                side,
+                rot,
+                0,
+            )
+        )
         self._add(Segment("lower", self._dur(0.4), drop, closed, box_gaze, side, rot, 0))
         self._add(Segment("release", self._dur(0.5), drop, open_pose(side), box_gaze, side, rot, 0))
-        self._add(Segment("retreat", self._dur(0.4), drop + np.array([0, 0, 0.06]), open_pose(side), box_gaze,
-                          side, rot, 0))
-        self._add(Segment("home", self._dur(1.1), HOME_SITE[side], open_pose(side),
-                          np.array([0.40, 0.0, scene.TABLE_TOP]), side, palm_down_rotation(side), None))
-        self._add(Segment("return_home", self._dur(0.5), None, None, np.array([0.40, 0.0, scene.TABLE_TOP]),
-                          side, None, None))
+        self._add(
+            Segment(
+                "retreat",
+                self._dur(0.4),
+                drop + np.array([0, 0, 0.06]),
+                open_pose(side),
+                box_gaze,
+                side,
+                rot,
+                0,
+            )
+        )
+        self._add(
+            Segment(
+                "home",
+                self._dur(1.1),
+                HOME_SITE[side],
+                open_pose(side),
+                np.array([0.40, 0.0, scene.TABLE_TOP]),
+                side,
+                palm_down_rotation(side),
+                None,
+            )
+        )
+        self._add(
+            Segment(
+                "return_home",
+                self._dur(0.5),
+                None,
+                None,
+                np.array([0.40, 0.0, scene.TABLE_TOP]),
+                side,
+                None,
+                None,
+            )
+        )
 
     # ------------------------------------------------------------- execution
     def _qpos_from_command(self) -> np.ndarray:
@@ -295,7 +421,10 @@ class EmulatedOperator:
         v = np.asarray(point) - base
         yaw = np.arctan2(v[1], v[0])
         pitch = np.arctan2(-v[2], np.hypot(v[0], v[1]))
-        lo, hi = self.env.ctrl_lo[layout.action_slice("camera")], self.env.ctrl_hi[layout.action_slice("camera")]
+        lo, hi = (
+            self.env.ctrl_lo[layout.action_slice("camera")],
+            self.env.ctrl_hi[layout.action_slice("camera")],
+        )
         return np.clip(np.array([pitch, yaw]), lo, hi)
 
     def act(self) -> np.ndarray:
@@ -320,17 +449,22 @@ class EmulatedOperator:
                 self.tremor = 0.8 * self.tremor + self.rng.normal(0.0, st.tremor * 0.6, 3)
                 goal = seg.start + a * (seg.target - seg.start)
                 rot = seg.rot if seg.rot_start is None else _slerp_rot(seg.rot_start, seg.rot, a)
-                res = self.ik[side].solve(self._qpos_from_command(), goal + self.tremor, rot,
-                                          q_rest=self._rest(side), iterations=6)
+                res = self.ik[side].solve(
+                    self._qpos_from_command(), goal + self.tremor, rot, q_rest=self._rest(side), iterations=6
+                )
                 self.command[layout.action_slice(f"{side}_arm")] = res.q
                 self.site_pos[side] = goal
             if seg.hand is not None and seg.hand_start is not None:
-                self.command[layout.action_slice(f"{seg.side}_hand")] = seg.hand_start + a * (seg.hand - seg.hand_start)
+                self.command[layout.action_slice(f"{seg.side}_hand")] = seg.hand_start + a * (
+                    seg.hand - seg.hand_start
+                )
             if seg.name == "return_home":
                 for side in layout.SIDES:
                     home = self.env.home_action
                     sl = layout.action_slice(f"{side}_arm")
-                    self.command[sl] = seg.extra["arm_start"][side] + a * (home[sl] - seg.extra["arm_start"][side])
+                    self.command[sl] = seg.extra["arm_start"][side] + a * (
+                        home[sl] - seg.extra["arm_start"][side]
+                    )
         # Gaze: first-order lag toward the current point of interest.
         if seg is not None:
             want = self._gaze_angles(seg.gaze)
@@ -348,7 +482,9 @@ class EmulatedOperator:
         if seg.hand is not None:
             seg.hand_start = self.command[layout.action_slice(f"{seg.side}_hand")].copy()
         if seg.name == "return_home":
-            seg.extra["arm_start"] = {s: self.command[layout.action_slice(f"{s}_arm")].copy() for s in layout.SIDES}
+            seg.extra["arm_start"] = {
+                s: self.command[layout.action_slice(f"{s}_arm")].copy() for s in layout.SIDES
+            }
 
     def _rest(self, side: str) -> np.ndarray:
         return self.env.home_action[layout.action_slice(f"{side}_arm")].astype(float)
@@ -369,8 +505,13 @@ class OperatorAgent:
         cameras: Cameras to render during the trial (``None``: all six).
     """
 
-    def __init__(self, env: G1TaskEnv, style: OperatorStyle | None = None, operator_seed: int | None = None,
-                 cameras: tuple[str, ...] | None = ()):
+    def __init__(
+        self,
+        env: G1TaskEnv,
+        style: OperatorStyle | None = None,
+        operator_seed: int | None = None,
+        cameras: tuple[str, ...] | None = (),
+    ):
         self.env = env
         self.style = style
         self.operator_seed = operator_seed
@@ -397,8 +538,14 @@ class OperatorAgent:
         return "idle" if self.operator is None else self.operator.phase
 
 
-def run_demonstration(env: G1TaskEnv, seed: int, operator_seed: int | None = None, callback=None,
-                      style: OperatorStyle | None = None, cameras: tuple[str, ...] | None = None) -> dict:
+def run_demonstration(
+    env: G1TaskEnv,
+    seed: int,
+    operator_seed: int | None = None,
+    callback=None,
+    style: OperatorStyle | None = None,
+    cameras: tuple[str, ...] | None = None,
+) -> dict:
     """Reset ``env`` with ``seed`` and let the operator perform one trial.
 
     A thin wrapper over :func:`uaf_mini.rollout.rollout` with an

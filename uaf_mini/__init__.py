@@ -32,11 +32,13 @@ def register_envs() -> None:
             gym.register(id=env_id, entry_point="uaf_mini.env:G1TaskEnv", kwargs={"task": task})
 
 
-def make_env(task: str, seed: int | None = None, image_size=None, fps=None, **options):
-    """Create a simulated G1 task environment (see :func:`uaf_mini.env.make_env`)."""
-    from uaf_mini.env import make_env as _make_env
+def __getattr__(name: str):
+    # make_env lives in uaf_mini.env (which imports MuJoCo); load it on first use.
+    if name == "make_env":
+        from uaf_mini.env import make_env
 
-    return _make_env(task, seed=seed, image_size=image_size, fps=fps, **options)
+        return make_env
+    raise AttributeError(f"module 'uaf_mini' has no attribute {name!r}")
 
 
 register_envs()

@@ -25,31 +25,15 @@ import numpy as np
 from uaf_mini import layout
 from uaf_mini.scale import check_task, get_scale
 from uaf_mini.sim import scene as scene_mod
+from uaf_mini.sim.kinematics import home_action
 from uaf_mini.sim.render import CameraRig
 from uaf_mini.sim.robot import actuator_order, joint_dof_addr, joint_qpos_addr
 from uaf_mini.sim.sensors import PressureConfig, PressureSensor, TorqueConfig, TorqueEstimator
-from uaf_mini.sim.tasks import HOME_SITE, Task
+from uaf_mini.sim.tasks import Task
 from uaf_mini.sim.tasks import max_duration as task_max_duration
 
 PHYSICS_DT = 0.002
-HOME_CAMERA = np.array([0.80, 0.0])  # pitch (down), yaw
 QVEL_NOISE = 0.01  # rad/s, encoder differentiation noise
-
-
-def palm_down_rotation(side: str, pitch: float = 0.15, yaw: float = 0.0) -> np.ndarray:
-    """Rotation of a hand with the palm facing the table and fingers forward.
-
-    Args:
-        side: ``left`` or ``right``.
-        pitch: Downward tilt of the fingers (rad).
-        yaw: Heading of the fingers about the vertical (rad).
-    """
-    s = 1.0 if side == "left" else -1.0
-    x = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), -np.sin(pitch)])
-    y = np.array([0.0, 0.0, s])
-    y = y - x * np.dot(x, y)
-    y /= np.linalg.norm(y)
-    return np.stack([x, y, np.cross(x, y)], axis=1)
 
 
 class G1TaskEnv(gym.Env):
@@ -128,7 +112,7 @@ class G1TaskEnv(gym.Env):
         spaces[layout.STATE_KEY] = gym.spaces.Box(-np.inf, np.inf, (layout.STATE_DIM,), np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
         self.action_space = gym.spaces.Box(self.ctrl_lo, self.ctrl_hi, dtype=np.float32)
-        self.home_action = self._compute_home()
+        self.home_action = home_action(self.model, task)
         self._pending_seed = seed
         self._rendered: tuple[str, ...] = tuple(layout.CAMERAS) if render_cameras else ()
         self._black: np.ndarray | None = None
@@ -182,25 +166,6 @@ class G1TaskEnv(gym.Env):
         return h, w
 
     # ------------------------------------------------------------------ setup
-    def _compute_home(self) -> np.ndarray:
-        """The 30-D home action: both hands above the table, palm down, open."""
-        from uaf_mini.teleop.hand import open_pose
-        from uaf_mini.teleop.ik import ArmIK
-
-        action = np.zeros(layout.ACTION_DIM)
-        q = np.zeros(self.model.nq)
-        site = "grasp" if self.task_name == "sort_cans" else "pinch"
-        for side in layout.SIDES:
-            ik = ArmIK(self.model, side, site=f"{side}_{site}")
-            s = 1.0 if side == "left" else -1.0
-            rest = np.array([-0.3, 0.25 * s, 0.0, 0.9, 1.5 * s, 0.0, 0.0])
-            q[self.qadr[f"{side}_arm"]] = rest
-            res = ik.solve(q, HOME_SITE[side], palm_down_rotation(side), q_rest=rest, iterations=300)
-            action[layout.action_slice(f"{side}_arm")] = res.q
-            action[layout.action_slice(f"{side}_hand")] = open_pose(side)
-        action[layout.action_slice("camera")] = HOME_CAMERA
-        return action.astype(np.float32)
-
     def _set_robot(self, action: np.ndarray) -> None:
         for p in layout.PARTS:
             self.data.qpos[self.qadr[p]] = action[layout.action_slice(p)]
@@ -342,10 +307,3 @@ def make_env(task: str, seed: int | None = None, image_size=None, fps=None, **op
             ``render_cameras``, ``pressure_noise``, ``max_duration`` ...).
     """
     return G1TaskEnv(task, seed=seed, image_size=image_size, fps=fps, **options)
-
-
-def register_envs() -> None:
-    """Register ``uaf_mini/SortCans-v0`` and ``uaf_mini/CubeInBox-v0`` with Gymnasium."""
-    from uaf_mini import register_envs as _register
-
-    _register()

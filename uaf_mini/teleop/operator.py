@@ -23,16 +23,18 @@ in the data, not to be an optimal planner:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
 from uaf_mini import layout
-from uaf_mini.env import G1TaskEnv, palm_down_rotation
 from uaf_mini.sim import robot, scene
+from uaf_mini.sim.kinematics import ArmIK, HandShaper, open_pose, palm_down_rotation
 from uaf_mini.sim.tasks import HOME_SITE
-from uaf_mini.teleop.hand import HandShaper, open_pose
-from uaf_mini.teleop.ik import ArmIK
+
+if TYPE_CHECKING:  # the operator acts in an environment but does not import it
+    from uaf_mini.env import G1TaskEnv
 
 
 @dataclass(frozen=True)

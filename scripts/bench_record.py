@@ -35,7 +35,8 @@ def main(argv=None) -> int:
     import uaf_mini
     from uaf_mini import layout
     from uaf_mini.record import IMAGE_WRITER_THREADS, TASK_STRINGS, episode_seed
-    from uaf_mini.teleop.operator import EmulatedOperator
+    from uaf_mini.rollout import rollout
+    from uaf_mini.teleop.operator import OperatorAgent
 
     scale = uaf_mini.get_scale("course")
     size = tuple(args.image_size) if args.image_size else scale.image_size
@@ -55,26 +56,30 @@ def main(argv=None) -> int:
     )
     timers = {"operator": 0.0, "write": 0.0}
     steps = 0
+
+    class TimedOperator(OperatorAgent):
+        """The recorder's agent, with its own time measured."""
+
+        def act(self, observation=None):
+            t = time.perf_counter()
+            out = super().act(observation)
+            timers["operator"] += time.perf_counter() - t
+            return out
+
+    def store(obs, action, info):
+        nonlocal steps
+        t = time.perf_counter()
+        frame = dict(obs)
+        frame[layout.ACTION_KEY] = action
+        frame["task"] = TASK_STRINGS[args.task]
+        ds.add_frame(frame)
+        timers["write"] += time.perf_counter() - t
+        steps += 1
+
     t_start = time.perf_counter()
     for k in range(args.episodes):
-        obs, info = env.reset(seed=episode_seed(0, k))
-        op = EmulatedOperator(env, seed=episode_seed(0, k))
-        op.reset()
-        while True:
-            t0 = time.perf_counter()
-            action = op.act()
-            t1 = time.perf_counter()
-            frame = dict(obs)
-            frame[layout.ACTION_KEY] = action
-            frame["task"] = TASK_STRINGS[args.task]
-            ds.add_frame(frame)
-            t2 = time.perf_counter()
-            obs, _, term, trunc, info = env.step(action)
-            timers["operator"] += t1 - t0
-            timers["write"] += t2 - t1
-            steps += 1
-            if term or trunc or op.done:
-                break
+        # The same loop and agent as uaf record (all six cameras rendered).
+        rollout(env, TimedOperator(env, cameras=None), episode_seed(0, k), callback=store)
         t0 = time.perf_counter()
         ds.save_episode()
         ds.finalize()

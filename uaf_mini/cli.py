@@ -1,4 +1,4 @@
-"""The ``uaf`` command line: ``uaf record``, ``uaf train``, ``uaf eval``."""
+"""The ``uaf`` command line: ``uaf record``, ``uaf train``, ``uaf eval``, ``uaf check``."""
 
 from __future__ import annotations
 
@@ -13,11 +13,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from uaf_mini import evaluate, record, train
+    from uaf_mini import evaluate, integrity, record, train
 
     record.add_cli(sub)
     train.add_cli(sub)
     evaluate.add_cli(sub)
+    integrity.add_cli(sub)
     return parser
 
 

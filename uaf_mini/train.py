@@ -334,6 +334,9 @@ def train_policy(
 
     if not (dataset_root / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"no LeRobotDataset at {dataset_root} (meta/info.json is missing)")
+    from uaf_mini.integrity import require_consistent
+
+    require_consistent(dataset_root)  # fewer frames or files than the metadata says: refuse, naming what
     meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
     from uaf_mini.masking import check_streams
 

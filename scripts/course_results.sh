@@ -4,7 +4,7 @@
 # be run again after an interruption. Heavy jobs run one at a time (they would
 # halve each other on 2 cores).
 #
-#   bash scripts/course_results.sh            # everything below, about 2.5 h on 2 cores
+#   bash scripts/course_results.sh            # everything below, about 3 h on 2 cores
 #   bash scripts/course_results.sh collect    # only copy finished results into data/
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -60,11 +60,15 @@ train A A                                                   # BatchNorm, 3000 st
 evaluate A "$TR/A/final" 50                                 # ensembling as trained (coefficient 0.015)
 evaluate expert expert 50
 evaluate A_no_ensembling "$TR/A/final" 50 --ensemble off --n-action-steps 10
+evaluate A@1000 "$TR/A/checkpoints/001000" 20               # learning curve
+evaluate A@2000 "$TR/A/checkpoints/002000" 20
+collect
+# normalisation comparison at equal steps: lerobot's frozen layers as shipped, 1000 steps
+train A_frozen A --backbone-norm frozen --steps 1000
+evaluate A_frozen@1000 "$TR/A_frozen/final" 20
 collect
 train WA-P WA-P
 evaluate WA-P "$TR/WA-P/final" 50
-evaluate A@1000 "$TR/A/checkpoints/001000" 20               # learning curve
-evaluate A@2000 "$TR/A/checkpoints/002000" 20
 collect
 
 use sort_cans
@@ -75,10 +79,5 @@ evaluate expert expert 20
 collect
 train WA-P WA-P
 evaluate WA-P "$TR/WA-P/final" 20
-collect
-
-use cube_in_box
-train A_frozen A --backbone-norm frozen                     # normalisation comparison
-evaluate A_frozen "$TR/A_frozen/final" 50
 collect
 echo "course results complete"

@@ -252,3 +252,17 @@ def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
     assert "Traceback" not in p.stderr
     assert "uaf eval: error: no checkpoint" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_open_loop_errors_per_body_part(tiny_checkpoint):
+    from uaf_mini.diagnostics import open_loop_errors
+
+    ds = tiny_checkpoint.parent.parent / "ds"
+    r = open_loop_errors(tiny_checkpoint, ds, max_frames=40, batch_size=16)
+    assert r["frames"] == 40
+    assert set(r["per_part_rad"]) == set(layout.PARTS)
+    assert all(np.isfinite(v) and v > 0 for v in r["per_part_rad"].values())
+    assert r["per_joint_rad"].shape == (layout.ACTION_DIM,)
+    # The same frames give the same figures.
+    again = open_loop_errors(tiny_checkpoint, ds, max_frames=40, batch_size=16)
+    assert again["per_part_rad"] == r["per_part_rad"]

@@ -1,0 +1,72 @@
+"""Where does a policy fail? The open-loop rung of the diagnostic ladder.
+
+Before tuning a recipe, find out *where* the failure lies:
+
+1. **Open loop**: on recorded frames, how far is the policy's action from the
+   operator's, per body part, in radians (:func:`open_loop_errors`)? A policy
+   that cannot even reproduce the demonstrations' actions on their own states
+   will not do so in closed loop.
+2. **Closed loop**: the same policy in the simulator (:mod:`uaf_mini.evaluate`),
+   where errors compound.
+
+The error is measured on the first action of each predicted chunk -- the one
+a policy without ensembling executes first -- against the recorded action of
+that frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uaf_mini import layout
+
+
+@torch.no_grad()
+def open_loop_errors(
+    checkpoint: str | Path,
+    dataset_root: str | Path,
+    episodes: Sequence[int] | None = None,
+    max_frames: int = 2000,
+    batch_size: int = 32,
+    seed: int = 0,
+) -> dict:
+    """Mean absolute action error of a checkpoint on recorded frames, per body part.
+
+    Args:
+        checkpoint: A checkpoint folder (loaded with plain lerobot through
+            :class:`uaf_mini.runner.PolicyRunner`).
+        dataset_root: The master dataset the frames come from.
+        episodes: Episodes to use (default: all).
+        max_frames: At most this many frames (a fixed random subset).
+        batch_size: Frames per forward pass.
+        seed: Seed of the subset.
+
+    Returns:
+        ``{"frames": n, "per_part_rad": {part: error}, "per_joint_rad": array}``;
+        errors are mean absolute differences in the action's units (rad).
+    """
+    from uaf_mini.masking import MaskedDataset
+    from uaf_mini.runner import PolicyRunner
+
+    runner = PolicyRunner(checkpoint)
+    data = MaskedDataset(
+        dataset_root, runner.cfg, episodes=episodes, verbose=False, image_size=runner.image_size
+    )
+    rows = np.arange(len(data))
+    if len(rows) > max_frames:
+        rows = np.sort(np.random.default_rng(seed).choice(rows, max_frames, replace=False))
+    errs = []
+    for s in range(0, len(rows), batch_size):
+        batch = data.get_batch(rows[s : s + batch_size])
+        inputs = {k: batch[k] for k in (*runner.cfg.image_keys, layout.STATE_KEY)}
+        chunk = runner.policy.predict_action_chunk(runner.pre(inputs))
+        first = runner.post(chunk[:, 0]).reshape(-1, layout.ACTION_DIM).cpu().numpy()
+        errs.append(np.abs(first - batch[layout.ACTION_KEY].numpy()))
+    err = np.concatenate(errs)
+    per_joint = err.mean(axis=0)
+    per_part = {p: float(per_joint[layout.action_slice(p)].mean()) for p in layout.PARTS}
+    return {"frames": int(len(err)), "per_part_rad": per_part, "per_joint_rad": per_joint}

@@ -195,3 +195,57 @@ def test_sort_cans_metadata_has_colours(tmp_path):
     assert sorted(meta["colours"]) == ["green", "red"]
     info = json.loads((root / "meta" / "uaf_recording.json").read_text())
     assert info["task"] == "sort_cans" and info["n_cans"] == 2
+
+
+def test_one_writer_per_folder(tmp_path):
+    """A second writer of the same folder fails at once with one clear line; the lock goes with the writer."""
+    from uaf_mini.record import DatasetBusyError, writer_lock
+
+    root = tmp_path / "ds"
+    with writer_lock(root):
+        with pytest.raises(DatasetBusyError, match=r"another uaf record \(pid \d+\) is writing"):
+            record_dataset("cube_in_box", root, episodes=1, scale="smoke", image_size=SIZE, progress=False)
+        assert not root.exists()
+    assert not (tmp_path / ".ds.uaf-lock").exists()
+    # Free again: a writer gets the folder.
+    record_dataset("cube_in_box", root, episodes=1, scale="smoke", image_size=SIZE, progress=False)
+    assert not (tmp_path / ".ds.uaf-lock").exists()
+
+
+def test_two_recorders_started_together(tmp_path):
+    import subprocess
+    import sys
+
+    root = tmp_path / "ds"
+    cmd = [
+        sys.executable,
+        "-m",
+        "uaf_mini.cli",
+        "record",
+        "--task",
+        "cube_in_box",
+        "--scale",
+        "smoke",
+        "--episodes",
+        "1",
+        "--root",
+        str(root),
+        "--image-size",
+        *map(str, SIZE),
+    ]
+    a = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    b = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    outs = [p.communicate(timeout=300) for p in (a, b)]
+    codes = sorted(p.returncode for p in (a, b))
+    assert codes == [0, 2], outs
+    err = next(e for (o, e), p in zip(outs, (a, b)) if p.returncode == 2)
+    assert "is writing" in err and "Traceback" not in err
+    assert len(load_episode_metadata(root)) == 1
+
+
+def test_a_file_as_root_is_refused(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(NotADirectoryError, match="is a file"):
+        record_dataset("cube_in_box", f, episodes=1, scale="smoke", image_size=SIZE, progress=False)
+    assert f.read_text() == "x"

@@ -19,6 +19,7 @@ uninterrupted one.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -169,11 +170,47 @@ def record_dataset(
     check_task(task)
     sc = get_scale(scale)
     root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise NotADirectoryError(f"--root {root} is a file, not a folder; choose a folder for the dataset")
     n_episodes = int(episodes if episodes is not None else sc.episodes[task])
     if n_episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {n_episodes}")
     if int(seed) < 0:
         raise ValueError(f"seed must be non-negative, got {seed}")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with writer_lock(root):
+        return _record(
+            task,
+            root,
+            n_episodes,
+            sc,
+            seed,
+            resume,
+            image_size,
+            fps,
+            use_videos,
+            repo_id,
+            progress,
+            env_options,
+            tqdm,
+        )
+
+
+def _record(
+    task,
+    root,
+    n_episodes,
+    sc,
+    seed,
+    resume,
+    image_size,
+    fps,
+    use_videos,
+    repo_id,
+    progress,
+    env_options,
+    tqdm,
+) -> Path:
     _check_root(root, resume)
     # Build the environment first: a bad image size fails before any file is written.
     from uaf_mini.env import make_env
@@ -268,10 +305,16 @@ def record_dataset(
                 )
     except BaseException:
         # Keep every saved episode: drop the unfinished one, close the files.
+        # A failure here must not hide the error that brought us here.
         try:
             if ds.has_pending_frames():
                 ds.clear_episode_buffer()
             ds.finalize()
+        except Exception as cleanup:  # reported, then the original error is raised
+            print(
+                f"uaf record: while closing the dataset after an error: {type(cleanup).__name__}: {cleanup}",
+                file=sys.stderr,
+            )
         finally:
             bar.close()
             env.close()
@@ -280,6 +323,55 @@ def record_dataset(
     env.close()
     _write_recording_time(root, time.time() - t0)
     return root
+
+
+class DatasetBusyError(OSError):
+    """Another process is writing the same dataset folder."""
+
+
+@contextlib.contextmanager
+def writer_lock(root: Path):
+    """Hold an advisory lock on a dataset folder for the whole recording.
+
+    The lock is a file beside the folder (``.<name>.uaf-lock``, since lerobot
+    creates the folder itself), locked with ``flock`` and holding the writer's
+    pid; a second writer fails at once with :class:`DatasetBusyError`. The file
+    is removed when the lock is released.
+    """
+    import fcntl
+
+    path = root.parent / f".{root.name}.uaf-lock"
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                pid = os.read(fd, 32).decode().strip() or "?"
+            finally:
+                os.close(fd)
+            raise DatasetBusyError(
+                f"another uaf record (pid {pid}) is writing {root}; "
+                "wait for it to finish or choose another --root"
+            ) from None
+        # The file may have been removed by a writer that just finished: lock the one on disk.
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        yield
+    finally:
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+        os.close(fd)
 
 
 def _remove_empty_dirs(path: Path) -> None:

@@ -9,6 +9,9 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 export UAF_SCALE=course OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}" MUJOCO_GL="${MUJOCO_GL:-egl}"
+# the project's environment (bash scripts/bootstrap.sh env makes it)
+[[ -x .venv/bin/uaf ]] && export PATH="$PWD/.venv/bin:$PATH"
+command -v uaf >/dev/null || { echo "uaf not found: run bash scripts/bootstrap.sh env first" >&2; exit 1; }
 
 use() {  # task: set the folders of one task
   TASK=$1
@@ -66,6 +69,16 @@ collect
 # normalisation comparison at equal steps: lerobot's frozen layers as shipped, 1000 steps
 train A_frozen A --backbone-norm frozen --steps 1000
 evaluate A_frozen@1000 "$TR/A_frozen/final" 20
+collect
+# longer training: the same run continued from 3000 to 6000 steps (a copy, so A stays the 3000-step run)
+if [[ ! -f $TR/A_6000/summary.json && ! -d $TR/A_6000 ]]; then
+  mkdir -p "$TR/A_6000/checkpoints"
+  cp "$TR/A/run.json" "$TR/A/log.csv" "$TR/A_6000/"
+  cp -r "$TR/A/checkpoints/003000" "$TR/A_6000/checkpoints/"
+fi
+[[ -f $TR/A_6000/summary.json ]] || uaf train --policy A --dataset "$DS" --scale course --seed 0 \
+  --out "$TR/A_6000" --no-progress --resume --steps 6000
+evaluate A@6000 "$TR/A_6000/final" 50
 collect
 train WA-P WA-P
 evaluate WA-P "$TR/WA-P/final" 50

@@ -249,3 +249,9 @@ def test_a_file_as_root_is_refused(tmp_path):
     with pytest.raises(NotADirectoryError, match="is a file"):
         record_dataset("cube_in_box", f, episodes=1, scale="smoke", image_size=SIZE, progress=False)
     assert f.read_text() == "x"
+
+
+def test_fps_zero_is_refused_not_replaced(tmp_path):
+    with pytest.raises(ValueError, match="fps must be between 1 and 100"):
+        record_dataset("cube_in_box", tmp_path / "ds", episodes=1, scale="smoke", fps=0, progress=False)
+    assert not (tmp_path / "ds").exists()

@@ -462,3 +462,27 @@ def test_preset_flags_reach_the_run(master_dataset, tmp_path, uaf_cli):
         == 2
     )
     assert not (tmp_path / "bad").exists()
+
+
+def test_resume_with_fewer_steps_than_done_is_refused(full_run, master_dataset):
+    with pytest.raises(ValueError, match="already trained 8 steps; --steps 4 is fewer"):
+        train.train_policy(
+            "A_L-P",
+            master_dataset,
+            full_run.run_dir,
+            scale="smoke",
+            seed=3,
+            steps=4,
+            resume=True,
+            overrides=QUICK,
+            threads=1,
+            progress=False,
+            verbose=False,
+        )
+
+
+def test_zero_threads_is_refused():
+    from uaf_mini.policy import set_torch_threads
+
+    with pytest.raises(ValueError, match="at least 1"):
+        set_torch_threads(0)

@@ -286,7 +286,9 @@ def set_torch_threads(n: int | None = None) -> int:
     if n is None:
         env = os.environ.get("UAF_TORCH_THREADS")
         n = int(env) if env else min(8, os.cpu_count() or 1)
-    n = max(1, int(n))
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"the number of torch threads must be at least 1, got {n}")
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
     return n

@@ -217,7 +217,11 @@ def _record(
     from uaf_mini.teleop.operator import run_demonstration
 
     env = make_env(
-        task, image_size=image_size or sc.image_size, fps=fps or sc.fps, scale=sc.name, **(env_options or {})
+        task,
+        image_size=image_size if image_size is not None else sc.image_size,
+        fps=fps if fps is not None else sc.fps,
+        scale=sc.name,
+        **(env_options or {}),
     )
     repo_id = repo_id or f"uaf_mini/{task}_master"
     os.environ.setdefault("HF_HUB_OFFLINE", "1")

@@ -30,6 +30,7 @@ import random
 import shutil
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -367,6 +368,13 @@ def train_policy(
     trainable_bn = has_trainable_batchnorm(policy)
     optimizer = make_optimizer(policy)
     recording = _recording_info(dataset_root)
+    if recording.get("scale") and recording["scale"] != sc.name:
+        msg = (
+            f"the dataset at {dataset_root} was recorded at scale '{recording['scale']}' but is trained "
+            f"with the '{sc.name}' preset; pass --scale {recording['scale']} to match"
+        )
+        warnings.warn(msg, stacklevel=2)
+        print(f"[train] warning: {msg}", file=sys.stderr, flush=True)
     sensor_extra = {
         "scale": sc.name,
         "seed": int(seed),
@@ -390,6 +398,11 @@ def train_policy(
         optimizer.load_state_dict(state["optimizer"])
         _set_rng_state(state["rng"])
         start_step, wall_before = int(state["step"]), float(state["wall_time_s"])
+        if p.steps < start_step:
+            raise ValueError(
+                f"{run_dir} has already trained {start_step} steps; --steps {p.steps} is fewer. "
+                f"Pass --steps {start_step} or more to continue it, or another --out for a new run"
+            )
         if verbose:
             print(f"[train] resuming {cfg} from {ckpt} (step {start_step})", flush=True)
     elif resume and verbose:

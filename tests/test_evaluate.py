@@ -266,3 +266,29 @@ def test_open_loop_errors_per_body_part(tiny_checkpoint):
     # The same frames give the same figures.
     again = open_loop_errors(tiny_checkpoint, ds, max_frames=40, batch_size=16)
     assert again["per_part_rad"] == r["per_part_rad"]
+
+
+def test_privileged_diagnostic_trains_and_evaluates(tiny_checkpoint, tmp_path):
+    """Rung 2 of the ladder: no cameras, the cube's pose from the simulator; a plain lerobot checkpoint."""
+    from lerobot.policies.act import ACTPolicy
+
+    from uaf_mini.privileged import ENV_STATE_KEY, is_privileged, train_privileged
+
+    ds = tiny_checkpoint.parent.parent / "ds"
+    s = train_privileged(ds, tmp_path / "priv", steps=20, progress=False)
+    final = tmp_path / "priv" / "final"
+    assert s["steps"] == 20 and is_privileged(final)
+    policy = ACTPolicy.from_pretrained(final)
+    assert not policy.config.image_features and ENV_STATE_KEY in policy.config.input_features
+    out = ev.evaluate(
+        final,
+        "cube_in_box",
+        tmp_path / "eval",
+        trials=2,
+        batch=2,
+        scale="smoke",
+        progress=False,
+        videos=False,
+    )
+    assert out["policy"] == "privileged" and out["trials"] == 2
+    assert (tmp_path / "priv" / "run.json").is_file() and (tmp_path / "priv" / "log.csv").is_file()

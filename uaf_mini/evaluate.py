@@ -157,8 +157,15 @@ def describe_target(checkpoint: str | Path) -> EvalTarget:
             f"{path} is not a lerobot policy checkpoint (config.json missing); pass a run's 'final' "
             "folder or one of its 'checkpoints/<step>' folders"
         )
-    info = read_sensor_file(path)
+    from uaf_mini.privileged import MARKER_FILE, is_privileged
+
     run_dir = path.parent if path.name == "final" else path.parent.parent
+    if is_privileged(path):
+        info = json.loads((path / MARKER_FILE).read_text())
+        return EvalTarget(
+            "privileged", path, info, {"dataset": info.get("dataset")}, _read_json(run_dir / "summary.json")
+        )
+    info = read_sensor_file(path)
     run_info = _read_json(run_dir / "run.json")
     summary = _read_json(run_dir / "summary.json")
     return EvalTarget(info.get("policy", path.name), path, info, run_info, summary)
@@ -330,8 +337,16 @@ def evaluate(
         env_kw["n_cans"] = int(n_cans)
     _check_target(target, task, sc.image_size, sc.fps)
 
-    runner = None
-    if target.checkpoint is not None:
+    runner = privileged = None
+    if target.name == "privileged":
+        from uaf_mini.privileged import PrivilegedAgents
+
+        if temporal_ensemble_coeff is not None or n_action_steps is not None:
+            raise ValueError(
+                "--ensemble and --n-action-steps do not apply to the privileged diagnostic policy"
+            )
+        privileged = PrivilegedAgents(target.checkpoint, [])
+    elif target.checkpoint is not None:
         from uaf_mini.runner import PolicyRunner
 
         runner = PolicyRunner(
@@ -354,7 +369,7 @@ def evaluate(
         "env": env_kw | {"image_size": list(sc.image_size)},
         "seeds": seeds,
         "batch": int(batch),
-        "execution": runner.execution if runner else None,
+        "execution": (runner or privileged).execution if (runner or privileged) else None,
     }
     eval_json = out / EVAL_FILE
     if eval_json.is_file():
@@ -395,7 +410,16 @@ def evaluate(
             idx = list(range(g0, min(g0 + batch, n)))
             group_envs = envs[: len(idx)]
             want_video = not all(have_video.values())
-            if runner is not None:
+            if privileged is not None:
+                privileged.envs = group_envs
+                res = rollout_batch(
+                    group_envs,
+                    [seeds[i] for i in idx],
+                    agent_batch=privileged,
+                    trajectory=True,
+                    video_every=video_every if want_video else 0,
+                )
+            elif runner is not None:
                 res = rollout_batch(
                     group_envs,
                     [seeds[i] for i in idx],
@@ -449,8 +473,12 @@ def evaluate(
         )
         if runner and runner.inference_calls
         else None,
-        "execution": runner.execution if runner else None,
+        "execution": (runner or privileged).execution if (runner or privileged) else None,
     }
+    if privileged is not None and privileged.inference_calls:
+        summary["batched_inference_ms_per_trial_step"] = (
+            1000 * privileged.inference_s / privileged.inference_calls / min(batch, n)
+        )
     prev = _read_json(out / SUMMARY_FILE)
     wall_total = wall + float(prev.get("manifest", {}).get("wall_time_s", 0.0) or 0.0) if prev else wall
     summary["manifest"] = make_manifest(

@@ -599,6 +599,19 @@ def policy_list(text: str, dataset_root: str | Path | None = None) -> list[str]:
 
 
 def _run_cli(args) -> int:
+    if args.policy.strip() == "privileged":  # the vision-free diagnostic (uaf_mini.privileged)
+        from uaf_mini.privileged import train_privileged
+
+        if args.resume:
+            raise ValueError("the privileged diagnostic trains in minutes and does not resume; drop --resume")
+        s = train_privileged(
+            args.dataset, args.out, seed=args.seed, steps=args.steps, progress=not args.no_progress
+        )
+        print(
+            f"privileged: {s['steps']} steps in {s['wall_time_s'] / 60:.1f} min, L1 {s['first_l1']:.3f} -> "
+            f"{s['final_l1']:.3f}, val L1 {s['final_val_l1']}; saved {Path(args.out) / 'final'}"
+        )
+        return 0
     names = policy_list(args.policy, args.dataset)
     if not names:
         raise ValueError("--policy is empty")
@@ -684,7 +697,11 @@ def add_cli(subparsers) -> None:
             "sort_cans, 7 for cube_in_box; each run goes to OUT/<policy>)."
         ),
     )
-    p.add_argument("--policy", required=True, help="policy name, comma list, or 'table-i'")
+    p.add_argument(
+        "--policy",
+        required=True,
+        help="policy name, comma list, 'table-i', or 'privileged' (the vision-free diagnostic)",
+    )
     p.add_argument("--dataset", required=True, help="root folder of the master LeRobotDataset")
     p.add_argument("--out", required=True, help="run folder (must not exist unless --resume)")
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")

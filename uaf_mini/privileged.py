@@ -127,7 +127,7 @@ def train_privileged(
     from tqdm.auto import tqdm
 
     from uaf_mini.masking import split_episodes
-    from uaf_mini.train import _recording_info
+    from uaf_mini.record import recording_info
 
     p = preset or PrivilegedPreset()
     if steps is not None:
@@ -248,7 +248,7 @@ def train_privileged(
                 "policy": "privileged",
                 "dataset": str(root.resolve()),
                 "seed": int(seed),
-                "scale": _recording_info(root).get("scale"),
+                "scale": recording_info(root).get("scale"),
                 **summary,
             },
             indent=1,

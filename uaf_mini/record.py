@@ -72,6 +72,15 @@ def _append_episode_meta(root: Path, record: dict) -> None:
         os.fsync(fh.fileno())
 
 
+def recording_info(root: str | Path) -> dict:
+    """``meta/uaf_recording.json`` of a dataset (task, scale, sizes...); ``{}`` if absent or unreadable."""
+    path = Path(root) / RECORDING_FILE
+    try:
+        return json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
 def load_episode_metadata(root: str | Path) -> list[dict]:
     """Per-episode metadata of a recorded dataset (one dict per episode)."""
     return _read_episode_meta(Path(root))

@@ -367,7 +367,9 @@ def train_policy(
     policy.to(device)
     trainable_bn = has_trainable_batchnorm(policy)
     optimizer = make_optimizer(policy)
-    recording = _recording_info(dataset_root)
+    from uaf_mini.record import recording_info
+
+    recording = recording_info(dataset_root)
     if recording.get("scale") and recording["scale"] != sc.name:
         msg = (
             f"the dataset at {dataset_root} was recorded at scale '{recording['scale']}' but is trained "
@@ -562,17 +564,6 @@ def train_policy(
 
 
 # -------------------------------------------------------------------- CLI
-def _recording_info(dataset_root: str | Path) -> dict:
-    """``meta/uaf_recording.json`` of a master dataset (``{}`` if absent or unreadable)."""
-    from uaf_mini.record import RECORDING_FILE
-
-    path = Path(dataset_root) / RECORDING_FILE
-    try:
-        return json.loads(path.read_text()) if path.is_file() else {}
-    except (OSError, json.JSONDecodeError):
-        return {}
-
-
 def dataset_task(dataset_root: str | Path) -> str | None:
     """The task a master dataset was recorded for (from ``meta/uaf_recording.json``), if known."""
     from uaf_mini.record import RECORDING_FILE

@@ -70,16 +70,6 @@ collect
 train A_frozen A --backbone-norm frozen --steps 1000
 evaluate A_frozen@1000 "$TR/A_frozen/final" 20
 collect
-# longer training: the same run continued from 3000 to 6000 steps (a copy, so A stays the 3000-step run)
-if [[ ! -f $TR/A_6000/summary.json && ! -d $TR/A_6000 ]]; then
-  mkdir -p "$TR/A_6000/checkpoints"
-  cp "$TR/A/run.json" "$TR/A/log.csv" "$TR/A_6000/"
-  cp -r "$TR/A/checkpoints/003000" "$TR/A_6000/checkpoints/"
-fi
-[[ -f $TR/A_6000/summary.json ]] || uaf train --policy A --dataset "$DS" --scale course --seed 0 \
-  --out "$TR/A_6000" --no-progress --resume --steps 6000
-evaluate A@6000 "$TR/A_6000/final" 50
-collect
 train WA-P WA-P
 evaluate WA-P "$TR/WA-P/final" 50
 collect

@@ -35,8 +35,8 @@ evaluate() {  # name checkpoint trials [extra flags]
   [[ -f $EV/$name/summary.json ]] || uaf eval --checkpoint "$ck" --task "$TASK" --scale course \
     --trials "$n" --out "$EV/$name" --no-progress "$@"
 }
-collect() {
-  local t d r n
+collect() {  # copies every finished result of both tasks into data/; leaves the current task selected
+  local t d r n keep=${TASK:-}
   for t in cube_in_box sort_cans; do
     use $t
     [[ -d $EV ]] || continue
@@ -54,6 +54,8 @@ collect() {
       cp "$r"/run.json "$r"/summary.json "$r"/log.csv "$OUT/train/$n/"
     done
   done
+  [[ -n $keep ]] && use "$keep"
+  return 0
 }
 [[ "${1:-}" == collect ]] && { collect; exit 0; }
 

@@ -187,7 +187,7 @@ def record_dataset(
     if int(seed) < 0:
         raise ValueError(f"seed must be non-negative, got {seed}")
     root.parent.mkdir(parents=True, exist_ok=True)
-    with writer_lock(root):
+    with writer_lock(root), _quiet_datasets():
         return _record(
             task,
             root,
@@ -336,6 +336,23 @@ def _record(
     env.close()
     _write_recording_time(root, time.time() - t0)
     return root
+
+
+@contextlib.contextmanager
+def _quiet_datasets():
+    """Hide the ``datasets`` library's per-episode "Map" bars (lerobot embeds images with ``Dataset.map``).
+
+    The recorder shows its own progress bar; the previous setting is restored afterwards.
+    """
+    from datasets.utils import are_progress_bars_disabled, disable_progress_bars, enable_progress_bars
+
+    was_disabled = are_progress_bars_disabled()
+    disable_progress_bars()
+    try:
+        yield
+    finally:
+        if not was_disabled:
+            enable_progress_bars()
 
 
 class DatasetBusyError(OSError):

@@ -4,7 +4,7 @@
 # be run again after an interruption. Heavy jobs run one at a time (they would
 # halve each other on 2 cores).
 #
-#   bash scripts/course_results.sh            # everything below, about 3 h on 2 cores
+#   bash scripts/course_results.sh            # everything below, about 3.5 h on 2 cores
 #   bash scripts/course_results.sh collect    # only copy finished results into data/
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -74,6 +74,14 @@ evaluate A_frozen@1000 "$TR/A_frozen/final" 20
 collect
 train WA-P WA-P
 evaluate WA-P "$TR/WA-P/final" 50
+collect
+# rung 2 of the diagnostic ladder: no camera, the cube's initial pose given (uaf_mini.privileged)
+[[ -f $TR/privileged/summary.json ]] || uaf train --policy privileged --dataset "$DS" --out "$TR/privileged" \
+  --seed 0 --no-progress
+evaluate privileged "$TR/privileged/final" 50
+# the policy's images at their native 96x128 instead of 48x64 (the cube covers 1-2 px at 48x64)
+train A_native A --image-downsample 1
+evaluate A_native "$TR/A_native/final" 50
 collect
 
 use sort_cans

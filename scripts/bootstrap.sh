@@ -37,7 +37,10 @@ case "$MODE" in
 esac
 
 VENV="${UAF_VENV:-$ROOT/.venv}"
-APT_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6)
+# EGL/OSMesa for headless MuJoCo rendering; FFmpeg's shared libraries so that
+# torchcodec (lerobot's video decoder) loads instead of printing ~100 lines of errors.
+APT_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6
+  libavutil57 libavcodec59 libavformat59 libavdevice59 libavfilter8 libswscale6 libswresample4)
 
 say() { printf '\n==> %s\n' "$*"; }
 die() { printf '\nerror: %s\n' "$*" >&2; exit 1; }

@@ -255,3 +255,19 @@ def test_fps_zero_is_refused_not_replaced(tmp_path):
     with pytest.raises(ValueError, match="fps must be between 1 and 100"):
         record_dataset("cube_in_box", tmp_path / "ds", episodes=1, scale="smoke", fps=0, progress=False)
     assert not (tmp_path / "ds").exists()
+
+
+def test_opening_a_dataset_prints_no_errors(cube_ds):
+    """With FFmpeg's shared libraries installed (scripts/bootstrap.sh), torchcodec loads and stays quiet."""
+    import subprocess
+    import sys
+
+    code = (
+        "from lerobot.datasets import LeRobotDataset\n"
+        f"ds = LeRobotDataset('local/ds', root={str(cube_ds)!r})\n"
+        "print(len(ds), ds._video_backend)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stderr.strip() == "", p.stderr[:2000]
+    assert p.stdout.split()[-1] == "torchcodec"

@@ -102,6 +102,7 @@ def main(argv=None) -> int:
             f"{__import__('os').cpu_count()} cores",
             "python": platform.python_version(),
             "wall_time_s": round(time.time() - t_all, 1),
+            "sim_fingerprint": __import__("uaf_mini.manifest", fromlist=["x"]).safe_fingerprint(scale.name),
         }
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"manifest": manifest, "results": results}, indent=1))

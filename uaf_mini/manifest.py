@@ -69,5 +69,26 @@ def make_manifest(command: str, scale: str, seeds, wall_time_s: float, **extra) 
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "wall_time_s": round(float(wall_time_s), 1),
+        "sim_fingerprint": safe_fingerprint(scale),
         **extra,
     }
+
+
+def safe_fingerprint(scale: str) -> dict | None:
+    """:func:`uaf_mini.fingerprint.sim_fingerprint`, or ``None`` if it cannot be computed (never raises)."""
+    try:
+        from uaf_mini.fingerprint import sim_fingerprint
+
+        return sim_fingerprint(scale)
+    except Exception:  # a result must be saved even if the fingerprint fails
+        return None
+
+
+def staleness_note(manifest: dict) -> str | None:
+    """A one-line warning for a committed result whose simulator fingerprint differs from today's."""
+    from uaf_mini.fingerprint import stale_reason
+
+    reason = stale_reason(manifest.get("sim_fingerprint"))
+    if reason is None:
+        return None
+    return f"warning: this result may be stale: {reason}. Re-make it with: {manifest.get('command', '?')}"

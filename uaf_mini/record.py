@@ -247,6 +247,7 @@ def _record(
             "n_cans": env.n_cans,
             "use_videos": bool(use_videos),
             "env_options": env_options,
+            "sim_fingerprint": _fingerprint(sc.name),
         }
         for key, want in identity.items():
             if key in info and info[key] != want:
@@ -286,6 +287,7 @@ def _record(
                     "use_videos": bool(use_videos),
                     "repo_id": repo_id,
                     "env_options": env_options,
+                    "sim_fingerprint": _fingerprint(sc.name),
                     "uaf_mini_version": _version(),
                 },
                 indent=2,
@@ -445,6 +447,12 @@ def _align_episode_meta(
     tmp = path.with_suffix(".tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
     tmp.replace(path)
+
+
+def _fingerprint(scale: str) -> dict | None:
+    from uaf_mini.manifest import safe_fingerprint
+
+    return safe_fingerprint(scale)
 
 
 def _version() -> str:

@@ -433,6 +433,7 @@ def train_policy(
         "threads": n_threads,
         "device": device,
         "torch": torch.__version__,
+        "dataset_sim_fingerprint": recording.get("sim_fingerprint"),
     }
     (run_dir / "run.json").write_text(json.dumps(run_info, indent=2))
     log = _CsvLog(run_dir / "log.csv", keep_until_step=start_step if ckpt is not None else None)

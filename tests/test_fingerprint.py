@@ -1,0 +1,55 @@
+"""Committed results carry a fingerprint of the simulator and operator; a changed simulator is detected."""
+
+from __future__ import annotations
+
+import pytest
+
+from uaf_mini import fingerprint
+from uaf_mini.manifest import make_manifest, staleness_note
+
+
+@pytest.fixture(autouse=True)
+def _fresh_cache():
+    fingerprint._cached.cache_clear()
+    yield
+    fingerprint._cached.cache_clear()
+
+
+def test_fingerprint_is_stable_and_matches_itself():
+    a = fingerprint.sim_fingerprint("smoke")
+    fingerprint._cached.cache_clear()
+    b = fingerprint.sim_fingerprint("smoke")
+    assert a == b
+    assert set(a["model"]) == {"sort_cans", "cube_in_box"}
+    assert fingerprint.stale_reason(a) is None
+    m = make_manifest("uaf eval ...", "smoke", "seeds", 1.0)
+    assert m["sim_fingerprint"] == a and staleness_note(m) is None
+
+
+def test_a_changed_operator_makes_results_stale(monkeypatch):
+    m = make_manifest("python scripts/expert_success.py", "smoke", "seeds", 1.0)
+    from uaf_mini.teleop import operator
+
+    monkeypatch.setattr(operator, "CAN_SETTLE", operator.CAN_SETTLE + 0.1)
+    fingerprint._cached.cache_clear()
+    note = staleness_note(m)
+    assert note is not None and "operator differ" in note and "python scripts/expert_success.py" in note
+
+
+def test_a_changed_sensor_model_makes_results_stale(monkeypatch):
+    m = make_manifest("c", "smoke", "seeds", 1.0)
+    from dataclasses import dataclass
+
+    from uaf_mini.sim import sensors
+
+    @dataclass(frozen=True)
+    class Noisier(sensors.PressureConfig):
+        value_noise: float = sensors.PressureConfig().value_noise * 2
+
+    monkeypatch.setattr(sensors, "PressureConfig", Noisier)
+    fingerprint._cached.cache_clear()
+    assert "sensors differ" in staleness_note(m)
+
+
+def test_a_result_without_fingerprint_is_flagged():
+    assert "no simulator fingerprint" in staleness_note({"command": "x"})

@@ -308,6 +308,7 @@ def _record(
                 _ds.add_frame(frame)
 
             out = run_demonstration(env, s, callback=store)  # all six cameras rendered
+            _hide_map_bars()  # lerobot's loaders switch the datasets bars back on
             ds.save_episode()
             ds.finalize()
             _remove_empty_dirs(root / "images")
@@ -355,6 +356,13 @@ def _quiet_datasets():
     finally:
         if not was_disabled:
             enable_progress_bars()
+
+
+def _hide_map_bars() -> None:
+    # lerobot's SuppressProgressBars re-enables the bars on exit, whatever they were before.
+    from datasets.utils import disable_progress_bars
+
+    disable_progress_bars()
 
 
 class DatasetBusyError(OSError):

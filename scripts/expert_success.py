@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
 
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     import uaf_mini
     from uaf_mini.record import episode_seed

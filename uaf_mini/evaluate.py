@@ -313,7 +313,7 @@ def evaluate(
             or an evaluation folder made with other settings.
         FileNotFoundError: No checkpoint at ``checkpoint``.
     """
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     from uaf_mini.env import make_env
     from uaf_mini.manifest import make_manifest

@@ -124,7 +124,7 @@ def train_privileged(
     from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
     from lerobot.policies import make_pre_post_processors
     from lerobot.policies.act import ACTConfig, ACTPolicy
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     from uaf_mini.masking import split_episodes
     from uaf_mini.record import recording_info

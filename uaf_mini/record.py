@@ -174,7 +174,7 @@ def record_dataset(
             ``resume`` is not set.
         FileNotFoundError: If ``resume`` is set and ``root`` holds no dataset.
     """
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     check_task(task)
     sc = get_scale(scale)

@@ -310,7 +310,7 @@ def train_policy(
             or a resume with different settings.
         KeyboardInterrupt: On Ctrl-C; the newest checkpoint is kept.
     """
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     cfg = as_config(policy_name)
     sc = get_scale(scale)

@@ -25,6 +25,7 @@ inference.
 from __future__ import annotations
 
 import io
+import logging
 import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
@@ -502,12 +503,11 @@ class MaskedDataset(torch.utils.data.Dataset):
         nbytes = self.n_frames * len(self.cfg.image_keys) * h * w * 3
         self.cache_bytes = nbytes
         if verbose:
-            print(
+            logging.getLogger(__name__).info(
                 f"[masking] {self.cfg}: caching {len(self.cfg.image_keys)} camera(s) "
                 f"x {self.n_frames} frames "
                 f"x {h}x{w}x3 uint8 = {_human_bytes(nbytes)} in memory "
-                f"(skipping {len(layout.CAMERAS) - len(self.cfg.image_keys)} masked camera(s))",
-                flush=True,
+                f"(skipping {len(layout.CAMERAS) - len(self.cfg.image_keys)} masked camera(s))"
             )
         avail = _available_memory()
         if avail is not None and nbytes > 0.8 * avail:

@@ -25,10 +25,10 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import logging
 import math
 import random
 import shutil
-import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -56,6 +56,8 @@ from uaf_mini.policy import (
     write_sensor_file,
 )
 from uaf_mini.scale import get_scale
+
+logger = logging.getLogger(__name__)
 
 LOG_COLUMNS = (
     "step",
@@ -376,7 +378,7 @@ def train_policy(
             f"with the '{sc.name}' preset; pass --scale {recording['scale']} to match"
         )
         warnings.warn(msg, stacklevel=2)
-        print(f"[train] warning: {msg}", file=sys.stderr, flush=True)
+        logger.warning("[train] warning: %s", msg)
     sensor_extra = {
         "scale": sc.name,
         "seed": int(seed),
@@ -406,9 +408,9 @@ def train_policy(
                 f"Pass --steps {start_step} or more to continue it, or another --out for a new run"
             )
         if verbose:
-            print(f"[train] resuming {cfg} from {ckpt} (step {start_step})", flush=True)
+            logger.info(f"[train] resuming {cfg} from {ckpt} (step {start_step})")
     elif resume and verbose:
-        print(f"[train] no checkpoint in {run_dir}; starting {cfg} from scratch", flush=True)
+        logger.info(f"[train] no checkpoint in {run_dir}; starting {cfg} from scratch")
 
     run_dir.mkdir(parents=True, exist_ok=True)
     params = count_parameters(policy)
@@ -438,12 +440,11 @@ def train_policy(
     (run_dir / "run.json").write_text(json.dumps(run_info, indent=2))
     log = _CsvLog(run_dir / "log.csv", keep_until_step=start_step if ckpt is not None else None)
     if verbose:
-        print(
+        logger.info(
             f"[train] {cfg} ({cfg.describe()}): state {cfg.state_dim}, {len(cfg.cameras)} camera(s), "
             f"{tokens['total']} tokens, {params['total'] / 1e6:.2f} M parameters; "
             f"{len(train_rows)} train / {len(val_rows_all)} val frames; "
             f"steps {start_step}->{p.steps}, batch {p.batch_size}, {n_threads} thread(s)",
-            flush=True,
         )
 
     policy.train()
@@ -508,11 +509,7 @@ def train_policy(
         bar.close()
         last = latest_checkpoint(run_dir)
         where = f"the last checkpoint is {last}" if last else "no checkpoint was written yet"
-        print(
-            f"\n[train] interrupted at step {step}; {where}. Resume with --resume.",
-            file=sys.stderr,
-            flush=True,
-        )
+        logger.warning(f"[train] interrupted at step {step}; {where}. Resume with --resume.")
         raise
     bar.close()
 
@@ -547,10 +544,9 @@ def train_policy(
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     if verbose:
-        print(
+        logger.info(
             f"[train] {cfg}: {step} steps in {wall / 60:.1f} min; L1 {summary['first_l1']} -> "
             f"{summary['final_l1']}, val L1 {summary['final_val_l1']}; saved {final_dir}",
-            flush=True,
         )
     return TrainResult(
         run_dir=run_dir,

@@ -140,9 +140,12 @@ def test_episode_split_is_deterministic_and_shared():
         masking.split_episodes(0)
 
 
-def test_masked_cameras_are_never_read_or_decoded(master_dataset, monkeypatch, capsys):
+def test_masked_cameras_are_never_read_or_decoded(master_dataset, monkeypatch, caplog):
+    import logging
+
     import pyarrow.parquet as pq
 
+    caplog.set_level(logging.INFO, logger="uaf_mini.masking")
     decoded, read_columns = [], []
     real_decode, real_read = masking._decode_png_column, pq.read_table
 
@@ -165,7 +168,7 @@ def test_masked_cameras_are_never_read_or_decoded(master_dataset, monkeypatch, c
     assert read_columns and all(c is not None for c in read_columns)
     read_images = {c for cols in read_columns for c in cols if c.startswith(layout.IMAGE_KEY_PREFIX)}
     assert read_images == want
-    out = capsys.readouterr().out
+    out = caplog.text  # the cache size is reported (logging; uaf commands show it on stderr)
     assert "caching 3 camera(s)" in out and "3 masked camera(s)" in out
     assert view.cache_bytes == len(view) * 3 * 24 * 32 * 3
 

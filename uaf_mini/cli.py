@@ -23,13 +23,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_library_messages() -> None:
+    """Show uaf_mini's INFO messages on stderr (other libraries' loggers are left as they are)."""
+    logger = logging.getLogger("uaf_mini")
+    if not any(getattr(h, "_uaf_cli", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        handler._uaf_cli = True
+        logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     args.argv = argv
-    # The library reports through logging; the command line shows its INFO messages on stderr.
-    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    _show_library_messages()
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -9,10 +9,16 @@ master-dataset layout (:mod:`uaf_mini.layout`), recording to LeRobotDataset
 from __future__ import annotations
 
 import os
+import warnings
 
 # Headless OpenGL for MuJoCo's offscreen renderer; must be chosen before mujoco
 # is imported. ``egl`` (Mesa on CPU or a GPU driver) unless the user chose.
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+# The datasets library (under lerobot) imports tqdm.auto, which warns in a Jupyter
+# kernel without ipywidgets; the library shows no notebook bars, so the warning
+# (which prints a file path of the installation) is noise.
+warnings.filterwarnings("ignore", message="IProgress not found")
 
 from uaf_mini.scale import get_scale  # noqa: E402
 

@@ -239,7 +239,8 @@ def test_two_recorders_started_together(tmp_path):
     codes = sorted(p.returncode for p in (a, b))
     assert codes == [0, 2], outs
     err = next(e for (o, e), p in zip(outs, (a, b)) if p.returncode == 2)
-    assert "is writing" in err and "Traceback" not in err
+    # Usually the lock answers; on a very busy machine the first writer may even finish first.
+    assert ("is writing" in err or "already holds a dataset" in err) and "Traceback" not in err
     assert len(load_episode_metadata(root)) == 1
 
 

@@ -9,7 +9,7 @@ import pytest
 from uaf_mini import layout
 from uaf_mini.naming import GRAMMAR, TABLE_I_POLICIES, TABLE_I_RUNS, SensorConfig, canonical, parse
 
-# name -> (state size, camera count), from the issue (12 pressure values per hand)
+# name -> (state size, camera count), with 12 pressure values per hand
 TABLE_I = {
     "A": (30, 2),
     "A-P": (54, 2),

@@ -28,7 +28,7 @@ import io
 import logging
 import math
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -597,34 +597,6 @@ class MaskedDataset(torch.utils.data.Dataset):
             raise IndexError(f"index {i} out of range for {self.n_frames} frames")
         batch = self.get_batch([i % self.n_frames])
         return {k: v[0] for k, v in batch.items()}
-
-    def iter_batches(
-        self,
-        batch_size: int,
-        rows: Sequence[int] | np.ndarray | None = None,
-        shuffle: bool = True,
-        generator: torch.Generator | None = None,
-        drop_last: bool = True,
-    ) -> Iterator[dict]:
-        """Yield batches over ``rows`` (default: all), one pass.
-
-        Args:
-            batch_size: Frames per batch.
-            rows: Row positions to draw from.
-            shuffle: Shuffle with ``generator`` (a ``torch.Generator``, so the
-                order is reproducible and its state can be checkpointed).
-            generator: Random source for shuffling.
-            drop_last: Drop the last incomplete batch.
-        """
-        rows_t = torch.as_tensor(
-            np.arange(self.n_frames) if rows is None else np.asarray(rows), dtype=torch.long
-        )
-        if shuffle:
-            rows_t = rows_t[torch.randperm(len(rows_t), generator=generator)]
-        n = len(rows_t)
-        stop = n - n % batch_size if drop_last else n
-        for s in range(0, stop, batch_size):
-            yield self.get_batch(rows_t[s : s + batch_size])
 
     def summary(self) -> dict:
         """Sizes of this view, for tables and logs."""

@@ -19,8 +19,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from uaf_mini import layout  # noqa: E402
-
 
 class CameraRig:
     """Renders named cameras of one model at one image size.
@@ -58,10 +56,6 @@ class CameraRig:
             raise KeyError(f"unknown camera '{camera}'; the model has {sorted(self._cam_ids)}")
         self.renderer.update_scene(data, camera=self._cam_ids[camera])
         return self.renderer.render().copy()
-
-    def render_all(self, data: mujoco.MjData, cameras=layout.CAMERAS) -> dict[str, np.ndarray]:
-        """Render several cameras; returns ``{camera: image}``."""
-        return {cam: self.render(data, cam) for cam in cameras}
 
     def close(self) -> None:
         """Free the OpenGL context."""

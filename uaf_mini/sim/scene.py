@@ -50,7 +50,7 @@ CUBE_BOX_HEIGHT = 0.045
 BOX_RGBA = {"red": (0.65, 0.25, 0.22, 1.0), "green": (0.25, 0.55, 0.28, 1.0), "box": (0.45, 0.35, 0.25, 1.0)}
 
 #: Where the cube may appear: x range, and |y| range outside the box's strip.
-CUBE_REGION = {"x": (0.25, 0.35), "y": (-0.20, 0.20), "keep_out": ((0.0, 0.0), (0.0, 0.0))}
+CUBE_REGION = {"x": (0.25, 0.35), "y": (-0.20, 0.20)}
 CUBE_YAW = 0.5  # the cube's yaw is drawn from [-CUBE_YAW, CUBE_YAW]
 
 MAX_CANS = 6
@@ -120,7 +120,7 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
     """
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
-    spec.option.timestep = 0.002
+    # The physics timestep is set by the environment (uaf_mini.env.PHYSICS_DT and the control rate).
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 10.0

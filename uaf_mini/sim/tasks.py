@@ -30,11 +30,6 @@ import numpy as np
 from uaf_mini.sim import scene
 
 SUBTASKS = ("move_to_object", "grasp", "move_to_box", "in_box")
-#: The paper's names of the subtasks, per task.
-SUBTASK_LABELS = {
-    "sort_cans": ("Hand Move to Can", "Hand Grasp Can", "Hand Move to Correct Box", "Can in Correct Box"),
-    "cube_in_box": ("Hand Move to Cube", "Hand Grasp Cube", "Hand Move to Box", "Cube in Box"),
-}
 HOME_SITE = {"left": np.array([0.24, 0.22, 0.94]), "right": np.array([0.24, -0.22, 0.94])}
 HOME_TOLERANCE = 0.05
 LIFT_HEIGHT = 0.02
@@ -84,13 +79,6 @@ class Task:
         self.table_geom = model.geom("table_top").id
         self.box_height = scene.BOX_HEIGHT if self.name == "sort_cans" else scene.CUBE_BOX_HEIGHT
         self.rim_geoms = {i for i in range(model.ngeom) if "_rim_" in (model.geom(i).name or "")}
-        self.box_geoms = {
-            i: model.geom(i).name.split("_rim_")[0]
-            if "_rim_" in model.geom(i).name
-            else model.geom(i).name.replace("_floor", "")
-            for i in range(model.ngeom)
-            if (model.geom(i).name or "").startswith("box")
-        }
         self.robot_geom_side = {}
         for i in range(model.ngeom):
             bname = model.body(model.geom_bodyid[i]).name
@@ -143,12 +131,8 @@ class Task:
             }
         else:
             reg = scene.CUBE_REGION
-            while True:
-                x = rng.uniform(*reg["x"])
-                y = rng.uniform(*reg["y"])
-                (kx0, kx1), (ky0, ky1) = reg["keep_out"]
-                if not (kx0 <= x <= kx1 and ky0 <= y <= ky1):
-                    break
+            x = rng.uniform(*reg["x"])
+            y = rng.uniform(*reg["y"])
             pos = np.array([x, y, scene.TABLE_TOP + scene.CUBE_HALF])
             yaw = rng.uniform(-scene.CUBE_YAW, scene.CUBE_YAW)
             self._set_pose(data, "cube", pos, yaw)

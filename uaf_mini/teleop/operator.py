@@ -309,7 +309,8 @@ class EmulatedOperator:
         s = 1.0 if side == "left" else -1.0
 
         # Prefer slots on the hand's own side (less reach across the body),
-        # then the near row of the box.
+        # then the far row of the box (larger x first), so later cans are not
+        # carried over the ones already placed.
         def key(slot):
             y = centre[1] + slot[1]
             return (-s * y, -slot[0])  # own side first, then the far row

@@ -309,8 +309,7 @@ class EmulatedOperator:
         s = 1.0 if side == "left" else -1.0
 
         # Prefer slots on the hand's own side (less reach across the body),
-        # then the far row of the box (larger x first), so later cans are not
-        # carried over the ones already placed.
+        # then the far row of the box (larger x first).
         def key(slot):
             y = centre[1] + slot[1]
             return (-s * y, -slot[0])  # own side first, then the far row

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.masking import VIDEO_BACKEND, MaskedDataset, make_synthetic_master_dataset, policy_image_size
+from uaf_mini.masking import VIDEO_BACKEND, MaskedDataset, policy_image_size
 from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS, parse
 from uaf_mini.policy import (
     act_config,
@@ -55,6 +55,7 @@ from uaf_mini.policy import (
     token_count,
 )
 from uaf_mini.scale import get_scale
+from uaf_mini.synthetic import make_synthetic_master_dataset
 
 
 def _load() -> str:

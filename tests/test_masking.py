@@ -8,6 +8,7 @@ import torch
 
 from uaf_mini import layout, masking
 from uaf_mini.naming import TABLE_I_POLICIES, parse
+from uaf_mini.synthetic import make_synthetic_master_dataset
 
 CHUNK = 5
 DELTA = {"action": [i / 10 for i in range(CHUNK)]}
@@ -261,7 +262,7 @@ def test_state_is_sliced_by_name_not_position(lacking_dataset):
 def test_video_dataset_agrees_with_lerobot(tmp_path):
     from lerobot.datasets import LeRobotDataset
 
-    root = masking.make_synthetic_master_dataset(
+    root = make_synthetic_master_dataset(
         tmp_path / "vid", n_episodes=2, frames_per_episode=6, image_size=(24, 32), use_videos=True
     )
     ref = LeRobotDataset("synthetic/vid", root=root, delta_timestamps=DELTA, video_backend="pyav")

@@ -405,6 +405,8 @@ def evaluate(
         total=n, initial=len(done), desc=f"eval {target.name} on {task}", unit="trial", disable=not progress
     )
     t0 = time.time()
+    progress_file = out / "progress.json"  # wall time of finished groups, summed over interrupted sessions
+    wall_before = float(_read_json(progress_file).get("wall_time_s", 0.0)) if done else 0.0
     try:
         for g0 in range(len(done), n, batch):
             idx = list(range(g0, min(g0 + batch, n)))
@@ -453,6 +455,7 @@ def evaluate(
                         json.dumps({"seed": r.seed, "trial": i, "success": rec["success"]})
                     )
             _append(trials_path, records)
+            progress_file.write_text(json.dumps({"wall_time_s": wall_before + time.time() - t0}))
             done.extend(records)
             bar.update(len(records))
             bar.set_postfix(success=f"{np.mean([d['success'] for d in done]):.2f}")
@@ -479,8 +482,7 @@ def evaluate(
         summary["batched_inference_ms_per_trial_step"] = (
             1000 * privileged.inference_s / privileged.inference_calls / min(batch, n)
         )
-    prev = _read_json(out / SUMMARY_FILE)
-    wall_total = wall + float(prev.get("manifest", {}).get("wall_time_s", 0.0) or 0.0) if prev else wall
+    wall_total = wall_before + wall  # all sessions of this evaluation (groups cut by a crash excluded)
     summary["manifest"] = make_manifest(
         command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}",
         sc.name,

@@ -542,6 +542,15 @@ def train_policy(
         "backbone_norm_trained": trainable_bn,
         "final_dir": str(final_dir),
     }
+    from uaf_mini.manifest import command_line, make_manifest
+
+    summary["manifest"] = make_manifest(
+        command_line(prog="uaf"),
+        sc.name,
+        f"training seed {int(seed)}; dataset {dataset_root}",
+        wall,
+        dataset_sim_fingerprint=recording.get("sim_fingerprint"),
+    )
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     if verbose:
         logger.info(

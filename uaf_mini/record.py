@@ -237,18 +237,19 @@ def _record(
     from lerobot.datasets import LeRobotDataset
 
     env_options = _to_jsonable(dict(env_options or {}))
+    # What a resume must match; also written (with the scale, repo id and version) into RECORDING_FILE.
+    identity = {
+        "task": task,
+        "seed": int(seed),
+        "image_size": list(env.image_size),
+        "fps": env.fps,
+        "n_cans": env.n_cans,
+        "use_videos": bool(use_videos),
+        "env_options": env_options,
+        "sim_fingerprint": _fingerprint(sc.name),
+    }
     if resume:
         info = json.loads((root / RECORDING_FILE).read_text()) if (root / RECORDING_FILE).is_file() else {}
-        identity = {
-            "task": task,
-            "seed": int(seed),
-            "image_size": list(env.image_size),
-            "fps": env.fps,
-            "n_cans": env.n_cans,
-            "use_videos": bool(use_videos),
-            "env_options": env_options,
-            "sim_fingerprint": _fingerprint(sc.name),
-        }
         for key, want in identity.items():
             if key in info and info[key] != want:
                 raise ValueError(
@@ -277,19 +278,7 @@ def _record(
         )
         (root / RECORDING_FILE).write_text(
             json.dumps(
-                {
-                    "task": task,
-                    "seed": int(seed),
-                    "scale": sc.name,
-                    "image_size": list(env.image_size),
-                    "fps": env.fps,
-                    "n_cans": env.n_cans,
-                    "use_videos": bool(use_videos),
-                    "repo_id": repo_id,
-                    "env_options": env_options,
-                    "sim_fingerprint": _fingerprint(sc.name),
-                    "uaf_mini_version": _version(),
-                },
+                {**identity, "scale": sc.name, "repo_id": repo_id, "uaf_mini_version": _version()},
                 indent=2,
             )
         )

@@ -1,0 +1,320 @@
+"""``uaf handout``: build a term's assignment bundle from the book's exercise notebooks.
+
+Each chapter has an exercise notebook, ``book/exercises/<chapter>.ipynb``,
+written once with its solutions and tests in otter-grader's notebook format
+(``# BEGIN QUESTION`` / ``# BEGIN SOLUTION`` / ``# BEGIN TESTS`` raw cells).
+`otter assign <https://otter-grader.readthedocs.io>`_ turns each into a
+student notebook (solutions replaced by ``...``, public tests kept behind
+``grader.check``), a solution notebook and an autograder zip with the
+hidden tests; it also runs every test against the solution and fails if one
+does not pass. This module runs it for every chapter and adds the data
+bundle (:mod:`uaf_mini.course`), so that one command gives::
+
+    <out>/student/<chapter>.ipynb            hand these out
+    <out>/solutions/<chapter>.ipynb          keep these
+    <out>/autograder/<chapter>-autograder.zip  grade with: otter run -a <zip> <submission.ipynb>
+    <out>/bundle/                            hand out; students set UAF_BUNDLE=<path>
+    <out>/handout.json                       manifest: command, scale, code version, sizes, wall time
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from uaf_mini.course import BUNDLE_ENV, build_bundle, read_bundle
+from uaf_mini.scale import get_scale
+
+log = logging.getLogger(__name__)
+
+#: The exercise notebooks in reading order (the chapters' order in the book).
+CHAPTERS = ("simulated_g1", "recording", "sensor_masking", "augmented_act", "evaluation")
+HANDOUT_MANIFEST = "handout.json"
+
+
+class AssignError(ValueError):
+    """``otter assign`` failed on an exercise notebook (its report is in the message)."""
+
+
+def exercises_dir() -> Path:
+    """``book/exercises`` of the checkout the library runs from."""
+    path = Path(__file__).resolve().parent.parent / "book" / "exercises"
+    if not path.is_dir():
+        raise FileNotFoundError(
+            f"{path} is missing: `uaf handout` builds from the book's exercise notebooks, so run it "
+            "from a checkout of the repository (pip install -e .)"
+        )
+    return path
+
+
+def exercise_notebooks(chapters: tuple[str, ...] | None = None) -> list[Path]:
+    """The exercise notebooks of ``chapters`` (default: all, in reading order)."""
+    folder = exercises_dir()
+    chosen = CHAPTERS if chapters is None else chapters
+    unknown = [c for c in chosen if c not in CHAPTERS]
+    if unknown:
+        raise ValueError(f"unknown chapter(s) {', '.join(unknown)}; choose from {', '.join(CHAPTERS)}")
+    return [folder / f"{c}.ipynb" for c in chosen]
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """The three files ``otter assign`` makes for one chapter."""
+
+    chapter: str
+    student: Path
+    solution: Path
+    autograder: Path
+
+
+def assign(notebook: Path, out: Path, run_tests: bool = True) -> Assignment:
+    """Run ``otter assign`` on one exercise notebook and file its outputs under ``out``.
+
+    Args:
+        notebook: An exercise notebook (otter format).
+        out: The handout folder (``student/``, ``solutions/``, ``autograder/`` are made).
+        run_tests: Let otter run every test against the solution (and fail if one fails).
+
+    Raises:
+        AssignError: otter assign failed (for example, a test failed on the solution);
+            the message holds otter's report.
+    """
+    from otter.assign import main as otter_assign
+
+    chapter = notebook.stem
+    with tempfile.TemporaryDirectory(prefix=f"uaf-assign-{chapter}-") as tmp:
+        dist = Path(tmp) / "dist"
+        try:
+            with _captured_output() as report:
+                otter_assign(str(notebook), str(dist), no_pdfs=True, no_run_tests=not run_tests)
+        except Exception as err:  # otter raises plain exceptions with its report in the message
+            raise AssignError(f"otter assign failed for {notebook.name}: {err}\n{report()[-3000:]}") from err
+        zips = sorted((dist / "autograder").glob("*-autograder_*.zip"))
+        if len(zips) != 1:
+            raise AssignError(
+                f"otter assign made {len(zips)} autograder zips for {notebook.name}, expected 1"
+            )
+        files = Assignment(
+            chapter=chapter,
+            student=out / "student" / f"{chapter}.ipynb",
+            solution=out / "solutions" / f"{chapter}.ipynb",
+            autograder=out / "autograder" / f"{chapter}-autograder.zip",
+        )
+        for path in (files.student, files.solution, files.autograder):
+            path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(dist / "student" / f"{chapter}.ipynb", files.student)
+        shutil.copy2(dist / "autograder" / f"{chapter}.ipynb", files.solution)
+        shutil.copy2(zips[0], files.autograder)
+    return files
+
+
+@contextlib.contextmanager
+def _captured_output():
+    """Send this process's stdout and stderr, and its children's (otter's kernels), to a buffer.
+
+    Yields a function that returns what was written so far.
+    """
+    import sys
+
+    buf = tempfile.TemporaryFile(mode="w+b")
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = (os.dup(1), os.dup(2))
+    os.dup2(buf.fileno(), 1)
+    os.dup2(buf.fileno(), 2)
+
+    def read() -> str:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        buf.seek(0)
+        return buf.read().decode(errors="replace")
+
+    try:
+        yield read
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+        buf.close()
+
+
+def _size(path: Path) -> int:
+    return (
+        path.stat().st_size
+        if path.is_file()
+        else sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    )
+
+
+def human_size(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1024 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} GB"  # pragma: no cover
+
+
+def build_handout(
+    out: str | Path,
+    scale: str | None = None,
+    dataset: str | Path | None = None,
+    checkpoint: str | Path | None = None,
+    bundle: str | Path | None = None,
+    chapters: tuple[str, ...] | None = None,
+    run_tests: bool = True,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict:
+    """Build the assignment bundle of a term into ``out``.
+
+    The data bundle comes first (an existing one given by ``bundle``, else
+    one built from ``dataset`` / ``checkpoint`` or recorded and trained at
+    ``scale``); the exercise notebooks are then assigned and their tests
+    run with ``UAF_BUNDLE`` pointing at it, so the solutions are checked on
+    the data the students get.
+
+    Args:
+        out: Handout folder: new, empty, or an earlier handout (replaced).
+        scale: Scale of the data bundle (``None`` reads ``UAF_SCALE``).
+        dataset: A ``cube_in_box`` master dataset to bundle instead of recording one.
+        checkpoint: An ``A`` checkpoint of it to bundle instead of training one.
+        bundle: An existing bundle folder to copy as it is.
+        chapters: Only these chapters (default: all).
+        run_tests: Run every test against the solutions.
+        seed: Seed of recording and training.
+        progress: Progress bars while recording and training.
+
+    Returns:
+        The manifest written to ``handout.json``.
+    """
+    from uaf_mini.manifest import command_line, make_manifest
+
+    sc = get_scale(scale).name
+    out = Path(out).expanduser()
+    if out.exists() and any(out.iterdir()) and not (out / HANDOUT_MANIFEST).is_file():
+        raise ValueError(
+            f"{out} exists and is not a handout folder (no {HANDOUT_MANIFEST}); choose a new or empty one"
+        )
+    notebooks = exercise_notebooks(chapters)
+    t0 = time.time()
+    out.mkdir(parents=True, exist_ok=True)
+    for sub in ("student", "solutions", "autograder"):
+        shutil.rmtree(out / sub, ignore_errors=True)
+    (out / HANDOUT_MANIFEST).unlink(missing_ok=True)
+
+    target = out / "bundle"
+    if bundle is not None:
+        src = read_bundle(bundle)
+        if src.root.resolve() != target.resolve():
+            shutil.rmtree(target, ignore_errors=True)
+            shutil.copytree(src.root, target)
+    else:
+        datasets = {"cube_in_box": dataset} if dataset else None
+        checkpoints = {("cube_in_box", "A"): checkpoint} if checkpoint else None
+        build_bundle(
+            target, scale=sc, datasets=datasets, checkpoints=checkpoints, seed=seed, progress=progress
+        )
+    data = read_bundle(target)
+
+    made: list[Assignment] = []
+    old = os.environ.get(BUNDLE_ENV)
+    os.environ[BUNDLE_ENV] = str(target.resolve())
+    try:
+        for nb in notebooks:
+            log.info(
+                "otter assign %s%s", nb.name, " (running its tests on the solution)" if run_tests else ""
+            )
+            made.append(assign(nb, out, run_tests=run_tests))
+    finally:
+        if old is None:
+            os.environ.pop(BUNDLE_ENV, None)
+        else:
+            os.environ[BUNDLE_ENV] = old
+
+    files = {}
+    for a in made:
+        for kind in ("student", "solution", "autograder"):
+            p = getattr(a, kind)
+            files[str(p.relative_to(out))] = _size(p)
+    files["bundle/"] = _size(target)
+    manifest = make_manifest(
+        command=command_line(),
+        scale=sc,
+        seeds=seed,
+        wall_time_s=round(time.time() - t0, 1),
+        chapters=[a.chapter for a in made],
+        tests_run_on_solutions=run_tests,
+        bundle_scale=data.scale,
+        files=files,
+        total_bytes=sum(files.values()),
+    )
+    (out / HANDOUT_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    return manifest
+
+
+def format_handout(out: Path, manifest: dict) -> str:
+    """What ``uaf handout`` prints: every file with its size, and how to use them."""
+    lines = [f"wrote {out}/ ({human_size(manifest['total_bytes'])}, {manifest['wall_time_s']:.0f} s):"]
+    for name, size in manifest["files"].items():
+        lines.append(f"  {name:48s} {human_size(size):>9s}")
+    lines += [
+        f"  {HANDOUT_MANIFEST}",
+        "",
+        "hand out student/*.ipynb and bundle/ (students: export UAF_BUNDLE=<path of bundle>);",
+        "grade a submission:  otter run -a autograder/<chapter>-autograder.zip -o <results folder> \\",
+        "                       <submission.ipynb>",
+    ]
+    return "\n".join(lines)
+
+
+def add_cli(subparsers) -> None:
+    p = subparsers.add_parser(
+        "handout",
+        help="build the assignment bundle of a term (student notebooks, autograders, solutions, data)",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--out", required=True, help="handout folder (new, empty, or an earlier handout)")
+    p.add_argument(
+        "--scale", default=None, help="scale of the data bundle: smoke, course or paper (default: UAF_SCALE)"
+    )
+    p.add_argument(
+        "--dataset", default=None, help="a cube_in_box master dataset to bundle instead of recording one"
+    )
+    p.add_argument(
+        "--checkpoint", default=None, help="an A checkpoint of that dataset to bundle instead of training"
+    )
+    p.add_argument("--bundle", default=None, help="copy this existing data bundle instead of building one")
+    p.add_argument("--chapters", default=None, help=f"comma-separated subset of: {','.join(CHAPTERS)}")
+    p.add_argument("--no-run-tests", action="store_true", help="do not run the tests against the solutions")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cli_handout)
+
+
+def _cli_handout(args: argparse.Namespace) -> int:
+    chapters = tuple(c.strip() for c in args.chapters.split(",") if c.strip()) if args.chapters else None
+    out = Path(args.out)
+    manifest = build_handout(
+        out,
+        scale=args.scale,
+        dataset=args.dataset,
+        checkpoint=args.checkpoint,
+        bundle=args.bundle,
+        chapters=chapters,
+        run_tests=not args.no_run_tests,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
+    print(format_handout(out, manifest))
+    return 0

@@ -249,9 +249,6 @@ EOF
   say "Building the book with warnings as errors"
   rm -rf "$ROOT/_build/html"
   "$VENV/bin/jupyter-book" build "$stage" --path-output "$ROOT" -W -n --keep-going
-
-  say "Writing student notebooks to _build/student"
-  "$VENV/bin/python" scripts/make_student_notebooks.py book --out "$ROOT/_build/student"
 }
 
 # --------------------------------------------------------------------------- main

@@ -21,6 +21,7 @@ bundle is built on the spot in about a minute (a 3-episode dataset and a
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import os
@@ -65,7 +66,7 @@ class Bundle:
 
     def dataset(self, task: str = "cube_in_box") -> Path:
         """Root folder of the bundled master dataset of ``task``."""
-        return self._existing(self.root / "datasets" / task, f"a master dataset of {task}")
+        return self._existing(self.root / "datasets" / task, f"master dataset of {task}")
 
     def repo_id(self, task: str = "cube_in_box") -> str:
         """The lerobot repo id stored in the dataset (``LeRobotDataset(repo_id, root=...)``)."""
@@ -74,11 +75,11 @@ class Bundle:
 
     def checkpoint(self, task: str = "cube_in_box", policy: str = "A") -> Path:
         """Folder of a bundled checkpoint (``ACTPolicy.from_pretrained(folder)``)."""
-        return self._existing(self.root / "checkpoints" / task / policy, f"a {policy} checkpoint of {task}")
+        return self._existing(self.root / "checkpoints" / task / policy, f"checkpoint {policy} of {task}")
 
     def evaluation(self, task: str = "cube_in_box", name: str = "A") -> Path:
         """Folder of a committed evaluation (``trials.jsonl``, ``summary.json``, ``trajectories/``)."""
-        return self._existing(self.root / "results" / task / name, f"the evaluation {name} of {task}")
+        return self._existing(self.root / "results" / task / name, f"evaluation {name} of {task}")
 
     @property
     def expert_success(self) -> Path:
@@ -128,8 +129,10 @@ def open_bundle(scale: str | None = None, build: bool = True) -> Bundle:
     """The bundle the exercises use.
 
     Looks in ``$UAF_BUNDLE``, else in :func:`default_bundle_dir` of the scale
-    (``UAF_SCALE``). A missing smoke bundle is built there (about a minute);
-    a missing course or paper bundle is an error that says how to get one.
+    (``UAF_SCALE``). A missing smoke bundle, or a cached one that the
+    simulator has outgrown, is built there (about half a minute; concurrent
+    callers wait for one build); a missing course or paper bundle is an error
+    that says how to get one.
 
     Args:
         scale: ``smoke``, ``course`` or ``paper``; ``None`` reads ``UAF_SCALE``.
@@ -141,18 +144,35 @@ def open_bundle(scale: str | None = None, build: bool = True) -> Bundle:
     sc = get_scale(scale).name
     given = os.environ.get(BUNDLE_ENV)
     if given:
-        return read_bundle(given)
+        bundle = read_bundle(given)
+        reason = stale_reason(bundle)
+        if reason:
+            log.warning("the course bundle in %s may be stale: %s", bundle.root, reason)
+        return bundle
     root = default_bundle_dir(sc)
-    if (root / MANIFEST).is_file():
+    rebuildable = build and sc == "smoke"
+    if (root / MANIFEST).is_file() and (not rebuildable or stale_reason(read_bundle(root)) is None):
         return read_bundle(root)
-    if build and sc == "smoke":
-        log.info("building the smoke-scale course bundle in %s (about a minute, once)", root)
-        return build_bundle(root, scale="smoke", progress=False)
+    if rebuildable:
+        root.parent.mkdir(parents=True, exist_ok=True)
+        with open(root.parent / f".{root.name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be building it: wait for it
+            if (root / MANIFEST).is_file() and stale_reason(read_bundle(root)) is None:
+                return read_bundle(root)
+            log.info("building the smoke-scale course bundle in %s (about a minute, once)", root)
+            return build_bundle(root, scale="smoke", progress=False)
     raise BundleMissingError(
         f"no course bundle at the {sc} scale: {BUNDLE_ENV} is unset and {root} holds none. "
         f"Set {BUNDLE_ENV} to the bundle folder your instructor handed out, build one with "
         f"`uaf handout --scale {sc} --out <folder>`, or use UAF_SCALE=smoke."
     )
+
+
+def stale_reason(bundle: Bundle) -> str | None:
+    """Why the bundle's dataset and checkpoints no longer match the simulator, or ``None``."""
+    from uaf_mini.fingerprint import stale_reason as _reason
+
+    return _reason(bundle.manifest.get("sim_fingerprint"))
 
 
 def _dir_bytes(path: Path) -> int:

@@ -318,3 +318,74 @@ def _cli_handout(args: argparse.Namespace) -> int:
     )
     print(format_handout(out, manifest))
     return 0
+
+
+# ------------------------------------------------------------------ the exercise map
+def _raw_config(source: str, marker: str) -> dict | None:
+    import yaml
+
+    lines = source.strip().splitlines()
+    if not lines or lines[0].strip().upper() != f"# {marker}":
+        return None
+    return yaml.safe_load("\n".join(lines[1:])) or {}
+
+
+def _test_config(source: str) -> dict:
+    import re
+
+    import yaml
+
+    m = re.match(r'\s*"""\s*# BEGIN TEST CONFIG\n(.*?)\n"""\s*# END TEST CONFIG', source, flags=re.S)
+    return (yaml.safe_load(m.group(1)) or {}) if m else {}
+
+
+def _times(first_markdown: str) -> list[str]:
+    """The "time" column of the exercise table in a notebook's first Markdown cell."""
+    import re
+
+    return re.findall(r"^\|\s*\d+\s*\|.*\|\s*([^|]*\bmin\b[^|]*)\|\s*$", first_markdown, flags=re.M)
+
+
+def exercise_table(chapters: tuple[str, ...] | None = None) -> list[dict]:
+    """One row per exercise of the exercise notebooks: chapter, question, points, tests, time.
+
+    Read from the notebooks themselves (the otter question and test configs),
+    so the table in the instructors' chapter cannot drift from the exercises.
+    """
+    import nbformat
+
+    rows = []
+    for path in exercise_notebooks(chapters):
+        nb = nbformat.read(path, as_version=4)
+        first_md = next((c.source for c in nb.cells if c.cell_type == "markdown"), "")
+        times = _times(first_md)
+        question, in_tests, k = None, False, 0
+        for cell in nb.cells:
+            if cell.cell_type == "raw":
+                cfg = _raw_config(cell.source, "BEGIN QUESTION")
+                if cfg is not None:
+                    question = {
+                        "chapter": path.stem,
+                        "question": cfg.get("name"),
+                        "points": cfg.get("points"),
+                        "public tests": 0,
+                        "hidden tests": 0,
+                        "hidden points": 0,
+                        "time": times[k].strip() if k < len(times) else "",
+                    }
+                    k += 1
+                elif cell.source.strip().upper() == "# BEGIN TESTS":
+                    in_tests = True
+                elif cell.source.strip().upper() == "# END TESTS":
+                    in_tests = False
+                elif cell.source.strip().upper() == "# END QUESTION" and question:
+                    rows.append(question)
+                    question = None
+            elif in_tests and question is not None and cell.cell_type == "code":
+                tc = _test_config(cell.source)
+                if tc.get("hidden"):
+                    question["hidden tests"] += 1
+                    question["hidden points"] += tc.get("points", 0) or 0
+                else:
+                    question["public tests"] += 1
+    return rows

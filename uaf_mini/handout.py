@@ -38,6 +38,8 @@ log = logging.getLogger(__name__)
 #: The exercise notebooks in reading order (the chapters' order in the book).
 CHAPTERS = ("simulated_g1", "recording", "sensor_masking", "augmented_act", "evaluation")
 HANDOUT_MANIFEST = "handout.json"
+#: Written first, so that a handout folder whose build failed can be built into again.
+HANDOUT_MARKER = ".uaf-handout"
 
 
 class AssignError(ValueError):
@@ -92,11 +94,15 @@ def assign(notebook: Path, out: Path, run_tests: bool = True) -> Assignment:
     chapter = notebook.stem
     with tempfile.TemporaryDirectory(prefix=f"uaf-assign-{chapter}-") as tmp:
         dist = Path(tmp) / "dist"
-        try:
-            with _captured_output() as report:
+        failure = None
+        with _captured_output() as report:
+            try:
                 otter_assign(str(notebook), str(dist), no_pdfs=True, no_run_tests=not run_tests)
-        except Exception as err:  # otter raises plain exceptions with its report in the message
-            raise AssignError(f"otter assign failed for {notebook.name}: {err}\n{report()[-3000:]}") from err
+            except Exception as err:  # otter raises plain exceptions with its report in the message
+                failure = (err, report()[-3000:])
+        if failure is not None:
+            err, output = failure
+            raise AssignError(f"otter assign failed for {notebook.name}: {err}\n{output}") from err
         zips = sorted((dist / "autograder").glob("*-autograder_*.zip"))
         if len(zips) != 1:
             raise AssignError(
@@ -202,13 +208,15 @@ def build_handout(
 
     sc = get_scale(scale).name
     out = Path(out).expanduser()
-    if out.exists() and any(out.iterdir()) and not (out / HANDOUT_MANIFEST).is_file():
+    ours = (out / HANDOUT_MANIFEST).is_file() or (out / HANDOUT_MARKER).is_file()
+    if out.exists() and any(out.iterdir()) and not ours:
         raise ValueError(
             f"{out} exists and is not a handout folder (no {HANDOUT_MANIFEST}); choose a new or empty one"
         )
     notebooks = exercise_notebooks(chapters)
     t0 = time.time()
     out.mkdir(parents=True, exist_ok=True)
+    (out / HANDOUT_MARKER).write_text("a uaf handout folder (uaf handout may replace its contents)\n")
     for sub in ("student", "solutions", "autograder"):
         shutil.rmtree(out / sub, ignore_errors=True)
     (out / HANDOUT_MANIFEST).unlink(missing_ok=True)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import os
 import shutil
 import sys
@@ -30,7 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from uaf_mini import layout
+from uaf_mini.journal import EpisodeJournal, cut_back, recover
 from uaf_mini.scale import TASKS, check_task, get_scale
+
+log = logging.getLogger(__name__)
 
 EPISODE_META_FILE = "meta/uaf_episodes.jsonl"
 RECORDING_FILE = "meta/uaf_recording.json"
@@ -113,6 +117,14 @@ def _episode_record(index: int, seed: int, task: str, out: dict) -> dict:
             **{k: v for k, v in out["metadata"].items() if k != "seed"},
         }
     )
+
+
+def _saved_episodes(root: Path) -> int | None:
+    """``total_episodes`` of ``info.json``, or ``None`` if it cannot be read."""
+    try:
+        return int(json.loads((root / "meta" / "info.json").read_text()).get("total_episodes", 0))
+    except (OSError, ValueError):
+        return None
 
 
 def _check_root(root: Path, resume: bool) -> None:
@@ -256,12 +268,26 @@ def _record(
                     f"cannot resume: the dataset in {root} was recorded with {key}={info[key]}, "
                     f"not {want}. Use the same settings or another --root."
                 )
+        # First make the folder consistent: roll back an interrupted episode save (the journal),
+        # else cut a damaged dataset back to its consistent episodes. Both say what they did.
+        what = recover(root)
+        if what:
+            log.warning("uaf record --resume: %s", what)
+        if _saved_episodes(root) == 0:
+            resume = False  # rolled back to a dataset without episodes: start it again
+        else:
+            what = cut_back(root)
+            if what:
+                log.warning("uaf record --resume: %s", what)
+    if resume:
         ds = LeRobotDataset.resume(
             repo_id, root=root, video_backend="pyav", image_writer_threads=IMAGE_WRITER_THREADS
         )
         done = int(ds.meta.total_episodes)
         _align_episode_meta(root, done, task, seed, env, run_demonstration, env_options)
     else:
+        if resume is False and _is_dataset(root):
+            shutil.rmtree(root)  # this recorder's own dataset, holding no episode
         if root.exists():
             root.rmdir()  # empty (checked above); lerobot creates it itself
         root.parent.mkdir(parents=True, exist_ok=True)
@@ -286,8 +312,10 @@ def _record(
     task_string = TASK_STRINGS[task]
     bar = tqdm(total=n_episodes, initial=done, desc=f"record {task}", unit="ep", disable=not progress)
     t0 = time.time()
+    journal = EpisodeJournal(root)
     try:
         for k in range(done, n_episodes):
+            journal.begin(k)  # from here until commit(), a kill is rolled back by the next --resume
             s = episode_seed(seed, k)
 
             def store(obs, action, info, _ds=ds):
@@ -302,6 +330,7 @@ def _record(
             ds.finalize()
             _remove_empty_dirs(root / "images")
             _append_episode_meta(root, _episode_record(k, s, task, out))
+            journal.commit()
             bar.update(1)
             bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
             if k + 1 < n_episodes:
@@ -315,6 +344,7 @@ def _record(
             if ds.has_pending_frames():
                 ds.clear_episode_buffer()
             ds.finalize()
+            recover(root)  # back to the last complete episode, whatever the save had written
         except Exception as cleanup:  # reported, then the original error is raised
             print(
                 f"uaf record: while closing the dataset after an error: {type(cleanup).__name__}: {cleanup}",
@@ -418,7 +448,9 @@ def _write_recording_time(root: Path, seconds: float) -> None:
     path = root / RECORDING_FILE
     info = json.loads(path.read_text()) if path.is_file() else {}
     info["last_run_wall_time_s"] = round(seconds, 2)
-    path.write_text(json.dumps(info, indent=2))
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(info, indent=2))
+    os.replace(tmp, path)
 
 
 def _align_episode_meta(

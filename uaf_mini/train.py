@@ -237,6 +237,8 @@ def run_identity(policy: str, dataset_root: Path, scale: str, seed: int, preset:
 
 def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
     """Refuse to overwrite; on resume, check the run matches. Returns run.json or None."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise FileExistsError(f"--out {run_dir} is a file; give a folder for the training run")
     run_json = run_dir / "run.json"
     if resume:
         if not run_json.is_file():

@@ -1,0 +1,195 @@
+"""Crash safety of recording: the episode journal, the cut-back repair, the kill test, one-line errors.
+
+The kill test (``scripts/kill_test.py``) kills ``uaf record`` with SIGKILL at
+file operations of an episode save; here a short version with three kill
+points runs, the full one is a script (its tally is in the README).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from uaf_mini.integrity import check_dataset
+from uaf_mini.journal import JOURNAL, EpisodeJournal, cut_back, recover
+from uaf_mini.record import EPISODE_META_FILE, record_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+SIZE = (24, 32)
+
+
+def _kill_test():
+    spec = importlib.util.spec_from_file_location("kill_test", ROOT / "scripts" / "kill_test.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def two_episodes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("crash") / "ds"
+    record_dataset("cube_in_box", root, episodes=2, seed=5, scale="smoke", image_size=SIZE, progress=False)
+    return root
+
+
+def _uaf(*args, timeout=600):
+    return subprocess.run(
+        [sys.executable, "-m", "uaf_mini.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=timeout,
+    )
+
+
+def test_journal_rolls_back_every_change_of_an_interrupted_save(two_episodes, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(two_episodes, root)
+    before = _kill_test()._digest(root)
+    journal = EpisodeJournal(root)
+    journal.begin(2)
+    assert (root / JOURNAL).is_dir()
+    # what a save that is killed half-way leaves: new files, a rewritten info.json, a cut stats.json
+    (root / "data" / "chunk-000" / "file-002.parquet").write_bytes(b"PAR1 half")
+    (root / "images").mkdir()
+    (root / "images" / "frame.png").write_bytes(b"png")
+    info = json.loads((root / "meta" / "info.json").read_text())
+    info["total_episodes"] = 3
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    (root / "meta" / "stats.json").write_text("")
+    with open(root / EPISODE_META_FILE, "a") as f:
+        f.write('{"episode_index": 2')
+    assert not check_dataset(root).ok
+    what = recover(root)
+    assert what.startswith("rolled back the unfinished save of episode 2")
+    assert _kill_test()._digest(root) == before
+    assert not (root / JOURNAL).exists() and check_dataset(root).ok
+    assert recover(root) is None  # nothing left to do
+
+
+def test_committed_journal_leaves_nothing(two_episodes, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(two_episodes, root)
+    journal = EpisodeJournal(root)
+    journal.begin(2)
+    journal.commit()
+    assert not any(p.name.startswith(".uaf_journal") for p in root.iterdir())
+    assert recover(root) is None
+
+
+def test_resume_cuts_back_a_dataset_with_a_lost_episode_file(two_episodes, tmp_path):
+    """The reproduction of the issue: the last episodes-metadata file lost, the log one line short."""
+    root = tmp_path / "ds"
+    shutil.copytree(two_episodes, root)
+    (root / "meta" / "episodes" / "chunk-000" / "file-001.parquet").unlink()
+    lines = (root / EPISODE_META_FILE).read_text().splitlines()
+    (root / EPISODE_META_FILE).write_text(lines[0] + "\n")
+    assert not check_dataset(root).ok
+    proc = _uaf(
+        "record", "--task", "cube_in_box", "--scale", "smoke", "--seed", 5, "--episodes", 2,
+        "--image-size", *SIZE, "--root", root, "--resume",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "cut the dataset back to its 1 consistent episode(s)" in proc.stderr
+    assert "data/chunk-000/file-001.parquet" in proc.stderr  # it says what it removed
+    assert check_dataset(root).ok
+    kill = _kill_test()
+    assert kill._digest(root) == kill._digest(two_episodes)  # the same dataset as an uninterrupted run
+
+
+def test_cut_back_of_an_empty_episodes_file(two_episodes, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(two_episodes, root)
+    (root / "meta" / "episodes" / "chunk-000" / "file-001.parquet").write_bytes(b"")
+    what = cut_back(root)
+    assert what.startswith("cut the dataset back to its 1 consistent episode(s)")
+    report = check_dataset(root)
+    assert report.ok and report.episodes == 1
+
+    from lerobot.datasets import LeRobotDataset
+
+    ds = LeRobotDataset("uaf_mini/cube_in_box_master", root=root, video_backend="pyav")
+    assert ds.meta.total_episodes == 1
+
+
+@pytest.mark.parametrize("damage", ["empty", "deleted"])
+def test_resume_on_a_dataset_without_readable_info_is_one_line(two_episodes, tmp_path, damage):
+    root = tmp_path / "ds"
+    shutil.copytree(two_episodes, root)
+    info = root / "meta" / "info.json"
+    if damage == "empty":
+        info.write_text("")
+    else:
+        info.unlink()
+    args = ["--scale", "smoke", "--seed", 5, "--episodes", 2, "--image-size", *SIZE, "--root", root]
+    proc = _uaf("record", "--task", "cube_in_box", *args, "--resume")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert ("info.json is unreadable" in lines[0]) if damage == "empty" else ("holds no dataset" in lines[0])
+
+
+def test_kill_at_file_operations_of_an_episode_save(tmp_path):
+    """The short kill test: SIGKILL at three file operations of the second episode's save."""
+    result = _kill_test().run(points=3, work=tmp_path)
+    assert result["tried"] == 3
+    assert result["survived"] == 3, result["failures"]
+
+
+# ------------------------------------------------------------------ one-line errors of uaf train
+@pytest.fixture(scope="module")
+def dataset(two_episodes):
+    return two_episodes
+
+
+def _one_line_error(proc, *needles):
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = [x for x in proc.stderr.strip().splitlines() if x.startswith("uaf ")]
+    assert len(lines) == 1, proc.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def test_train_out_is_a_file(dataset, tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("mine")
+    proc = _uaf("train", "--policy", "A", "--dataset", dataset, "--scale", "smoke", "--out", f)
+    _one_line_error(proc, "is a file")
+    assert f.read_text() == "mine"
+
+
+@pytest.mark.parametrize("value", ["0", "-3"])
+def test_train_batch_size_out_of_range_leaves_nothing(dataset, tmp_path, value):
+    out = tmp_path / "run"
+    args = ["--dataset", dataset, "--scale", "smoke", "--out", out, "--batch-size", value]
+    proc = _uaf("train", "--policy", "A", *args)
+    _one_line_error(proc, "batch_size must be at least 1")
+    assert not out.exists()
+
+
+def test_train_into_a_location_that_cannot_be_written(dataset):
+    # /proc refuses new folders even to root (file permissions do not stop root)
+    out = "/proc/uaf_run/x"
+    proc = _uaf("train", "--policy", "A", "--dataset", dataset, "--scale", "smoke", "--out", out)
+    _one_line_error(proc, "uaf train: error:")
+
+
+def test_record_into_a_location_that_cannot_be_written():
+    proc = _uaf("record", "--task", "cube_in_box", "--scale", "smoke", "--root", "/proc/uaf_ds")
+    _one_line_error(proc, "uaf record: error:")
+
+
+def test_train_refuses_an_incomplete_dataset(dataset, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(dataset, root)
+    (root / "data" / "chunk-000" / "file-001.parquet").unlink()
+    proc = _uaf("train", "--policy", "A", "--dataset", root, "--scale", "smoke", "--out", tmp_path / "run")
+    _one_line_error(proc, "incomplete", "file-001.parquet")

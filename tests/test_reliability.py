@@ -1,4 +1,4 @@
-"""Crash safety of recording: the episode journal, the cut-back repair, the kill test, one-line errors.
+"""Reliability: crash-safe recording (journal, cut-back repair, kill test) and one-line errors of the CLI.
 
 The kill test (``scripts/kill_test.py``) kills ``uaf record`` with SIGKILL at
 file operations of an episode save; here a short version with three kill
@@ -193,3 +193,53 @@ def test_train_refuses_an_incomplete_dataset(dataset, tmp_path):
     (root / "data" / "chunk-000" / "file-001.parquet").unlink()
     proc = _uaf("train", "--policy", "A", "--dataset", root, "--scale", "smoke", "--out", tmp_path / "run")
     _one_line_error(proc, "incomplete", "file-001.parquet")
+
+
+def test_train_warns_when_the_dataset_was_recorded_at_another_scale(dataset, tmp_path):
+    # the fixture dataset was recorded at the smoke scale
+    proc = _uaf(
+        "train",
+        "--policy",
+        "A",
+        "--dataset",
+        dataset,
+        "--scale",
+        "course",
+        "--steps",
+        1,
+        "--out",
+        tmp_path / "r",
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "was recorded at scale 'smoke' but is trained with the 'course' preset" in proc.stderr
+
+
+def test_a_policy_list_is_checked_before_the_first_policy_trains(tmp_path):
+    from uaf_mini.synthetic import make_synthetic_master_dataset
+
+    root = make_synthetic_master_dataset(tmp_path / "ds", n_episodes=2, frames_per_episode=8, image_size=SIZE)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    del info["features"]["observation.images.cam_left_high"]  # a dataset without one static camera
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    out = tmp_path / "runs"
+    proc = _uaf("train", "--policy", "A,S", "--dataset", root, "--scale", "smoke", "--out", out)
+    _one_line_error(proc, "cam_left_high")
+    assert not out.exists(), "A must not have been trained before S was found impossible"
+
+
+def test_eval_out_is_a_file(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("mine")
+    proc = _uaf("eval", "--checkpoint", "expert", "--task", "cube_in_box", "--scale", "smoke", "--out", f)
+    _one_line_error(proc, "is a file")
+    assert f.read_text() == "mine"
+
+
+def test_record_root_a_symlink_to_a_file(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("mine")
+    link = tmp_path / "link"
+    link.symlink_to(f)
+    proc = _uaf("record", "--task", "cube_in_box", "--scale", "smoke", "--root", link)
+    _one_line_error(proc, "is a file")
+    assert f.read_text() == "mine"

@@ -40,6 +40,9 @@ bibtex_bibfiles:
   - references.bib
 
 sphinx:
+  # MathJax from the local install (jupyter-server-mathjax), so that math renders offline
+  extra_extensions:
+    - uaf_mini.sphinx_mathjax
   config:
     nb_execution_raise_on_error: true   # a failing cell fails the build (not just a warning)
     nb_execution_show_tb: true

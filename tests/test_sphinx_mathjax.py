@@ -1,0 +1,37 @@
+"""The book serves MathJax from the local install (uaf_mini.sphinx_mathjax), so math renders offline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import yaml
+
+from uaf_mini import sphinx_mathjax
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_local_mathjax_is_installed():
+    src = sphinx_mathjax.mathjax_source()
+    assert (src / "MathJax.js").is_file()
+    assert (src / "config" / "TeX-AMS-MML_HTMLorMML.js").is_file()
+
+
+def test_the_book_uses_the_extension():
+    cfg = yaml.safe_load((ROOT / "_config.yml").read_text())
+    assert "uaf_mini.sphinx_mathjax" in cfg["sphinx"]["extra_extensions"]
+
+
+def test_configure_points_sphinx_at_the_local_copy():
+    config = SimpleNamespace(mathjax_path=None, mathjax3_config={"tex": {}}, mathjax2_config=None)
+    sphinx_mathjax._configure(None, config)
+    assert config.mathjax_path.startswith("mathjax/MathJax.js?config=")
+    assert "://" not in config.mathjax_path
+    assert config.mathjax3_config is None and "tex2jax" in config.mathjax2_config
+
+
+def test_build_finished_copies_mathjax(tmp_path):
+    app = SimpleNamespace(builder=SimpleNamespace(format="html"), outdir=str(tmp_path))
+    sphinx_mathjax._copy(app, None)
+    assert (tmp_path / "_static" / "mathjax" / "MathJax.js").is_file()

@@ -93,4 +93,14 @@ collect
 train WA-P WA-P
 evaluate WA-P "$TR/WA-P/final" 20
 collect
+# learning curve of A on sort_cans
+evaluate A@1000 "$TR/A/checkpoints/001000" 20
+evaluate A@2000 "$TR/A/checkpoints/002000" 20
+collect
+
+use cube_in_box
+# more steps at the native image size: the same run as A_native (seed 0), continued to 6000 steps
+train A_native_6000 A --image-downsample 1 --steps 6000
+evaluate A_native_6000 "$TR/A_native_6000/final" 50
+collect
 echo "course results complete"

@@ -15,12 +15,17 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_local_mathjax_is_installed():
     src = sphinx_mathjax.mathjax_source()
     assert (src / "MathJax.js").is_file()
-    assert (src / "config" / "TeX-AMS-MML_HTMLorMML.js").is_file()
+    assert (src / "config" / "TeX-AMS-MML_HTMLorMML-full.js").is_file()
 
 
 def test_the_book_uses_the_extension():
     cfg = yaml.safe_load((ROOT / "_config.yml").read_text())
     assert "uaf_mini.sphinx_mathjax" in cfg["sphinx"]["extra_extensions"]
+
+
+def test_the_configuration_named_in_the_path_is_shipped():
+    name = sphinx_mathjax.MATHJAX_PATH.split("config=")[1]
+    assert (sphinx_mathjax.mathjax_source() / "config" / f"{name}.js").is_file()
 
 
 def test_configure_points_sphinx_at_the_local_copy():

@@ -14,7 +14,7 @@ import shutil
 from pathlib import Path
 
 MATHJAX_DIR = "mathjax"
-MATHJAX_PATH = f"{MATHJAX_DIR}/MathJax.js?config=TeX-AMS-MML_HTMLorMML"
+MATHJAX_PATH = f"{MATHJAX_DIR}/MathJax.js?config=TeX-AMS-MML_HTMLorMML-full"
 
 
 def mathjax_source() -> Path:

@@ -139,3 +139,41 @@ def test_constructor_seed_and_reset_seed_give_the_same_trial():
     assert a.np_random_seed == b.np_random_seed == 21
     a.close()
     b.close()
+
+
+def test_privileged_state_is_the_true_scene():
+    import numpy as np
+
+    from uaf_mini import make_env
+
+    env = make_env("cube_in_box", scale="smoke", render_cameras=False)
+    env.reset(seed=3)
+    ps = env.privileged_state()
+    assert ps.task == "cube_in_box" and len(ps.objects) == 1
+    cube = ps.objects[0]
+    assert cube.name == "cube" and cube.side in ("left", "right")
+    np.testing.assert_allclose(cube.position, env.data.xpos[env.task.obj_body["cube"]])
+    np.testing.assert_allclose(cube.start, cube.position)  # nothing moved it yet
+    assert ps.cube_yaw == env.episode_meta["cube_yaw"]
+    ps.qpos[:] = 0  # a copy: changing it does not touch the simulation
+    assert np.any(env.data.qpos != 0)
+    env.close()
+
+
+def test_the_operator_sees_the_world_only_through_privileged_state():
+    """No ``env.data``, ``env.task`` or ``env.episode_meta`` in the operator (its view is explicit)."""
+    import ast
+    from pathlib import Path
+
+    import uaf_mini.teleop.operator as op
+
+    tree = ast.parse(Path(op.__file__).read_text())
+    bad = [
+        f"line {n.lineno}: env.{n.attr}"
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Attribute)
+        and n.attr in ("data", "task", "episode_meta")
+        and isinstance(n.value, (ast.Name, ast.Attribute))
+        and (getattr(n.value, "id", None) == "env" or getattr(n.value, "attr", None) == "env")
+    ]
+    assert not bad, bad

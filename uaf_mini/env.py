@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from dataclasses import dataclass
 
 import gymnasium as gym
 import mujoco
@@ -34,6 +35,50 @@ from uaf_mini.sim.tasks import max_duration as task_max_duration
 
 PHYSICS_DT = 0.002
 QVEL_NOISE = 0.01  # rad/s, encoder differentiation noise
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """One manipulated object as the simulator knows it (ground truth).
+
+    Attributes:
+        name: Body name (``cube``, ``can_0``, ...).
+        side: The hand that handles it (``left`` or ``right``).
+        box: The box it belongs in.
+        colour: The can's colour (``red`` / ``green``), ``None`` for the cube.
+        start: Its position after the reset settled (m, world frame).
+        position: Its position now (m, world frame).
+    """
+
+    name: str
+    side: str
+    box: str
+    colour: str | None
+    start: np.ndarray
+    position: np.ndarray
+
+
+@dataclass(frozen=True)
+class PrivilegedState:
+    """What a scripted operator knows and a policy does not: the true scene.
+
+    The emulated operator reads the world only through this (as the scripted
+    policies of the ACT paper read ``env_state``); everything a policy sees
+    goes through the observation.
+
+    Attributes:
+        task: The task name.
+        objects: The objects in the order the task handles them.
+        cube_yaw: The cube's yaw at the reset (rad), ``None`` for the cans.
+        qpos: A copy of the full MuJoCo ``qpos`` (robot joints and free objects).
+        neck_base: Position of the camera neck's yaw joint, the origin of the gaze (m).
+    """
+
+    task: str
+    objects: tuple[SceneObject, ...]
+    cube_yaw: float | None
+    qpos: np.ndarray
+    neck_base: np.ndarray
 
 
 class G1TaskEnv(gym.Env):
@@ -103,6 +148,7 @@ class G1TaskEnv(gym.Env):
         self.ctrl_lo = self.model.actuator_ctrlrange[self.act_ids, 0].astype(np.float32)
         self.ctrl_hi = self.model.actuator_ctrlrange[self.act_ids, 1].astype(np.float32)
         self.qadr = {p: joint_qpos_addr(self.model, layout.PART_JOINTS[p]) for p in layout.PARTS}
+        self._neck_body = self.model.body("camera_yaw_link").id
         self.dadr = {p: joint_dof_addr(self.model, layout.PART_JOINTS[p]) for p in layout.PARTS}
         self.max_duration = float(
             max_duration if max_duration is not None else task_max_duration(task, self.n_cans)
@@ -242,6 +288,30 @@ class G1TaskEnv(gym.Env):
             "events": list(events),
             "event_counts": dict(self.task.events),
         }
+
+    # ---------------------------------------------------------- privileged view
+    def privileged_state(self) -> PrivilegedState:
+        """The true scene (object poses, joint positions), for the scripted operator only."""
+        d = self.data
+        objects = tuple(
+            SceneObject(
+                name=p.name,
+                side=p.side,
+                box=p.box,
+                colour=p.colour,
+                start=np.array(p.start, dtype=float),
+                position=d.xpos[self.task.obj_body[p.name]].copy(),
+            )
+            for p in self.task.progress
+        )
+        yaw = self.episode_meta.get("cube_yaw")
+        return PrivilegedState(
+            task=self.task_name,
+            objects=objects,
+            cube_yaw=None if yaw is None else float(yaw),
+            qpos=d.qpos.copy(),
+            neck_base=d.xpos[self._neck_body].copy(),
+        )
 
     # ---------------------------------------------------------- observation
     def state_parts(self) -> layout.StateParts:

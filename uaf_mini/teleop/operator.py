@@ -155,6 +155,7 @@ class EmulatedOperator:
         self.tremor = np.zeros(3)
         self.segments = []
         self.done = False
+        self.scene = env.privileged_state()  # the operator's only view of the world
         self.site_pos = {s: self.ik[s].site_pose(self._qpos_from_command())[0] for s in layout.SIDES}
         self.site_rot = {s: palm_down_rotation(s) for s in layout.SIDES}
         if env.task_name == "sort_cans":
@@ -183,14 +184,13 @@ class EmulatedOperator:
         self.segments.append(seg)
 
     def _plan_cans(self) -> None:
-        env = self.env
         used_slots = {b: set() for b in ("box_red", "box_green")}
-        for i in range(len(env.task.progress)):
-            p = env.task.progress[i]
+        objects = self.scene.objects
+        for i, p in enumerate(objects):
             side = p.side
             s = 1.0 if side == "left" else -1.0
             rot = palm_down_rotation(side)
-            can = env.data.xpos[env.task.obj_body[p.name]].copy()
+            can = p.position.copy()
             off = self.offset + self.rng.normal(0.0, self.style.approach_offset, 3) * np.array([1, 1, 0.3])
             grasp = can + np.array([0.0, 0.0, 0.02]) + off
             pre = grasp + np.array([-0.01, 0.0, 0.09])
@@ -270,7 +270,7 @@ class EmulatedOperator:
                     i,
                 )
             )
-            nxt = env.task.progress[i + 1] if i + 1 < len(env.task.progress) else None
+            nxt = objects[i + 1] if i + 1 < len(objects) else None
             if nxt is None or nxt.side != side:
                 self._add(
                     Segment(
@@ -299,7 +299,7 @@ class EmulatedOperator:
         )
 
     def _next_gaze(self, i: int) -> np.ndarray:
-        prog = self.env.task.progress
+        prog = self.scene.objects
         if i + 1 < len(prog):
             return prog[i + 1].start - np.array([0, 0, 0.02])
         return np.array([0.40, 0.0, scene.TABLE_TOP])
@@ -321,11 +321,10 @@ class EmulatedOperator:
         return (0.0, 0.0)
 
     def _plan_cube(self) -> None:
-        env = self.env
-        p = env.task.progress[0]
+        p = self.scene.objects[0]
         side = p.side
-        cube = env.data.xpos[env.task.obj_body["cube"]].copy()
-        yaw = float(env.episode_meta.get("cube_yaw", 0.0))
+        cube = p.position.copy()
+        yaw = float(self.scene.cube_yaw or 0.0)
         yaw = (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4  # the nearest pair of faces
         # Like a person, turn the hand only part of the way: the pads rotate
         # the cube the rest of the way as they close.
@@ -412,14 +411,13 @@ class EmulatedOperator:
 
     # ------------------------------------------------------------- execution
     def _qpos_from_command(self) -> np.ndarray:
-        q = self.env.data.qpos.copy()
+        q = self.env.privileged_state().qpos
         for part in ("left_arm", "right_arm"):
             q[self.env.qadr[part]] = self.command[layout.action_slice(part)]
         return q
 
     def _gaze_angles(self, point: np.ndarray) -> np.ndarray:
-        d = self.env.data
-        base = d.xpos[self.env.model.body("camera_yaw_link").id]
+        base = self.env.privileged_state().neck_base
         v = np.asarray(point) - base
         yaw = np.arctan2(v[1], v[0])
         pitch = np.arctan2(-v[2], np.hypot(v[0], v[1]))

@@ -46,16 +46,16 @@ from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS, parse
 from uaf_mini.policy import (
     act_config,
     build_policy,
-    control_latencies,
     count_parameters,
-    get_preset,
     gradient_step,
     make_optimizer,
     set_torch_threads,
     token_count,
 )
+from uaf_mini.presets import get_preset
 from uaf_mini.scale import get_scale
 from uaf_mini.synthetic import make_synthetic_master_dataset
+from uaf_mini.timing import control_latencies
 
 
 def _load() -> str:

@@ -135,7 +135,7 @@ def test_frozen_preset_keeps_lerobots_layers(master_dataset, tmp_path):
 
 
 def test_bad_backbone_norm_is_refused():
-    from uaf_mini.policy import get_preset
+    from uaf_mini.presets import get_preset
 
     with pytest.raises(ValueError, match="backbone_norm"):
         get_preset("smoke", backbone_norm="group")

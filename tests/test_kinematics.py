@@ -68,7 +68,7 @@ def test_hand_shapes_close_with_the_width(env):
 
 
 def test_every_preset_is_valid_and_bad_fields_are_refused():
-    from uaf_mini.policy import PRESETS, get_preset
+    from uaf_mini.presets import PRESETS, get_preset
 
     for name, p in PRESETS.items():
         assert get_preset(name) == p

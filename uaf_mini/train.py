@@ -44,17 +44,16 @@ from uaf_mini.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, lo
 from uaf_mini.masking import MaskedDataset, as_config, policy_image_size, split_episodes
 from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS
 from uaf_mini.policy import (
-    ActPreset,
     act_config,
     build_policy,
     count_parameters,
-    get_preset,
     gradient_step,
     make_optimizer,
     set_torch_threads,
     token_count,
     write_sensor_file,
 )
+from uaf_mini.presets import ActPreset, get_preset
 from uaf_mini.scale import get_scale
 
 logger = logging.getLogger(__name__)
@@ -709,7 +708,7 @@ def add_cli(subparsers) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores, max 8)")
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, mps or auto (default: cpu)")
     g = p.add_argument_group(
-        "preset fields", "override any field of the scale's ACT preset (uaf_mini.policy.PRESETS)"
+        "preset fields", "override any field of the scale's ACT preset (uaf_mini.presets.PRESETS)"
     )
     for name in _PRESET_FLAGS:
         f = ActPreset.__dataclass_fields__[name]

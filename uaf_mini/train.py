@@ -32,7 +32,7 @@ import shutil
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -313,8 +313,82 @@ def train_policy(
             or a resume with different settings.
         KeyboardInterrupt: On Ctrl-C; the newest checkpoint is kept.
     """
-    from tqdm import tqdm
+    t = _prepare(
+        policy_name,
+        dataset_root,
+        out_dir,
+        scale,
+        seed,
+        steps,
+        resume,
+        preset,
+        overrides,
+        threads,
+        device,
+        verbose,
+    )
+    _build(t)
+    _resume(t, resume, verbose)
+    _write_run_info(t, verbose)
+    _loop(t, progress, callback)
+    return _finish(t, verbose)
 
+
+@dataclass
+class _Session:
+    """Everything one call of :func:`train_policy` works with, filled in stage by stage."""
+
+    cfg: Any
+    sc: Any
+    p: ActPreset
+    seed: int
+    dataset_root: Path
+    run_dir: Path
+    identity: dict
+    prev: dict | None
+    n_threads: int
+    device: str
+    meta: Any = None
+    split: Any = None
+    image_size: Any = None
+    policy_config: Any = None
+    data: Any = None
+    train_rows: Any = None
+    val_rows_all: Any = None
+    val_rows: Any = None
+    per_epoch: int = 0
+    recording: dict = field(default_factory=dict)
+    sensor_extra: dict = field(default_factory=dict)
+    policy: Any = None
+    pre: Any = None
+    post: Any = None
+    optimizer: Any = None
+    backbone_pretrained: bool = False
+    trainable_bn: bool = False
+    start_step: int = 0
+    wall_before: float = 0.0
+    ckpt: Path | None = None
+    run_info: dict = field(default_factory=dict)
+    log: Any = None
+    step: int = 0
+    wall: float = 0.0
+
+
+def _prepare(
+    policy_name,
+    dataset_root,
+    out_dir,
+    scale,
+    seed,
+    steps,
+    resume,
+    preset,
+    overrides,
+    threads,
+    device,
+    verbose,
+) -> _Session:
+    """Settings, run folder and data: everything that can fail before a model is built."""
     cfg = as_config(policy_name)
     sc = get_scale(scale)
     # None means "keep the preset's value"; "off" switches an optional field off.
@@ -353,37 +427,44 @@ def train_policy(
     random.seed(seed)
     from uaf_mini.runner import resolve_device
 
-    device = resolve_device(device)
-    policy_config = act_config(cfg, sc, features=meta.features, preset=p, device=device)
-    delta = {layout.ACTION_KEY: [i / meta.fps for i in policy_config.action_delta_indices]}
-    data = MaskedDataset(dataset_root, cfg, delta_timestamps=delta, verbose=verbose, image_size=image_size)
-    train_rows = data.rows_of_episodes(split.train)
-    val_rows_all = data.rows_of_episodes(split.val)
-    vperm = np.random.default_rng(seed).permutation(len(val_rows_all))
-    val_rows = np.sort(val_rows_all[vperm[: p.val_batches * p.batch_size]])
-    per_epoch = len(train_rows) // p.batch_size
-    if per_epoch == 0:
-        raise ValueError(f"{len(train_rows)} training frames are fewer than one batch of {p.batch_size}")
+    dev = resolve_device(device)
+    t = _Session(cfg, sc, p, int(seed), dataset_root, run_dir, identity, prev, n_threads, dev)
+    t.meta, t.split, t.image_size = meta, split, image_size
+    t.policy_config = act_config(cfg, sc, features=meta.features, preset=p, device=t.device)
+    delta = {layout.ACTION_KEY: [i / meta.fps for i in t.policy_config.action_delta_indices]}
+    t.data = MaskedDataset(dataset_root, cfg, delta_timestamps=delta, verbose=verbose, image_size=image_size)
+    t.train_rows = t.data.rows_of_episodes(split.train)
+    t.val_rows_all = t.data.rows_of_episodes(split.val)
+    vperm = np.random.default_rng(seed).permutation(len(t.val_rows_all))
+    t.val_rows = np.sort(t.val_rows_all[vperm[: p.val_batches * p.batch_size]])
+    t.per_epoch = len(t.train_rows) // p.batch_size
+    if t.per_epoch == 0:
+        raise ValueError(f"{len(t.train_rows)} training frames are fewer than one batch of {p.batch_size}")
+    return t
 
-    backbone_pretrained = policy_config.pretrained_backbone_weights is not None
-    policy, pre, post = build_policy(policy_config, data.stats, backbone_norm=p.backbone_norm)
-    policy.to(device)
-    trainable_bn = has_trainable_batchnorm(policy)
-    optimizer = make_optimizer(policy)
+
+def _build(t: _Session) -> None:
+    """The policy, its processors and the optimiser; the sensor file's contents."""
+    t.backbone_pretrained = t.policy_config.pretrained_backbone_weights is not None
+    t.policy, t.pre, t.post = build_policy(t.policy_config, t.data.stats, backbone_norm=t.p.backbone_norm)
+    t.policy.to(t.device)
+    t.trainable_bn = has_trainable_batchnorm(t.policy)
+    t.optimizer = make_optimizer(t.policy)
     from uaf_mini.record import recording_info
 
-    recording = recording_info(dataset_root)
-    if recording.get("scale") and recording["scale"] != sc.name:
+    t.recording = recording = recording_info(t.dataset_root)
+    if recording.get("scale") and recording["scale"] != t.sc.name:
         msg = (
-            f"the dataset at {dataset_root} was recorded at scale '{recording['scale']}' but is trained "
-            f"with the '{sc.name}' preset; pass --scale {recording['scale']} to match"
+            f"the dataset at {t.dataset_root} was recorded at scale '{recording['scale']}' but is trained "
+            f"with the '{t.sc.name}' preset; pass --scale {recording['scale']} to match"
         )
-        warnings.warn(msg, stacklevel=2)
+        warnings.warn(msg, stacklevel=3)
         logger.warning("[train] warning: %s", msg)
-    sensor_extra = {
-        "scale": sc.name,
-        "seed": int(seed),
-        "image_size": list(image_size) if image_size else None,
+    cfg, meta = t.cfg, t.meta
+    t.sensor_extra = {
+        "scale": t.sc.name,
+        "seed": t.seed,
+        "image_size": list(t.image_size) if t.image_size else None,
         # What the simulator must match at evaluation (checked by uaf eval).
         "task": recording.get("task"),
         "dataset_image_size": list(meta.features[cfg.image_keys[0]]["shape"][:2]) if cfg.image_keys else None,
@@ -391,75 +472,87 @@ def train_policy(
         "n_cans": recording.get("n_cans") if recording.get("task") == "sort_cans" else None,
     }
 
-    start_step, wall_before = 0, 0.0
-    ckpt = latest_checkpoint(run_dir) if resume else None
-    if ckpt is not None:
+
+def _resume(t: _Session, resume: bool, verbose: bool) -> None:
+    """Load the newest checkpoint of the run (weights, optimiser, random state), if resuming."""
+    t.ckpt = latest_checkpoint(t.run_dir) if resume else None
+    if t.ckpt is not None:
         from lerobot.policies.act import ACTPolicy
 
-        loaded = ACTPolicy.from_pretrained(ckpt)
-        load_into_trainable(policy, loaded.state_dict())
+        loaded = ACTPolicy.from_pretrained(t.ckpt)
+        load_into_trainable(t.policy, loaded.state_dict())
         del loaded
-        state = torch.load(ckpt / STATE_FILE, weights_only=False, map_location=device)
-        optimizer.load_state_dict(state["optimizer"])
+        state = torch.load(t.ckpt / STATE_FILE, weights_only=False, map_location=t.device)
+        t.optimizer.load_state_dict(state["optimizer"])
         _set_rng_state(state["rng"])
-        start_step, wall_before = int(state["step"]), float(state["wall_time_s"])
-        if p.steps < start_step:
+        t.start_step, t.wall_before = int(state["step"]), float(state["wall_time_s"])
+        if t.p.steps < t.start_step:
             raise ValueError(
-                f"{run_dir} has already trained {start_step} steps; --steps {p.steps} is fewer. "
-                f"Pass --steps {start_step} or more to continue it, or another --out for a new run"
+                f"{t.run_dir} has already trained {t.start_step} steps; --steps {t.p.steps} is fewer. "
+                f"Pass --steps {t.start_step} or more to continue it, or another --out for a new run"
             )
         if verbose:
-            logger.info(f"[train] resuming {cfg} from {ckpt} (step {start_step})")
+            logger.info(f"[train] resuming {t.cfg} from {t.ckpt} (step {t.start_step})")
     elif resume and verbose:
-        logger.info(f"[train] no checkpoint in {run_dir}; starting {cfg} from scratch")
+        logger.info(f"[train] no checkpoint in {t.run_dir}; starting {t.cfg} from scratch")
 
-    run_dir.mkdir(parents=True, exist_ok=True)
-    params = count_parameters(policy)
-    tokens = token_count(policy.config)
-    run_info = {
-        **identity,
+
+def _write_run_info(t: _Session, verbose: bool) -> None:
+    """``run.json`` (the run's identity and sizes) and the CSV log, continued on resume."""
+    cfg, meta, p = t.cfg, t.meta, t.p
+    t.run_dir.mkdir(parents=True, exist_ok=True)
+    params = count_parameters(t.policy)
+    tokens = token_count(t.policy.config)
+    t.run_info = {
+        **t.identity,
         "description": cfg.describe(),
         "cameras": list(cfg.cameras),
         "state_dim": cfg.state_dim,
         "state_names": list(cfg.state_names),
         "n_episodes": meta.total_episodes,
-        "split": asdict(split),
-        "train_frames": int(len(train_rows)),
-        "val_frames": int(len(val_rows_all)),
+        "split": asdict(t.split),
+        "train_frames": int(len(t.train_rows)),
+        "val_frames": int(len(t.val_rows_all)),
         "fps": int(meta.fps),
-        "image_size": list(image_size) if image_size else list(meta.features[cfg.image_keys[0]]["shape"][:2]),
+        "image_size": list(t.image_size or meta.features[cfg.image_keys[0]]["shape"][:2]),
         "preset": p.to_dict(),
         "parameters": params,
         "tokens": tokens["total"],
-        "backbone_pretrained": backbone_pretrained if prev is None else prev.get("backbone_pretrained"),
-        "backbone_norm_trained": trainable_bn,
-        "threads": n_threads,
-        "device": device,
+        "backbone_pretrained": t.backbone_pretrained if t.prev is None else t.prev.get("backbone_pretrained"),
+        "backbone_norm_trained": t.trainable_bn,
+        "threads": t.n_threads,
+        "device": t.device,
         "torch": torch.__version__,
-        "dataset_sim_fingerprint": recording.get("sim_fingerprint"),
+        "dataset_sim_fingerprint": t.recording.get("sim_fingerprint"),
     }
-    (run_dir / "run.json").write_text(json.dumps(run_info, indent=2))
-    log = _CsvLog(run_dir / "log.csv", keep_until_step=start_step if ckpt is not None else None)
+    (t.run_dir / "run.json").write_text(json.dumps(t.run_info, indent=2))
+    t.log = _CsvLog(t.run_dir / "log.csv", keep_until_step=t.start_step if t.ckpt is not None else None)
     if verbose:
         logger.info(
             f"[train] {cfg} ({cfg.describe()}): state {cfg.state_dim}, {len(cfg.cameras)} camera(s), "
             f"{tokens['total']} tokens, {params['total'] / 1e6:.2f} M parameters; "
-            f"{len(train_rows)} train / {len(val_rows_all)} val frames; "
-            f"steps {start_step}->{p.steps}, batch {p.batch_size}, {n_threads} thread(s)",
+            f"{len(t.train_rows)} train / {len(t.val_rows_all)} val frames; "
+            f"steps {t.start_step}->{p.steps}, batch {p.batch_size}, {t.n_threads} thread(s)",
         )
 
+
+def _loop(t: _Session, progress: bool, callback) -> None:
+    """The gradient steps, with logging, validation and checkpoints; Ctrl-C keeps the newest checkpoint."""
+    from tqdm import tqdm
+
+    p, policy, optimizer = t.p, t.policy, t.optimizer
     policy.train()
     acc = {"loss": 0.0, "l1": 0.0, "kl": 0.0, "n": 0, "data_s": 0.0, "step_s": 0.0}
     last_val = float("nan")
     session_start = time.perf_counter()
-    step = start_step
+    step = t.start_step
     bar = tqdm(
-        total=p.steps, initial=start_step, desc=f"train {cfg}", disable=not progress, dynamic_ncols=True
+        total=p.steps, initial=t.start_step, desc=f"train {t.cfg}", disable=not progress, dynamic_ncols=True
     )
     try:
         while step < p.steps:
             t0 = time.perf_counter()
-            batch = pre(data.get_batch(batch_rows(train_rows, p.batch_size, seed, step)))
+            batch = t.pre(t.data.get_batch(batch_rows(t.train_rows, p.batch_size, t.seed, step)))
             t1 = time.perf_counter()
             loss, info = gradient_step(policy, optimizer, batch, p.grad_clip)
             t2 = time.perf_counter()
@@ -472,56 +565,61 @@ def train_policy(
             acc["step_s"] += t2 - t0
             bar.update(1)
             bar.set_postfix(loss=f"{float(loss.detach()):.3f}", l1=f"{float(info['l1_loss']):.3f}")
-            do_val = len(val_rows) > 0 and (step % p.val_every == 0 or step == p.steps)
+            do_val = len(t.val_rows) > 0 and (step % p.val_every == 0 or step == p.steps)
             if do_val:
-                last_val = validation_l1(policy, pre, data, val_rows, p.batch_size)
+                last_val = validation_l1(policy, t.pre, t.data, t.val_rows, p.batch_size)
             if step % p.log_every == 0 or step == p.steps or do_val:
                 n = max(acc["n"], 1)
-                log.write(
+                t.log.write(
                     {
                         "step": step,
-                        "epoch": f"{step / per_epoch:.3f}",
+                        "epoch": f"{step / t.per_epoch:.3f}",
                         "loss": f"{acc['loss'] / n:.6g}",
                         "l1": f"{acc['l1'] / n:.6g}",
                         "kl": f"{acc['kl'] / n:.6g}",
                         "lr": f"{optimizer.param_groups[0]['lr']:.3g}",
                         "samples_per_s": f"{acc['n'] * p.batch_size / max(acc['step_s'], 1e-9):.4g}",
                         "data_wait_frac": f"{acc['data_s'] / max(acc['step_s'], 1e-9):.4f}",
-                        "wall_time_s": f"{wall_before + time.perf_counter() - session_start:.2f}",
+                        "wall_time_s": f"{t.wall_before + time.perf_counter() - session_start:.2f}",
                         "val_l1": f"{last_val:.6g}" if do_val else "",
                     }
                 )
                 acc = {k: 0.0 if k != "n" else 0 for k in acc}
             if step % p.checkpoint_every == 0 or step == p.steps:
                 save_checkpoint(
-                    run_dir,
+                    t.run_dir,
                     step,
                     policy,
-                    pre,
-                    post,
+                    t.pre,
+                    t.post,
                     optimizer,
-                    cfg,
-                    wall_before + time.perf_counter() - session_start,
-                    sensor_extra,
+                    t.cfg,
+                    t.wall_before + time.perf_counter() - session_start,
+                    t.sensor_extra,
                 )
             if callback is not None:
                 callback(step, {"loss": float(loss.detach()), **info})
     except KeyboardInterrupt:
         bar.close()
-        last = latest_checkpoint(run_dir)
+        last = latest_checkpoint(t.run_dir)
         where = f"the last checkpoint is {last}" if last else "no checkpoint was written yet"
         logger.warning(f"[train] interrupted at step {step}; {where}. Resume with --resume.")
         raise
     bar.close()
+    t.step = step
+    t.wall = t.wall_before + time.perf_counter() - session_start
 
-    wall = wall_before + time.perf_counter() - session_start
-    final_dir = run_dir / "final"
+
+def _finish(t: _Session, verbose: bool) -> TrainResult:
+    """The final policy folder, ``summary.json`` with its manifest, and the result."""
+    cfg, run_info, step, wall = t.cfg, t.run_info, t.step, t.wall
+    final_dir = t.run_dir / "final"
     if final_dir.exists():
         shutil.rmtree(final_dir)
     final_dir.mkdir()
-    _save_lerobot(final_dir, policy, pre, post, cfg, sensor_extra)
+    _save_lerobot(final_dir, t.policy, t.pre, t.post, cfg, t.sensor_extra)
 
-    rows = log.rows
+    rows = t.log.rows
     l1s = [float(r["l1"]) for r in rows if r["l1"] not in ("", None)]
     vals = [float(r["val_l1"]) for r in rows if r["val_l1"] not in ("", None)]
     waits = [float(r["data_wait_frac"]) for r in rows if r["data_wait_frac"] not in ("", None)]
@@ -529,9 +627,9 @@ def train_policy(
     summary = {
         **{k: run_info[k] for k in ("policy", "description", "scale", "seed", "state_dim", "tokens")},
         "n_cameras": len(cfg.cameras),
-        "parameters": params["total"],
+        "parameters": run_info["parameters"]["total"],
         "steps": step,
-        "batch_size": p.batch_size,
+        "batch_size": t.p.batch_size,
         "wall_time_s": round(wall, 2),
         "wall_time_h": round(wall / 3600, 4),
         "mean_samples_per_s": round(float(np.mean(sps)), 3) if sps else None,
@@ -540,32 +638,32 @@ def train_policy(
         "final_l1": l1s[-1] if l1s else None,
         "final_val_l1": vals[-1] if vals else None,
         "backbone_pretrained": run_info["backbone_pretrained"],
-        "backbone_norm_trained": trainable_bn,
+        "backbone_norm_trained": t.trainable_bn,
         "final_dir": str(final_dir),
     }
     from uaf_mini.manifest import command_line, make_manifest
 
     summary["manifest"] = make_manifest(
         command_line(prog="uaf"),
-        sc.name,
-        f"training seed {int(seed)}; dataset {dataset_root}",
+        t.sc.name,
+        f"training seed {t.seed}; dataset {t.dataset_root}",
         wall,
-        dataset_sim_fingerprint=recording.get("sim_fingerprint"),
+        dataset_sim_fingerprint=t.recording.get("sim_fingerprint"),
     )
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    (t.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     if verbose:
         logger.info(
             f"[train] {cfg}: {step} steps in {wall / 60:.1f} min; L1 {summary['first_l1']} -> "
             f"{summary['final_l1']}, val L1 {summary['final_val_l1']}; saved {final_dir}",
         )
     return TrainResult(
-        run_dir=run_dir,
+        run_dir=t.run_dir,
         final_dir=final_dir,
         steps=step,
         wall_time_s=wall,
         final_l1=float(l1s[-1]) if l1s else math.nan,
         final_val_l1=float(vals[-1]) if vals else math.nan,
-        log_csv=run_dir / "log.csv",
+        log_csv=t.run_dir / "log.csv",
         summary=summary,
     )
 

@@ -30,11 +30,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-    from lerobot.datasets import LeRobotDataset
-
     import uaf_mini
     from uaf_mini import layout
-    from uaf_mini.record import IMAGE_WRITER_THREADS, TASK_STRINGS, episode_seed
+    from uaf_mini.record import TASK_STRINGS, episode_seed, hide_map_bars, open_master_dataset, quiet_datasets
     from uaf_mini.rollout import rollout
     from uaf_mini.teleop.operator import OperatorAgent
 
@@ -43,16 +41,8 @@ def main(argv=None) -> int:
     env = uaf_mini.make_env(args.task, image_size=size, fps=scale.fps, scale="course")
     tmp = Path(tempfile.mkdtemp(prefix="uaf_bench_"))
     root = tmp / "ds"
-    ds = LeRobotDataset.create(
-        "uaf_mini/bench",
-        fps=env.fps,
-        features=layout.dataset_features(size, args.video),
-        root=root,
-        robot_type=layout.ROBOT_TYPE,
-        use_videos=args.video,
-        metadata_buffer_size=1,
-        video_backend="pyav",
-        image_writer_threads=IMAGE_WRITER_THREADS,
+    ds = open_master_dataset(
+        root, "uaf_mini/bench", create=True, fps=env.fps, image_size=size, use_videos=args.video
     )
     timers = {"operator": 0.0, "write": 0.0}
     steps = 0
@@ -77,17 +67,17 @@ def main(argv=None) -> int:
         steps += 1
 
     t_start = time.perf_counter()
-    for k in range(args.episodes):
-        # The same loop and agent as uaf record (all six cameras rendered).
-        rollout(env, TimedOperator(env, cameras=None), episode_seed(0, k), callback=store)
-        t0 = time.perf_counter()
-        ds.save_episode()
-        ds.finalize()
-        if k + 1 < args.episodes:
-            ds = LeRobotDataset.resume(
-                "uaf_mini/bench", root=root, video_backend="pyav", image_writer_threads=IMAGE_WRITER_THREADS
-            )
-        timers["write"] += time.perf_counter() - t0
+    with quiet_datasets():  # the datasets library's per-episode "Map" bars, as in uaf record
+        for k in range(args.episodes):
+            # The same loop and agent as uaf record (all six cameras rendered).
+            rollout(env, TimedOperator(env, cameras=None), episode_seed(0, k), callback=store)
+            t0 = time.perf_counter()
+            hide_map_bars()  # lerobot switches them back on after every episode
+            ds.save_episode()
+            ds.finalize()
+            if k + 1 < args.episodes:
+                ds = open_master_dataset(root, "uaf_mini/bench", create=False)
+            timers["write"] += time.perf_counter() - t0
     total = time.perf_counter() - t_start
     env.close()
     parts = {

@@ -199,7 +199,7 @@ def record_dataset(
     if int(seed) < 0:
         raise ValueError(f"seed must be non-negative, got {seed}")
     root.parent.mkdir(parents=True, exist_ok=True)
-    with writer_lock(root), _quiet_datasets():
+    with writer_lock(root), quiet_datasets():
         return _record(
             task,
             root,
@@ -215,6 +215,47 @@ def record_dataset(
             env_options,
             tqdm,
         )
+
+
+def open_master_dataset(
+    root: Path,
+    repo_id: str,
+    *,
+    create: bool,
+    fps: int | None = None,
+    image_size=None,
+    use_videos: bool = False,
+):
+    """Create a master dataset in ``root``, or reopen it to add episodes.
+
+    The one way the recorder and the recording benchmark open a dataset, with
+    the same lerobot settings (one metadata row per write, PyAV, image threads).
+
+    Args:
+        root: Dataset folder (lerobot creates it; it must not exist when ``create``).
+        repo_id: lerobot repo id stored in the dataset.
+        create: Make a new dataset (``fps`` and ``image_size`` needed), else resume the one in ``root``.
+        fps: Recording rate.
+        image_size: ``(height, width)`` of the six cameras.
+        use_videos: Store cameras as video instead of PNG.
+    """
+    from lerobot.datasets import LeRobotDataset
+
+    if not create:
+        return LeRobotDataset.resume(
+            repo_id, root=root, video_backend="pyav", image_writer_threads=IMAGE_WRITER_THREADS
+        )
+    return LeRobotDataset.create(
+        repo_id,
+        fps=fps,
+        features=layout.dataset_features(image_size, use_videos=use_videos),
+        root=root,
+        robot_type=layout.ROBOT_TYPE,
+        use_videos=use_videos,
+        metadata_buffer_size=1,
+        video_backend="pyav",
+        image_writer_threads=IMAGE_WRITER_THREADS,
+    )
 
 
 def _record(
@@ -246,7 +287,6 @@ def _record(
     )
     repo_id = repo_id or f"uaf_mini/{task}_master"
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from lerobot.datasets import LeRobotDataset
 
     env_options = _to_jsonable(dict(env_options or {}))
     # What a resume must match; also written (with the scale, repo id and version) into RECORDING_FILE.
@@ -280,9 +320,7 @@ def _record(
             if what:
                 log.warning("uaf record --resume: %s", what)
     if resume:
-        ds = LeRobotDataset.resume(
-            repo_id, root=root, video_backend="pyav", image_writer_threads=IMAGE_WRITER_THREADS
-        )
+        ds = open_master_dataset(root, repo_id, create=False)
         done = int(ds.meta.total_episodes)
         _align_episode_meta(root, done, task, seed, env, run_demonstration, env_options)
     else:
@@ -291,16 +329,8 @@ def _record(
         if root.exists():
             root.rmdir()  # empty (checked above); lerobot creates it itself
         root.parent.mkdir(parents=True, exist_ok=True)
-        ds = LeRobotDataset.create(
-            repo_id,
-            fps=env.fps,
-            features=layout.dataset_features(env.image_size, use_videos=use_videos),
-            root=root,
-            robot_type=layout.ROBOT_TYPE,
-            use_videos=use_videos,
-            metadata_buffer_size=1,
-            video_backend="pyav",
-            image_writer_threads=IMAGE_WRITER_THREADS,
+        ds = open_master_dataset(
+            root, repo_id, create=True, fps=env.fps, image_size=env.image_size, use_videos=use_videos
         )
         (root / RECORDING_FILE).write_text(
             json.dumps(
@@ -325,7 +355,7 @@ def _record(
                 _ds.add_frame(frame)
 
             out = run_demonstration(env, s, callback=store)  # all six cameras rendered
-            _hide_map_bars()  # lerobot's loaders switch the datasets bars back on
+            hide_map_bars()  # lerobot's loaders switch the datasets bars back on
             ds.save_episode()
             ds.finalize()
             _remove_empty_dirs(root / "images")
@@ -334,9 +364,7 @@ def _record(
             bar.update(1)
             bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
             if k + 1 < n_episodes:
-                ds = LeRobotDataset.resume(
-                    repo_id, root=root, video_backend="pyav", image_writer_threads=IMAGE_WRITER_THREADS
-                )
+                ds = open_master_dataset(root, repo_id, create=False)
     except BaseException:
         # Keep every saved episode: drop the unfinished one, close the files.
         # A failure here must not hide the error that brought us here.
@@ -361,7 +389,7 @@ def _record(
 
 
 @contextlib.contextmanager
-def _quiet_datasets():
+def quiet_datasets():
     """Hide the ``datasets`` library's per-episode "Map" bars (lerobot embeds images with ``Dataset.map``).
 
     The recorder shows its own progress bar; the previous setting is restored afterwards.
@@ -377,7 +405,7 @@ def _quiet_datasets():
             enable_progress_bars()
 
 
-def _hide_map_bars() -> None:
+def hide_map_bars() -> None:
     # lerobot's SuppressProgressBars re-enables the bars on exit, whatever they were before.
     from datasets.utils import disable_progress_bars
 

@@ -98,8 +98,17 @@ evaluate A@1000 "$TR/A/checkpoints/001000" 20
 evaluate A@2000 "$TR/A/checkpoints/002000" 20
 collect
 
+# A continued to 6000 steps: a copy of the A run (seed 0) resumed from its 3000-step checkpoint
+if [[ ! -d $TR/A_6000 ]]; then
+  cp -r "$TR/A" "$TR/A_6000.tmp" && rm -f "$TR/A_6000.tmp/summary.json" && mv "$TR/A_6000.tmp" "$TR/A_6000"
+fi
+train A_6000 A --steps 6000
+evaluate A_6000 "$TR/A_6000/final" 20
+evaluate A_6000@4500 "$TR/A_6000/checkpoints/004500" 20
+collect
+
 use cube_in_box
-# more steps at the native image size: the same run as A_native (seed 0), continued to 6000 steps
+# more steps at the native image size: the same settings as A_native (seed 0), to 6000 steps
 train A_native_6000 A --image-downsample 1 --steps 6000
 evaluate A_native_6000 "$TR/A_native_6000/final" 50
 collect

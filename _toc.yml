@@ -6,6 +6,7 @@
 format: jb-book
 root: book/intro
 chapters:
+  - file: book/exercises/intro
   - file: book/simulated_g1
     sections:
       - file: book/exercises/simulated_g1

@@ -37,6 +37,9 @@ log = logging.getLogger(__name__)
 
 BUNDLE_ENV = "UAF_BUNDLE"
 MANIFEST = "bundle.json"
+#: Raised whenever the bundle's contents change. An older smoke bundle in the cache is rebuilt;
+#: an older bundle named by UAF_BUNDLE draws a warning.
+BUNDLE_FORMAT = 2
 #: Tasks whose master dataset and ``A`` checkpoint the exercises use.
 BUNDLE_TASKS = ("cube_in_box",)
 #: Policies trained for each bundled task.
@@ -80,6 +83,11 @@ class Bundle:
     def evaluation(self, task: str = "cube_in_box", name: str = "A") -> Path:
         """Folder of a committed evaluation (``trials.jsonl``, ``summary.json``, ``trajectories/``)."""
         return self._existing(self.root / "results" / task / name, f"evaluation {name} of {task}")
+
+    @property
+    def paper_table1(self) -> Path:
+        """The paper's Table I as committed (``data/paper_table1.csv``)."""
+        return self._existing(self.root / "results" / "paper_table1.csv", "paper_table1.csv")
 
     @property
     def expert_success(self) -> Path:
@@ -169,9 +177,12 @@ def open_bundle(scale: str | None = None, build: bool = True) -> Bundle:
 
 
 def stale_reason(bundle: Bundle) -> str | None:
-    """Why the bundle's dataset and checkpoints no longer match the simulator, or ``None``."""
+    """Why the bundle no longer matches this library (its contents or the simulator), or ``None``."""
     from uaf_mini.fingerprint import stale_reason as _reason
 
+    if bundle.manifest.get("format") != BUNDLE_FORMAT:
+        made = bundle.manifest.get("format", 1)
+        return f"it was made for bundle format {made}, this library reads {BUNDLE_FORMAT}"
     return _reason(bundle.manifest.get("sim_fingerprint"))
 
 
@@ -259,6 +270,7 @@ def build_bundle(
         results = stage / "results"
         results.mkdir()
         shutil.copy2(data / "expert_success.json", results / "expert_success.json")
+        shutil.copy2(data / "paper_table1.csv", results / "paper_table1.csv")
         for task, names in BUNDLE_EVALUATIONS.items():
             for name in names:
                 src = data / "course_eval" / task / name
@@ -274,6 +286,7 @@ def build_bundle(
                 sources[f"results/{task}/{name}"] = f"data/course_eval/{task}/{name}"
         manifest = make_manifest(
             command=command_line(),
+            format=BUNDLE_FORMAT,
             scale=sc,
             seeds=seed,
             wall_time_s=round(time.time() - t0, 1),

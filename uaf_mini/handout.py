@@ -36,7 +36,7 @@ from uaf_mini.scale import get_scale
 log = logging.getLogger(__name__)
 
 #: The exercise notebooks in reading order (the chapters' order in the book).
-CHAPTERS = ("simulated_g1", "recording", "sensor_masking", "augmented_act", "evaluation")
+CHAPTERS = ("intro", "simulated_g1", "recording", "sensor_masking", "augmented_act", "evaluation")
 HANDOUT_MANIFEST = "handout.json"
 #: Written first, so that a handout folder whose build failed can be built into again.
 HANDOUT_MARKER = ".uaf-handout"

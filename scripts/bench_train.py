@@ -41,7 +41,8 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.masking import VIDEO_BACKEND, MaskedDataset, policy_image_size
+from uaf_mini.loader import MaskedDataset
+from uaf_mini.masking import VIDEO_BACKEND, policy_image_size
 from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS, parse
 from uaf_mini.policy import (
     act_config,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from uaf_mini import layout, masking
+from uaf_mini import layout, loader, masking
 from uaf_mini.naming import TABLE_I_POLICIES, parse
 from uaf_mini.synthetic import make_synthetic_master_dataset
 
@@ -26,7 +26,7 @@ def lerobot_ds(master_dataset):
 @pytest.fixture(scope="module")
 def views(master_dataset):
     return {
-        name: masking.MaskedDataset(master_dataset, name, delta_timestamps=DELTA, verbose=False)
+        name: loader.MaskedDataset(master_dataset, name, delta_timestamps=DELTA, verbose=False)
         for name in TABLE_I_POLICIES
     }
 
@@ -104,7 +104,7 @@ def test_batches_equal_stacked_items(views):
 
 
 def test_resampled_images_are_area_averages(master_dataset, lerobot_ds):
-    view = masking.MaskedDataset(
+    view = loader.MaskedDataset(
         master_dataset, "A", delta_timestamps=DELTA, verbose=False, image_size=(12, 16)
     )
     assert view.features["observation.images.cam_left_active"]["shape"] == (12, 16, 3)
@@ -146,9 +146,9 @@ def test_masked_cameras_are_never_read_or_decoded(master_dataset, monkeypatch, c
 
     import pyarrow.parquet as pq
 
-    caplog.set_level(logging.INFO, logger="uaf_mini.masking")
+    caplog.set_level(logging.INFO, logger="uaf_mini.loader")
     decoded, read_columns = [], []
-    real_decode, real_read = masking._decode_png_column, pq.read_table
+    real_decode, real_read = loader._decode_png_column, pq.read_table
 
     def spy_decode(key, blobs, threads=2):
         decoded.append(key)
@@ -159,9 +159,9 @@ def test_masked_cameras_are_never_read_or_decoded(master_dataset, monkeypatch, c
             read_columns.append(list(columns) if columns is not None else None)
         return real_read(path, columns=columns, **kw)
 
-    monkeypatch.setattr(masking, "_decode_png_column", spy_decode)
+    monkeypatch.setattr(loader, "_decode_png_column", spy_decode)
     monkeypatch.setattr(pq, "read_table", spy_read)
-    view = masking.MaskedDataset(master_dataset, "W_RA", delta_timestamps=DELTA)
+    view = loader.MaskedDataset(master_dataset, "W_RA", delta_timestamps=DELTA)
     for i in range(len(view)):
         view[i]
     want = set(parse("W_RA").image_keys)
@@ -245,7 +245,7 @@ def lacking_dataset(tmp_path_factory):
 def test_missing_streams_are_named(lacking_dataset):
     root, _ = lacking_dataset
     with pytest.raises(ValueError) as err:
-        masking.MaskedDataset(root, "WA-P", verbose=False)
+        loader.MaskedDataset(root, "WA-P", verbose=False)
     msg = str(err.value)
     assert "observation.images.cam_left_wrist" in msg and "observation.images.cam_right_wrist" in msg
     assert "left_hand_pressure_*" in msg and "WA-P" in msg
@@ -253,7 +253,7 @@ def test_missing_streams_are_named(lacking_dataset):
 
 def test_state_is_sliced_by_name_not_position(lacking_dataset):
     root, names = lacking_dataset
-    view = masking.MaskedDataset(root, "A-V_A", verbose=False)
+    view = loader.MaskedDataset(root, "A-V_A", verbose=False)
     got = view[1][layout.STATE_KEY].numpy()
     want = np.array([names.index(n) + 1 for n in parse("A-V_A").state_names], np.float32)
     np.testing.assert_array_equal(got, want)
@@ -266,7 +266,7 @@ def test_video_dataset_agrees_with_lerobot(tmp_path):
         tmp_path / "vid", n_episodes=2, frames_per_episode=6, image_size=(24, 32), use_videos=True
     )
     ref = LeRobotDataset("synthetic/vid", root=root, delta_timestamps=DELTA, video_backend="pyav")
-    view = masking.MaskedDataset(root, "A", delta_timestamps=DELTA, verbose=False)
+    view = loader.MaskedDataset(root, "A", delta_timestamps=DELTA, verbose=False)
     for i in [0, 5, 6, 11]:
         for key in ("observation.images.cam_left_active", "observation.images.cam_right_active", "action"):
             assert torch.equal(view[i][key], ref[i][key]), (i, key)

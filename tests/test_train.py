@@ -160,7 +160,8 @@ def test_reload_with_lerobot_alone_and_run(full_run, master_dataset):
     from lerobot.policies import make_pre_post_processors
     from lerobot.policies.act import ACTPolicy
 
-    from uaf_mini.masking import MaskedDataset, mask_observation
+    from uaf_mini.loader import MaskedDataset
+    from uaf_mini.masking import mask_observation
 
     path = full_run.final_dir
     policy = ACTPolicy.from_pretrained(path)

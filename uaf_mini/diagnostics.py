@@ -49,7 +49,7 @@ def open_loop_errors(
         ``{"frames": n, "per_part_rad": {part: error}, "per_joint_rad": array}``;
         errors are mean absolute differences in the action's units (rad).
     """
-    from uaf_mini.masking import MaskedDataset
+    from uaf_mini.loader import MaskedDataset
     from uaf_mini.runner import PolicyRunner
 
     runner = PolicyRunner(checkpoint)

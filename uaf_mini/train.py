@@ -2,7 +2,7 @@
 
 A plain PyTorch loop over lerobot's ``ACTPolicy`` with lerobot's pre- and
 post-processors. The data come from the masked view of the master dataset
-(:class:`uaf_mini.masking.MaskedDataset`), so every configuration trains on the
+(:class:`uaf_mini.loader.MaskedDataset`), so every configuration trains on the
 same frames and validates on the same held-out episodes.
 
 A run folder looks like this::
@@ -41,7 +41,8 @@ import torch
 
 from uaf_mini import layout
 from uaf_mini.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, load_into_trainable
-from uaf_mini.masking import MaskedDataset, as_config, policy_image_size, split_episodes
+from uaf_mini.loader import MaskedDataset
+from uaf_mini.masking import as_config, policy_image_size, split_episodes
 from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS
 from uaf_mini.policy import (
     act_config,

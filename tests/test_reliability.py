@@ -65,7 +65,8 @@ def test_journal_rolls_back_every_change_of_an_interrupted_save(two_episodes, tm
     (root / "meta" / "stats.json").write_text("")
     with open(root / EPISODE_META_FILE, "a") as f:
         f.write('{"episode_index": 2')
-    assert not check_dataset(root).ok
+    report = check_dataset(root)
+    assert any("an episode save was interrupted" in p for p in report.problems), report.problems
     what = recover(root)
     assert what.startswith("rolled back the unfinished save of episode 2")
     assert _kill_test()._digest(root) == before

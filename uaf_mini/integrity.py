@@ -164,6 +164,10 @@ def check_dataset(root: str | Path) -> DatasetReport:
             if not vdir.is_dir() or not any(vdir.rglob("*.mp4")):
                 report.problems.append(f"the videos of {key} are missing")
 
+    if (root / ".uaf_journal").is_dir():
+        report.problems.append(
+            "an episode save was interrupted (.uaf_journal is present); uaf record --resume rolls it back"
+        )
     log = root / "meta" / "uaf_episodes.jsonl"
     if log.is_file():
         n_log = sum(1 for line in log.read_text().splitlines() if line.strip())

@@ -109,6 +109,7 @@ collect
 
 use cube_in_box
 # more steps at the native image size: the same settings as A_native (seed 0), to 6000 steps
+# (not yet in data/: the run was started and stopped; about 55 min of training and 6 min of evaluation)
 train A_native_6000 A --image-downsample 1 --steps 6000
 evaluate A_native_6000 "$TR/A_native_6000/final" 50
 collect

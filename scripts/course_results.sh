@@ -35,6 +35,15 @@ evaluate() {  # name checkpoint trials [extra flags]
   [[ -f $EV/$name/summary.json ]] || uaf eval --checkpoint "$ck" --task "$TASK" --scale course \
     --trials "$n" --out "$EV/$name" --no-progress "$@"
 }
+manifest_of() {  # summary.json -> manifest.json beside it (command, scale, seeds, code version, machine, ...)
+  python - "$1" "$2" <<'EOF'
+import json, sys
+m = json.load(open(sys.argv[1])).get("manifest")
+if m:  # runs made before summaries carried a manifest keep their hand-written manifest.json
+    open(sys.argv[2], "w").write(json.dumps(m, indent=1) + "\n")
+EOF
+}
+SHOWN_VIDEOS=" A WA-P expert A_native privileged "  # the evaluations whose GIFs the chapter shows
 collect() {  # copies every finished result of both tasks into data/; leaves the current task selected
   local t d r n keep=${TASK:-}
   for t in cube_in_box sort_cans; do
@@ -45,13 +54,15 @@ collect() {  # copies every finished result of both tasks into data/; leaves the
       [[ -f $d/summary.json ]] || continue
       n=$(basename "$d"); rm -rf "${OUT:?}/$n"; mkdir -p "$OUT/$n"
       cp "$d"/summary.json "$d"/eval.json "$d"/trials.jsonl "$d"/trials.csv "$OUT/$n/"
-      [[ -d $d/videos ]] && cp -r "$d"/videos "$OUT/$n/"
+      manifest_of "$d/summary.json" "$OUT/$n/manifest.json"
+      [[ -d $d/videos && $SHOWN_VIDEOS == *" $n "* ]] && cp -r "$d"/videos "$OUT/$n/"
       [[ -d $d/trajectories ]] && cp -r "$d"/trajectories "$OUT/$n/"
     done
     for r in "$TR"/*/; do
       [[ -f $r/summary.json ]] || continue
       n=$(basename "$r"); mkdir -p "$OUT/train/$n"
       cp "$r"/run.json "$r"/summary.json "$r"/log.csv "$OUT/train/$n/"
+      manifest_of "$r/summary.json" "$OUT/train/$n/manifest.json"
     done
   done
   [[ -n $keep ]] && use "$keep"

@@ -186,7 +186,10 @@ def stale_reason(bundle: Bundle) -> str | None:
     return _reason(bundle.manifest.get("sim_fingerprint"))
 
 
-def _dir_bytes(path: Path) -> int:
+def tree_bytes(path: Path) -> int:
+    """Bytes of a file, or of every file under a folder."""
+    if path.is_file():
+        return path.stat().st_size
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
@@ -293,7 +296,7 @@ def build_bundle(
             tasks=list(BUNDLE_TASKS),
             policies=list(BUNDLE_POLICIES),
             sources=sources,
-            size_bytes=_dir_bytes(stage),
+            size_bytes=tree_bytes(stage),
         )
         (stage / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
         if out.exists():

@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from uaf_mini.course import BUNDLE_ENV, build_bundle, read_bundle
+from uaf_mini.course import BUNDLE_ENV, build_bundle, read_bundle, tree_bytes
 from uaf_mini.scale import get_scale
 
 log = logging.getLogger(__name__)
@@ -155,22 +155,6 @@ def _captured_output():
         buf.close()
 
 
-def _size(path: Path) -> int:
-    return (
-        path.stat().st_size
-        if path.is_file()
-        else sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    )
-
-
-def human_size(n: float) -> str:
-    for unit in ("B", "KB", "MB", "GB"):
-        if n < 1024 or unit == "GB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.1f} GB"  # pragma: no cover
-
-
 def build_handout(
     out: str | Path,
     scale: str | None = None,
@@ -254,8 +238,8 @@ def build_handout(
     for a in made:
         for kind in ("student", "solution", "autograder"):
             p = getattr(a, kind)
-            files[str(p.relative_to(out))] = _size(p)
-    files["bundle/"] = _size(target)
+            files[str(p.relative_to(out))] = tree_bytes(p)
+    files["bundle/"] = tree_bytes(target)
     manifest = make_manifest(
         command=command_line(),
         scale=sc,
@@ -273,9 +257,11 @@ def build_handout(
 
 def format_handout(out: Path, manifest: dict) -> str:
     """What ``uaf handout`` prints: every file with its size, and how to use them."""
-    lines = [f"wrote {out}/ ({human_size(manifest['total_bytes'])}, {manifest['wall_time_s']:.0f} s):"]
+    from uaf_mini.loader import human_bytes
+
+    lines = [f"wrote {out}/ ({human_bytes(manifest['total_bytes'])}, {manifest['wall_time_s']:.0f} s):"]
     for name, size in manifest["files"].items():
-        lines.append(f"  {name:48s} {human_size(size):>9s}")
+        lines.append(f"  {name:48s} {human_bytes(size):>9s}")
     lines += [
         f"  {HANDOUT_MANIFEST}",
         "",

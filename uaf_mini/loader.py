@@ -78,7 +78,8 @@ def _available_memory() -> int | None:
         return None
 
 
-def _human_bytes(n: float) -> str:
+def human_bytes(n: float) -> str:
+    """``n`` bytes as a short human-readable size (``12.3 MB``)."""
     for unit in ("B", "KB", "MB", "GB"):
         if n < 1024 or unit == "GB":
             return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
@@ -222,13 +223,13 @@ class MaskedDataset(torch.utils.data.Dataset):
             logging.getLogger(__name__).info(
                 f"[masking] {self.cfg}: caching {len(self.cfg.image_keys)} camera(s) "
                 f"x {self.n_frames} frames "
-                f"x {h}x{w}x3 uint8 = {_human_bytes(nbytes)} in memory "
+                f"x {h}x{w}x3 uint8 = {human_bytes(nbytes)} in memory "
                 f"(skipping {len(layout.CAMERAS) - len(self.cfg.image_keys)} masked camera(s))"
             )
         avail = _available_memory()
         if avail is not None and nbytes > 0.8 * avail:
             raise MemoryError(
-                f"the uint8 cache of {self.cfg} needs {_human_bytes(nbytes)}, but only {_human_bytes(avail)} "
+                f"the uint8 cache of {self.cfg} needs {human_bytes(nbytes)}, but only {human_bytes(avail)} "
                 "of memory is available; use fewer episodes (episodes=...) or a smaller image size"
             )
         self._images: dict[str, torch.Tensor] = {}

@@ -62,6 +62,19 @@ def _read_json(path: Path, report: DatasetReport, what: str) -> dict | None:
         return None
 
 
+def frames_per_episode(data_file: Path) -> dict[int, int]:
+    """``{episode_index: frames}`` of one data parquet file (reads only its episode column).
+
+    Raises:
+        Exception: Whatever pyarrow raises for a missing, empty or damaged file.
+    """
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(data_file, columns=["episode_index"])
+    return {int(c["values"]): int(c["counts"]) for c in pc.value_counts(t["episode_index"]).to_pylist()}
+
+
 def check_dataset(root: str | Path) -> DatasetReport:
     """Check that a master dataset's metadata, data files and episode log agree.
 
@@ -144,14 +157,10 @@ def check_dataset(root: str | Path) -> DatasetReport:
             report.problems.append(f"data file {rel} (episodes {names}) is missing")
             continue
         try:
-            import pyarrow.compute as pc
-
-            t = pq.read_table(path, columns=["episode_index"])
+            have = frames_per_episode(path)
         except Exception as err:
             report.problems.append(f"data file {rel} cannot be read ({type(err).__name__})")
             continue
-        counts = pc.value_counts(t["episode_index"]).to_pylist()
-        have = {int(c["values"]): int(c["counts"]) for c in counts}
         for e in eps:
             n = have.get(int(e["episode_index"]), 0)
             if n != e["length"]:

@@ -140,8 +140,9 @@ def consistent_prefix(root: str | Path) -> tuple[int, list[dict]]:
     Reads the episodes metadata that can be read and the data files' episode
     columns (no images are decoded).
     """
-    import pyarrow.compute as pc
     import pyarrow.parquet as pq
+
+    from uaf_mini.integrity import frames_per_episode
 
     root = Path(root)
     rows: dict[int, dict] = {}
@@ -164,9 +165,7 @@ def consistent_prefix(root: str | Path) -> tuple[int, list[dict]]:
         rel = data_path.format(chunk_index=r["data/chunk_index"], file_index=r["data/file_index"])
         if rel not in counts:
             try:
-                t = pq.read_table(root / rel, columns=["episode_index"])
-                tally = pc.value_counts(t["episode_index"]).to_pylist()
-                counts[rel] = {int(c["values"]): int(c["counts"]) for c in tally}
+                counts[rel] = frames_per_episode(root / rel)
             except Exception:
                 counts[rel] = {}
         if counts[rel].get(n, 0) != r["length"]:

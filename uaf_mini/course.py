@@ -159,14 +159,23 @@ def open_bundle(scale: str | None = None, build: bool = True) -> Bundle:
         return bundle
     root = default_bundle_dir(sc)
     rebuildable = build and sc == "smoke"
-    if (root / MANIFEST).is_file() and (not rebuildable or stale_reason(read_bundle(root)) is None):
-        return read_bundle(root)
+
+    def cached() -> Bundle | None:  # the cached bundle, if there is one this library can use
+        if not (root / MANIFEST).is_file():
+            return None
+        bundle = read_bundle(root)
+        return bundle if not rebuildable or stale_reason(bundle) is None else None
+
+    bundle = cached()
+    if bundle is not None:
+        return bundle
     if rebuildable:
         root.parent.mkdir(parents=True, exist_ok=True)
         with open(root.parent / f".{root.name}.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)  # another process may be building it: wait for it
-            if (root / MANIFEST).is_file() and stale_reason(read_bundle(root)) is None:
-                return read_bundle(root)
+            bundle = cached()
+            if bundle is not None:
+                return bundle
             log.info("building the smoke-scale course bundle in %s (about a minute, once)", root)
             return build_bundle(root, scale="smoke", progress=False)
     raise BundleMissingError(

@@ -53,3 +53,26 @@ def test_a_changed_sensor_model_makes_results_stale(monkeypatch):
 
 def test_a_result_without_fingerprint_is_flagged():
     assert "no simulator fingerprint" in staleness_note({"command": "x"})
+
+
+def test_a_result_of_the_former_cube_region_is_stale_for_the_cube_only():
+    """Results made before layouts were fingerprinted had the cube in the former 10 x 40 cm patch."""
+    fp = fingerprint.sim_fingerprint("course")
+    before = {k: v for k, v in fp.items() if k != "layout"}  # what such a result stored
+    assert "layout differ" in fingerprint.stale_reason(before, task="cube_in_box")
+    assert fingerprint.stale_reason(before, task="sort_cans") is None
+    m = {"command": "uaf eval ...", "sim_fingerprint": before}
+    assert "layout differ" in staleness_note(m, task="cube_in_box")
+    assert staleness_note(m, task="sort_cans") is None
+
+
+def test_a_changed_cube_region_makes_cube_results_stale(monkeypatch):
+    m = make_manifest("uaf eval --task cube_in_box ...", "course", "seeds", 1.0)
+    from uaf_mini.sim import scene
+
+    regions = dict(scene.CUBE_REGIONS, course=(((0.27, 0.31), (0.06, 0.18)),))
+    monkeypatch.setattr(scene, "CUBE_REGIONS", regions)
+    fingerprint._cached.cache_clear()
+    assert "layout differ" in staleness_note(m, task="cube_in_box")
+    assert staleness_note(m, task="sort_cans") is None
+    assert "layout differ" in staleness_note(m)  # without a task, both are compared

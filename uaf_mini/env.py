@@ -30,7 +30,7 @@ from uaf_mini.sim.kinematics import home_action
 from uaf_mini.sim.render import CameraRig
 from uaf_mini.sim.robot import actuator_order, joint_dof_addr, joint_qpos_addr
 from uaf_mini.sim.sensors import PressureConfig, PressureSensor, TorqueConfig, TorqueEstimator
-from uaf_mini.sim.tasks import Task
+from uaf_mini.sim.tasks import Task, region_rects
 from uaf_mini.sim.tasks import max_duration as task_max_duration
 
 PHYSICS_DT = 0.002
@@ -98,6 +98,8 @@ class G1TaskEnv(gym.Env):
         pressure_noise: Multiplier of the pressure noise (1 = default model).
         torque: ``tau_est`` model parameters.
         max_duration: Truncation time in seconds; default per task.
+        cube_region: Name of the cube's start region
+            (:data:`uaf_mini.sim.scene.CUBE_REGIONS`); default from the scale.
         render_mode: ``rgb_array`` renders the overview camera in
             :meth:`render`.
     """
@@ -117,6 +119,7 @@ class G1TaskEnv(gym.Env):
         pressure_noise: float = 1.0,
         torque: TorqueConfig | None = None,
         max_duration: float | None = None,
+        cube_region: str | None = None,
         render_mode: str | None = "rgb_array",
         overview_size=(240, 320),
     ):
@@ -128,6 +131,9 @@ class G1TaskEnv(gym.Env):
         if self.fps <= 0 or self.fps > 100:
             raise ValueError(f"fps must be between 1 and 100, got {fps}")
         self.n_cans = int(n_cans if n_cans is not None else sc.n_cans) if task == "sort_cans" else 1
+        #: Name of the cube's start region (:data:`uaf_mini.sim.scene.CUBE_REGIONS`); the scale's by default.
+        self.cube_region = str(cube_region or sc.cube_region)
+        region_rects(self.cube_region)  # an unknown name fails here, before anything is built
         largest = (max(self.image_size[0], overview_size[0]), max(self.image_size[1], overview_size[1]))
         spec, self.scene_info = scene_mod.build_spec(task, n_cans=max(self.n_cans, 1), image_size=largest)
         self.n_sub = max(1, int(round(1.0 / (self.fps * PHYSICS_DT))))
@@ -229,7 +235,7 @@ class G1TaskEnv(gym.Env):
             self.sensor_rng = self._sensor_rng(seed)
         mujoco.mj_resetData(self.model, self.data)
         self._set_robot(self.home_action)
-        self.episode_meta = self.task.reset(self.data, self._np_random, self.n_cans)
+        self.episode_meta = self.task.reset(self.data, self._np_random, self.n_cans, self.cube_region)
         self.episode_meta["seed"] = seed
         mujoco.mj_forward(self.model, self.data)
         # Let the objects settle under gravity with the robot holding still.

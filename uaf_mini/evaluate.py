@@ -284,6 +284,7 @@ def evaluate(
     video_every: int = 2,
     progress: bool = True,
     command: str | None = None,
+    cube_region: str | None = None,
 ) -> dict:
     """Evaluate a checkpoint (or ``"expert"``) on ``trials`` trials of ``task``.
 
@@ -304,6 +305,9 @@ def evaluate(
         video_every: Ticks between video frames.
         progress: Show a progress bar.
         command: The command line, for the manifest.
+        cube_region: Where the cube starts (``cube_in_box``): a name in
+            :data:`uaf_mini.sim.scene.CUBE_REGIONS`; default the scale's
+            training region. ``held_out`` is the out-of-distribution check.
 
     Returns:
         The contents of ``summary.json``.
@@ -335,6 +339,13 @@ def evaluate(
     env_kw = {"scale": sc.name, "image_size": sc.image_size, "fps": sc.fps}
     if task == "sort_cans":
         env_kw["n_cans"] = int(n_cans)
+        if cube_region is not None:
+            raise ValueError("--cube-region applies to cube_in_box, not to sort_cans")
+    else:
+        from uaf_mini.sim.tasks import region_rects
+
+        env_kw["cube_region"] = str(cube_region or sc.cube_region)
+        region_rects(env_kw["cube_region"])  # a clear error for an unknown name
     _check_target(target, task, sc.image_size, sc.fps)
 
     runner = privileged = None
@@ -469,6 +480,7 @@ def evaluate(
     summary = {
         "policy": target.name,
         "task": task,
+        **({"cube_region": env_kw["cube_region"]} if "cube_region" in env_kw else {}),
         **summarize(done),
         "inference_ms_per_step": latency,
         "batched_inference_ms_per_trial_step": (
@@ -617,6 +629,12 @@ def add_cli(subparsers) -> None:
     )
     p.add_argument("--n-action-steps", type=int, default=None, help="actions per query with --ensemble off")
     p.add_argument("--device", default="auto", help="torch device (auto: a GPU if there is one)")
+    p.add_argument(
+        "--cube-region",
+        default=None,
+        help="cube_in_box: where the cube starts, a region of uaf_mini.sim.scene.CUBE_REGIONS "
+        "(default: the scale's training region; held_out: the out-of-distribution check)",
+    )
     p.add_argument("--no-video", action="store_true", help="write no videos")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cli_eval)
@@ -627,8 +645,9 @@ def format_summary(s: dict) -> str:
     lo, hi = s["success_ci95"]
     clo, chi = s["completed_ci95"]
     t = s["mean_execution_time_s"]
+    where = f" (cube region {s['cube_region']})" if s.get("cube_region") else ""
     lines = [
-        f"{s['policy']} on {s['task']}: {s['trials']} trials",
+        f"{s['policy']} on {s['task']}{where}: {s['trials']} trials",
         f"  mean success    {100 * s['mean_success']:.1f} %  "
         f"(95 % bootstrap {100 * lo:.1f}-{100 * hi:.1f} %)",
         f"  completed       {s['completed']}/{s['trials']}  (95 % Wilson {100 * clo:.1f}-{100 * chi:.1f} %)",
@@ -658,6 +677,7 @@ def _cli_eval(args: argparse.Namespace) -> int:
         videos=not args.no_video,
         progress=not args.no_progress,
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
+        cube_region=args.cube_region,
     )
     print(format_summary(s))
     print(f"wrote {args.out}/{SUMMARY_FILE}", file=sys.stderr)

@@ -6,6 +6,8 @@ emulated operator. :func:`sim_fingerprint` hashes what decides the data:
 
 * the compiled MuJoCo model of each task (its binary ``mjModel``: geometry,
   masses, joints, actuators, cameras, options);
+* the object layout of each task (where objects may start: the cube's region
+  at the scale, the can row and its jitter);
 * the operator's parameters (:class:`~uaf_mini.teleop.operator.OperatorStyle`
   and the module's choreography constants);
 * the sensor parameters (:class:`~uaf_mini.sim.sensors.PressureConfig`,
@@ -27,6 +29,35 @@ from uaf_mini.scale import TASKS
 
 def _hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _layout(task: str, scale: str, cube_rects=None) -> str:
+    """Hash of where a task's objects may start at a scale (``cube_rects`` overrides the region)."""
+    from uaf_mini.sim import scene
+
+    if task == "cube_in_box":
+        if cube_rects is None:
+            from uaf_mini.scale import get_scale
+
+            cube_rects = scene.CUBE_REGIONS[get_scale(scale).cube_region]
+        return _hash({"cube_rects": cube_rects, "cube_yaw": scene.CUBE_YAW})
+    return _hash({"can_row_x": scene.CAN_ROW_X, "can_jitter": scene.CAN_JITTER})
+
+
+def former_layout(scale: str) -> dict:
+    """The layout fingerprint of results made before layouts were fingerprinted.
+
+    Until then the cube started in one 10 x 40 cm patch
+    (:data:`uaf_mini.sim.scene.FORMER_CUBE_REGION`) at every scale, and the
+    cans as today; a stored fingerprint without a ``layout`` entry is compared
+    against this.
+    """
+    from uaf_mini.sim import scene
+
+    return {
+        "cube_in_box": _layout("cube_in_box", scale, scene.FORMER_CUBE_REGION),
+        "sort_cans": _layout("sort_cans", scale),
+    }
 
 
 def _model_hash(task: str, scale: str) -> str:
@@ -51,6 +82,7 @@ def _cached(scale: str) -> tuple:
     fp = {
         "scale": scale,
         "model": {task: _model_hash(task, scale) for task in TASKS},
+        "layout": {task: _layout(task, scale) for task in TASKS},
         "operator": _hash({"style": asdict(operator.OperatorStyle()), "constants": constants}),
         "sensors": _hash({"pressure": asdict(PressureConfig()), "torque": asdict(TorqueConfig())}),
     }
@@ -62,16 +94,33 @@ def sim_fingerprint(scale: str) -> dict:
     return {k: json.loads(v) for k, v in _cached(scale)}
 
 
-def stale_reason(stored: dict | None) -> str | None:
+def stale_reason(stored: dict | None, task: str | None = None) -> str | None:
     """Why a result with fingerprint ``stored`` is stale, or ``None`` if it matches the current code.
 
+    Args:
+        stored: The fingerprint a result recorded (``manifest["sim_fingerprint"]``).
+        task: The task the result is about; only that task's model and layout
+            are compared then (a change to the other task does not make it
+            stale). ``None`` compares both.
+
     A result without a fingerprint (made before fingerprints existed) is
-    reported as unknown, not as stale.
+    reported as unknown; one without a ``layout`` entry is compared against
+    :func:`former_layout`.
     """
     if not stored:
         return "it carries no simulator fingerprint (made before fingerprints were recorded)"
-    now = sim_fingerprint(stored.get("scale", "course"))
-    changed = [k for k in ("model", "operator", "sensors") if stored.get(k) != now.get(k)]
+    scale = stored.get("scale", "course")
+    now = sim_fingerprint(scale)
+    tasks = [task] if task else list(TASKS)
+    stored_layout = stored.get("layout") or former_layout(scale)
+    changed = []
+    for part, was, is_ in (
+        ("model", stored.get("model") or {}, now["model"]),
+        ("layout", stored_layout, now["layout"]),
+    ):
+        if any(was.get(t) != is_.get(t) for t in tasks):
+            changed.append(part)
+    changed += [k for k in ("operator", "sensors") if stored.get(k) != now.get(k)]
     if not changed:
         return None
     return "the simulator has changed since it was made (" + ", ".join(changed) + " differ)"

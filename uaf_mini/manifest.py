@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from uaf_mini.scale import TASKS
+
 
 def code_version() -> str:
     """Package version plus the git commit of the checkout (``+dirty`` if the library has local edits)."""
@@ -84,11 +86,18 @@ def safe_fingerprint(scale: str) -> dict | None:
         return None
 
 
-def staleness_note(manifest: dict) -> str | None:
-    """A one-line warning for a committed result whose simulator fingerprint differs from today's."""
+def staleness_note(manifest: dict, task: str | None = None) -> str | None:
+    """A one-line warning for a committed result whose simulator fingerprint differs from today's.
+
+    Args:
+        manifest: The result's manifest (with ``sim_fingerprint`` and ``command``).
+        task: The task the result is about (default: the manifest's ``task``,
+            if it names one); only that task's simulator parts are compared.
+    """
     from uaf_mini.fingerprint import stale_reason
 
-    reason = stale_reason(manifest.get("sim_fingerprint"))
+    task = task or manifest.get("task")
+    reason = stale_reason(manifest.get("sim_fingerprint"), task=task if task in TASKS else None)
     if reason is None:
         return None
     return f"warning: this result may be stale: {reason}. Re-make it with: {manifest.get('command', '?')}"

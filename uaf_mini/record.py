@@ -10,10 +10,16 @@ progress; ``--resume`` continues where a run stopped. Per-episode metadata
 (seed, object positions, colour sequence, expert success and subtask scores)
 is stored beside lerobot's files in ``meta/uaf_episodes.jsonl``.
 
-Determinism: episode ``k`` of a dataset recorded with seed ``S`` uses trial
-seed ``S * 100003 + k`` for the layout, the sensors and the operator, so the
-same seed gives the same dataset, and a resumed run the same episodes as an
-uninterrupted one.
+Failed takes: as a person discards a failed take, a demonstration in which
+the operator does not complete the task (expert success below 1) is not
+written into the dataset. The recorder goes on with the next take and lists
+every skipped take, with its seed and the reason, in
+``meta/uaf_skipped_takes.jsonl`` (``--keep-failed`` keeps them instead).
+
+Determinism: take ``t`` of a dataset recorded with seed ``S`` uses trial seed
+``S * 100003 + t`` for the layout, the sensors and the operator; without
+skipped takes, episode ``k`` is take ``k``. The same seed gives the same
+dataset, and a resumed run the same episodes as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -37,6 +43,9 @@ from uaf_mini.scale import TASKS, check_task, get_scale
 log = logging.getLogger(__name__)
 
 EPISODE_META_FILE = "meta/uaf_episodes.jsonl"
+SKIPPED_FILE = "meta/uaf_skipped_takes.jsonl"
+#: At most this many takes per requested episode before the recorder gives up.
+MAX_TAKES_PER_EPISODE = 4
 RECORDING_FILE = "meta/uaf_recording.json"
 #: PNG encoding runs in lerobot's background writer threads, overlapping the
 #: simulation (MuJoCo releases the GIL while it steps and renders).
@@ -47,9 +56,63 @@ TASK_STRINGS = {
 }
 
 
-def episode_seed(seed: int, episode: int) -> int:
-    """The trial seed of one episode of a dataset recorded with ``seed``."""
-    return int(seed) * 100003 + int(episode)
+def episode_seed(seed: int, take: int) -> int:
+    """The trial seed of take ``take`` of a dataset recorded with ``seed``.
+
+    Without skipped takes, episode ``k`` is take ``k``; the episode metadata
+    lists each episode's seed.
+    """
+    return int(seed) * 100003 + int(take)
+
+
+def take_failure(out: dict) -> str | None:
+    """Why a demonstration is a failed take, or ``None`` if the operator completed the task.
+
+    Args:
+        out: What :func:`uaf_mini.teleop.operator.run_demonstration` returned.
+    """
+    if float(out["success"]) >= 1.0:
+        return None
+    missed = [
+        f"object {i} {name} {score:.2f}"
+        for i, o in enumerate(out["subtasks"])
+        for name, score in o.items()
+        if score < 1.0
+    ]
+    return f"expert success {float(out['success']):.2f} < 1 ({'; '.join(missed) or 'unscored'})"
+
+
+def load_skipped_takes(root: str | Path) -> list[dict]:
+    """The failed takes a recording skipped, one dict each (take, seed, reason, scores); ``[]`` if none."""
+    path = Path(root) / SKIPPED_FILE
+    if not path.is_file():
+        return []
+    out, seen = [], set()
+    for line in path.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:  # a line cut by a crash: that take runs again on resume
+            continue
+        if rec.get("take") not in seen:
+            seen.add(rec.get("take"))
+            out.append(rec)
+    return out
+
+
+def _next_take(root: Path, seed: int, episodes: list[dict]) -> int:
+    """The first take not yet decided: after every saved episode and every skipped take."""
+    takes = [int(r["seed"]) - int(seed) * 100003 for r in episodes]
+    takes += [int(r["take"]) for r in load_skipped_takes(root)]
+    return max(takes, default=-1) + 1
+
+
+def _append_skipped(root: Path, record: dict) -> None:
+    if any(r.get("take") == record["take"] for r in load_skipped_takes(root)):
+        return
+    with open(root / SKIPPED_FILE, "a") as fh:
+        fh.write(json.dumps(_to_jsonable(record)) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def _is_dataset(root: Path) -> bool:
@@ -159,6 +222,7 @@ def record_dataset(
     repo_id: str | None = None,
     progress: bool = True,
     env_options: dict | None = None,
+    keep_failed: bool = False,
 ) -> Path:
     """Record (or finish recording) a master dataset.
 
@@ -176,6 +240,8 @@ def record_dataset(
             ``uaf_mini/<task>_master``).
         progress: Show a progress bar.
         env_options: Extra options for :func:`uaf_mini.make_env`.
+        keep_failed: Write failed takes into the dataset too (by default they
+            are skipped and listed in ``meta/uaf_skipped_takes.jsonl``).
 
     Returns:
         The dataset folder.
@@ -214,6 +280,7 @@ def record_dataset(
             progress,
             env_options,
             tqdm,
+            keep_failed,
         )
 
 
@@ -272,6 +339,7 @@ def _record(
     progress,
     env_options,
     tqdm,
+    keep_failed=False,
 ) -> Path:
     _check_root(root, resume)
     # Build the environment first: a bad image size fails before any file is written.
@@ -298,6 +366,8 @@ def _record(
         "n_cans": env.n_cans,
         "use_videos": bool(use_videos),
         "env_options": env_options,
+        "cube_region": env.cube_region if task == "cube_in_box" else None,
+        "keep_failed": bool(keep_failed),
         "sim_fingerprint": _fingerprint(sc.name),
     }
     if resume:
@@ -322,7 +392,7 @@ def _record(
     if resume:
         ds = open_master_dataset(root, repo_id, create=False)
         done = int(ds.meta.total_episodes)
-        _align_episode_meta(root, done, task, seed, env, run_demonstration, env_options)
+        _align_episode_meta(root, done, task, seed, env, run_demonstration, env_options, keep_failed)
     else:
         if resume is False and _is_dataset(root):
             shutil.rmtree(root)  # this recorder's own dataset, holding no episode
@@ -339,14 +409,24 @@ def _record(
             )
         )
         done = 0
+        (root / SKIPPED_FILE).unlink(missing_ok=True)
     task_string = TASK_STRINGS[task]
     bar = tqdm(total=n_episodes, initial=done, desc=f"record {task}", unit="ep", disable=not progress)
     t0 = time.time()
     journal = EpisodeJournal(root)
+    take = _next_take(root, seed, _read_episode_meta(root)[:done])
+    max_takes = MAX_TAKES_PER_EPISODE * n_episodes
+    k = done
     try:
-        for k in range(done, n_episodes):
+        while k < n_episodes:
+            if take >= max_takes:
+                raise RuntimeError(
+                    f"the operator failed {len(load_skipped_takes(root))} takes (listed in "
+                    f"{root / SKIPPED_FILE}) and only {k} of {n_episodes} episodes succeeded within "
+                    f"{max_takes} takes; check the scene settings, or record with --keep-failed"
+                )
             journal.begin(k)  # from here until commit(), a kill is rolled back by the next --resume
-            s = episode_seed(seed, k)
+            s = episode_seed(seed, take)
 
             def store(obs, action, info, _ds=ds):
                 frame = {key: obs[key] for key in obs}
@@ -356,6 +436,25 @@ def _record(
 
             out = run_demonstration(env, s, callback=store)  # all six cameras rendered
             hide_map_bars()  # lerobot's loaders switch the datasets bars back on
+            reason = None if keep_failed else take_failure(out)
+            if reason is not None:  # a failed take: discarded as a person would, and listed
+                ds.clear_episode_buffer()
+                journal.commit()  # nothing was saved
+                _append_skipped(
+                    root,
+                    {
+                        "take": take,
+                        "seed": s,
+                        "before_episode": k,
+                        "reason": reason,
+                        "expert_success": out["success"],
+                        "subtasks": out["subtasks"],
+                    },
+                )
+                log.info("uaf record: skipped take %d (seed %d): %s", take, s, reason)
+                take += 1
+                bar.set_postfix(skipped=len(load_skipped_takes(root)), steps=out["steps"])
+                continue
             ds.save_episode()
             ds.finalize()
             _remove_empty_dirs(root / "images")
@@ -363,7 +462,9 @@ def _record(
             journal.commit()
             bar.update(1)
             bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
-            if k + 1 < n_episodes:
+            k += 1
+            take += 1
+            if k < n_episodes:
                 ds = open_master_dataset(root, repo_id, create=False)
     except BaseException:
         # Keep every saved episode: drop the unfinished one, close the files.
@@ -482,13 +583,21 @@ def _write_recording_time(root: Path, seconds: float) -> None:
 
 
 def _align_episode_meta(
-    root: Path, done: int, task: str, seed: int, env, run_demonstration, env_options: dict | None = None
+    root: Path,
+    done: int,
+    task: str,
+    seed: int,
+    env,
+    run_demonstration,
+    env_options: dict | None = None,
+    keep_failed: bool = False,
 ) -> None:
     """Make ``uaf_episodes.jsonl`` list exactly the ``done`` saved episodes.
 
-    A crash between saving an episode and writing its metadata leaves the
-    metadata one short; the missing records are recomputed by replaying the
-    (deterministic) episode without rendering.
+    A damaged dataset cut back without its log can leave the metadata short;
+    the missing records are recomputed by replaying the (deterministic) takes
+    that follow the last listed one without rendering, skipping failed takes
+    by the same rule as the recording.
     """
     records = _read_episode_meta(root)[:done]
     if len(records) < done:
@@ -496,9 +605,14 @@ def _align_episode_meta(
         replay = type(env)(
             task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans, render_cameras=False, **opts
         )
-        for k in range(len(records), done):
-            s = episode_seed(seed, k)
-            records.append(_episode_record(k, s, task, run_demonstration(replay, s)))
+        take = _next_take(root, seed, records)
+        while len(records) < done:
+            s = episode_seed(seed, take)
+            out = run_demonstration(replay, s)
+            take += 1
+            if not keep_failed and take_failure(out) is not None:
+                continue
+            records.append(_episode_record(len(records), s, task, out))
         replay.close()
     path = root / EPISODE_META_FILE
     tmp = path.with_suffix(".tmp")
@@ -545,6 +659,12 @@ def add_cli(subparsers) -> None:
     p.add_argument("--video", action="store_true", help="store cameras as AV1 video instead of PNG")
     p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=None)
     p.add_argument("--fps", type=int, default=None)
+    p.add_argument(
+        "--keep-failed",
+        action="store_true",
+        help="also write takes the operator failed (by default they are skipped and listed in "
+        f"{SKIPPED_FILE})",
+    )
     p.set_defaults(func=_cli_record)
 
 
@@ -559,10 +679,16 @@ def _cli_record(args: argparse.Namespace) -> int:
         image_size=tuple(args.image_size) if args.image_size else None,
         fps=args.fps,
         use_videos=args.video,
+        keep_failed=args.keep_failed,
     )
     meta = load_episode_metadata(root)
     succ = [m["expert_success"] for m in meta]
+    skipped = load_skipped_takes(root)
     print(f"{root}: {len(meta)} episodes, mean expert success {np.mean(succ):.3f}", file=sys.stderr)
+    if skipped:
+        seeds = ", ".join(str(r["seed"]) for r in skipped)
+        where = root / SKIPPED_FILE
+        print(f"  {len(skipped)} failed take(s) skipped (seeds {seeds}); see {where}", file=sys.stderr)
     return 0
 
 

@@ -32,6 +32,9 @@ class Scale:
         episodes: Master-dataset episodes per task.
         n_cans: Cans per ``sort_cans`` trial.
         eval_trials: Evaluation trials per policy and task.
+        cube_region: Name of the cube's start region in
+            :data:`uaf_mini.sim.scene.CUBE_REGIONS` (``workspace``: the whole
+            reachable table; ``course``: two small patches, one per hand).
     """
 
     name: str
@@ -40,6 +43,7 @@ class Scale:
     episodes: dict[str, int] = field(default_factory=dict)
     n_cans: int = 6
     eval_trials: dict[str, int] = field(default_factory=dict)
+    cube_region: str = "workspace"
 
 
 SCALES: dict[str, Scale] = {
@@ -50,6 +54,7 @@ SCALES: dict[str, Scale] = {
         episodes={"sort_cans": 2, "cube_in_box": 3},
         n_cans=2,
         eval_trials={"sort_cans": 1, "cube_in_box": 2},
+        cube_region="course",
     ),
     "course": Scale(
         name="course",
@@ -58,6 +63,7 @@ SCALES: dict[str, Scale] = {
         episodes={"sort_cans": 10, "cube_in_box": 60},
         n_cans=4,
         eval_trials={"sort_cans": 5, "cube_in_box": 10},
+        cube_region="course",
     ),
     "paper": Scale(
         name="paper",

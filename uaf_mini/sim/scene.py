@@ -32,6 +32,8 @@ CAN_MASS = 0.10
 #: fingers when the thumb lets go.
 CAN_FRICTION = 0.9
 CAN_ROW_X = 0.40
+#: Uniform jitter (m) of each can's start position in x and y.
+CAN_JITTER = 0.006
 CAN_COLOURS = {"red": (0.80, 0.12, 0.10, 1.0), "green": (0.12, 0.62, 0.18, 1.0)}
 
 CUBE_HALF = 0.0075  # 15 mm cube, as in the paper
@@ -49,8 +51,36 @@ CUBE_BOX = ((0.425, 0.0), (0.045, 0.075))
 CUBE_BOX_HEIGHT = 0.045
 BOX_RGBA = {"red": (0.65, 0.25, 0.22, 1.0), "green": (0.25, 0.55, 0.28, 1.0), "box": (0.45, 0.35, 0.25, 1.0)}
 
-#: Where the cube may appear: x range, and |y| range outside the box's strip.
-CUBE_REGION = {"x": (0.25, 0.35), "y": (-0.20, 0.20)}
+#: Where the cube may start, by region name: a union of axis-aligned table
+#: rectangles ``((x_lo, x_hi), (y_lo, y_hi))`` in metres (robot frame; y > 0 is
+#: the robot's left, where the left hand picks). A scale names the region it
+#: trains on (:attr:`uaf_mini.scale.Scale.cube_region`); the operator's success
+#: over a 2 cm grid decided the borders (the evaluation chapter shows the map):
+#:
+#: * ``workspace``: the whole region the operator reaches and completes (at
+#:   least 90 % on the grid) -- in front of the box and beside it. The paper
+#:   randomises the cube "across the entire workspace"; the paper scale uses it.
+#: * ``course``: two 6 x 12 cm patches, one per hand, inside the workspace and
+#:   clear of the centre line where the picking hand switches; the course and
+#:   smoke scales use it (60 demonstrations cover it far more densely).
+#: * ``held_out``: a strip nearer the robot than any training region, used only
+#:   for an out-of-distribution check (``uaf eval --cube-region held_out``);
+#:   no scale records there.
+CUBE_REGIONS: dict[str, tuple[tuple[tuple[float, float], tuple[float, float]], ...]] = {
+    "workspace": (
+        ((0.24, 0.33), (-0.22, 0.22)),
+        ((0.33, 0.37), (0.11, 0.21)),
+        ((0.33, 0.37), (-0.21, -0.11)),
+    ),
+    "course": (
+        ((0.26, 0.32), (0.06, 0.18)),
+        ((0.26, 0.32), (-0.18, -0.06)),
+    ),
+    "held_out": (((0.20, 0.235), (-0.16, 0.16)),),
+}
+#: The one region used before regions were named (results made then carry no
+#: layout fingerprint; see :mod:`uaf_mini.fingerprint`).
+FORMER_CUBE_REGION = (((0.25, 0.35), (-0.20, 0.20)),)
 CUBE_YAW = 0.5  # the cube's yaw is drawn from [-CUBE_YAW, CUBE_YAW]
 
 MAX_CANS = 6

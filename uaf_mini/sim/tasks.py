@@ -40,6 +40,34 @@ def max_duration(task: str, n_cans: int) -> float:
     return 12.0 * n_cans + 10.0 if task == "sort_cans" else 30.0
 
 
+def region_rects(name: str):
+    """The rectangles of the cube start region ``name``; a clear error for an unknown name."""
+    if name not in scene.CUBE_REGIONS:
+        raise ValueError(
+            f"unknown cube region {name!r}; the regions are {', '.join(scene.CUBE_REGIONS)} "
+            "(see uaf_mini.sim.scene.CUBE_REGIONS)"
+        )
+    return scene.CUBE_REGIONS[name]
+
+
+def sample_region(rng: np.random.Generator, name: str) -> tuple[float, float]:
+    """A start point drawn uniformly (by area) from the union of a region's rectangles."""
+    rects = region_rects(name)
+    areas = np.array([(x[1] - x[0]) * (y[1] - y[0]) for x, y in rects])
+    pick = int(rng.choice(len(rects), p=areas / areas.sum())) if len(rects) > 1 else 0
+    (x0, x1), (y0, y1) = rects[pick]
+    return float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1))
+
+
+def in_region(xy, name: str, margin: float = 0.0) -> bool:
+    """Whether a table point lies in a cube region (grown by ``margin`` metres)."""
+    x, y = float(xy[0]), float(xy[1])
+    return any(
+        x0 - margin <= x <= x1 + margin and y0 - margin <= y <= y1 + margin
+        for (x0, x1), (y0, y1) in region_rects(name)
+    )
+
+
 @dataclass
 class ObjectProgress:
     """Scores and bookkeeping for one manipulated object."""
@@ -95,8 +123,18 @@ class Task:
         self.meta: dict = {}
 
     # ------------------------------------------------------------------ reset
-    def reset(self, data: mujoco.MjData, rng: np.random.Generator, n_cans: int) -> dict:
-        """Place the objects for a new trial and return its metadata."""
+    def reset(
+        self, data: mujoco.MjData, rng: np.random.Generator, n_cans: int, cube_region: str = "course"
+    ) -> dict:
+        """Place the objects for a new trial and return its metadata.
+
+        Args:
+            data: The simulation state to write the object poses into.
+            rng: The layout generator of the trial.
+            n_cans: Cans on the table (``sort_cans``).
+            cube_region: Name of the cube's start region in
+                :data:`uaf_mini.sim.scene.CUBE_REGIONS` (``cube_in_box``).
+        """
         self.events = {"rim_contact": 0, "placed_object_contact": 0, "table_contact_while_holding": 0}
         self._active_contacts = set()
         self.progress = []
@@ -111,7 +149,7 @@ class Task:
                     break
             for i, o in enumerate(self.info.objects):
                 if i < n_cans:
-                    jitter = rng.uniform(-0.006, 0.006, size=2)
+                    jitter = rng.uniform(-scene.CAN_JITTER, scene.CAN_JITTER, size=2)
                     pos = np.array(
                         [
                             scene.CAN_ROW_X + jitter[0],
@@ -130,15 +168,17 @@ class Task:
                 "object_positions": [p.start.tolist() for p in self.progress],
             }
         else:
-            reg = scene.CUBE_REGION
-            x = rng.uniform(*reg["x"])
-            y = rng.uniform(*reg["y"])
+            x, y = sample_region(rng, cube_region)
             pos = np.array([x, y, scene.TABLE_TOP + scene.CUBE_HALF])
             yaw = rng.uniform(-scene.CUBE_YAW, scene.CUBE_YAW)
             self._set_pose(data, "cube", pos, yaw)
             side = "left" if y > 0 else "right"
             self.progress.append(ObjectProgress("cube", "box", side, None, pos.copy()))
-            self.meta = {"object_positions": [pos.tolist()], "cube_yaw": float(yaw)}
+            self.meta = {
+                "object_positions": [pos.tolist()],
+                "cube_yaw": float(yaw),
+                "cube_region": cube_region,
+            }
         return dict(self.meta)
 
     def _set_pose(self, data, obj, pos, yaw: float = 0.0):

@@ -98,8 +98,9 @@ class G1TaskEnv(gym.Env):
         pressure_noise: Multiplier of the pressure noise (1 = default model).
         torque: ``tau_est`` model parameters.
         max_duration: Truncation time in seconds; default per task.
-        cube_region: Name of the cube's start region
-            (:data:`uaf_mini.sim.scene.CUBE_REGIONS`); default from the scale.
+        cube_region: The cube's start region: a name in
+            :data:`uaf_mini.sim.scene.CUBE_REGIONS` (default from the scale),
+            or rectangles ``((x_lo, x_hi), (y_lo, y_hi)), ...``.
         render_mode: ``rgb_array`` renders the overview camera in
             :meth:`render`.
     """
@@ -131,9 +132,10 @@ class G1TaskEnv(gym.Env):
         if self.fps <= 0 or self.fps > 100:
             raise ValueError(f"fps must be between 1 and 100, got {fps}")
         self.n_cans = int(n_cans if n_cans is not None else sc.n_cans) if task == "sort_cans" else 1
-        #: Name of the cube's start region (:data:`uaf_mini.sim.scene.CUBE_REGIONS`); the scale's by default.
-        self.cube_region = str(cube_region or sc.cube_region)
-        region_rects(self.cube_region)  # an unknown name fails here, before anything is built
+        #: The cube's start region: a name in :data:`uaf_mini.sim.scene.CUBE_REGIONS` (the scale's by
+        #: default) or rectangles (see :func:`uaf_mini.sim.tasks.region_rects`).
+        self.cube_region = cube_region or sc.cube_region
+        region_rects(self.cube_region)  # a bad region fails here, before anything is built
         largest = (max(self.image_size[0], overview_size[0]), max(self.image_size[1], overview_size[1]))
         spec, self.scene_info = scene_mod.build_spec(task, n_cans=max(self.n_cans, 1), image_size=largest)
         self.n_sub = max(1, int(round(1.0 / (self.fps * PHYSICS_DT))))

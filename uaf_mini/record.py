@@ -366,7 +366,7 @@ def _record(
         "n_cans": env.n_cans,
         "use_videos": bool(use_videos),
         "env_options": env_options,
-        "cube_region": env.cube_region if task == "cube_in_box" else None,
+        "cube_region": _to_jsonable(env.cube_region) if task == "cube_in_box" else None,
         "keep_failed": bool(keep_failed),
         "sim_fingerprint": _fingerprint(sc.name),
     }

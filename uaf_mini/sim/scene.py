@@ -54,12 +54,15 @@ BOX_RGBA = {"red": (0.65, 0.25, 0.22, 1.0), "green": (0.25, 0.55, 0.28, 1.0), "b
 #: Where the cube may start, by region name: a union of axis-aligned table
 #: rectangles ``((x_lo, x_hi), (y_lo, y_hi))`` in metres (robot frame; y > 0 is
 #: the robot's left, where the left hand picks). A scale names the region it
-#: trains on (:attr:`uaf_mini.scale.Scale.cube_region`); the operator's success
-#: over a 2 cm grid decided the borders (the evaluation chapter shows the map):
+#: trains on (:attr:`uaf_mini.scale.Scale.cube_region`). The borders were drawn
+#: on a map of the operator's success over a 2 cm grid
+#: (``scripts/cube_reach.py``; the evaluation chapter shows the map and the
+#: operator's mean and lowest success inside each region):
 #:
-#: * ``workspace``: the whole region the operator reaches and completes (at
-#:   least 90 % on the grid) -- in front of the box and beside it. The paper
-#:   randomises the cube "across the entire workspace"; the paper scale uses it.
+#: * ``workspace``: the region in which the operator reaches and completes the
+#:   task -- in front of the box and beside it, not in the strip right in front
+#:   of the box's near wall. The paper randomises the cube "across the entire
+#:   workspace"; the paper scale uses it.
 #: * ``course``: two 6 x 12 cm patches, one per hand, inside the workspace and
 #:   clear of the centre line where the picking hand switches; the course and
 #:   smoke scales use it (60 demonstrations cover it far more densely).

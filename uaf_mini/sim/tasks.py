@@ -40,21 +40,34 @@ def max_duration(task: str, n_cans: int) -> float:
     return 12.0 * n_cans + 10.0 if task == "sort_cans" else 30.0
 
 
-def region_rects(name: str):
-    """The rectangles of the cube start region ``name``; a clear error for an unknown name."""
-    if name not in scene.CUBE_REGIONS:
+def region_rects(region):
+    """The rectangles of a cube start region: a name in :data:`~uaf_mini.sim.scene.CUBE_REGIONS`,
+    or the rectangles themselves (``((x_lo, x_hi), (y_lo, y_hi)), ...``; a point is a rectangle
+    of zero size). Raises a ``ValueError`` that lists the names for anything else."""
+    if isinstance(region, str):
+        if region not in scene.CUBE_REGIONS:
+            raise ValueError(
+                f"unknown cube region {region!r}; the regions are {', '.join(scene.CUBE_REGIONS)} "
+                "(see uaf_mini.sim.scene.CUBE_REGIONS)"
+            )
+        return scene.CUBE_REGIONS[region]
+    try:
+        rects = tuple(((float(x0), float(x1)), (float(y0), float(y1))) for (x0, x1), (y0, y1) in region)
+    except (TypeError, ValueError):
+        rects = ()
+    if not rects or any(x0 > x1 or y0 > y1 for (x0, x1), (y0, y1) in rects):
         raise ValueError(
-            f"unknown cube region {name!r}; the regions are {', '.join(scene.CUBE_REGIONS)} "
-            "(see uaf_mini.sim.scene.CUBE_REGIONS)"
+            f"a cube region is a name ({', '.join(scene.CUBE_REGIONS)}) or rectangles "
+            f"((x_lo, x_hi), (y_lo, y_hi)) with lo <= hi, got {region!r}"
         )
-    return scene.CUBE_REGIONS[name]
+    return rects
 
 
 def sample_region(rng: np.random.Generator, name: str) -> tuple[float, float]:
     """A start point drawn uniformly (by area) from the union of a region's rectangles."""
     rects = region_rects(name)
     areas = np.array([(x[1] - x[0]) * (y[1] - y[0]) for x, y in rects])
-    pick = int(rng.choice(len(rects), p=areas / areas.sum())) if len(rects) > 1 else 0
+    pick = int(rng.choice(len(rects), p=areas / areas.sum())) if len(rects) > 1 and areas.sum() > 0 else 0
     (x0, x1), (y0, y1) = rects[pick]
     return float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1))
 
@@ -123,17 +136,16 @@ class Task:
         self.meta: dict = {}
 
     # ------------------------------------------------------------------ reset
-    def reset(
-        self, data: mujoco.MjData, rng: np.random.Generator, n_cans: int, cube_region: str = "course"
-    ) -> dict:
+    def reset(self, data: mujoco.MjData, rng: np.random.Generator, n_cans: int, cube_region="course") -> dict:
         """Place the objects for a new trial and return its metadata.
 
         Args:
             data: The simulation state to write the object poses into.
             rng: The layout generator of the trial.
             n_cans: Cans on the table (``sort_cans``).
-            cube_region: Name of the cube's start region in
-                :data:`uaf_mini.sim.scene.CUBE_REGIONS` (``cube_in_box``).
+            cube_region: The cube's start region (``cube_in_box``): a name in
+                :data:`uaf_mini.sim.scene.CUBE_REGIONS` or rectangles, see
+                :func:`region_rects`.
         """
         self.events = {"rim_contact": 0, "placed_object_contact": 0, "table_contact_while_holding": 0}
         self._active_contacts = set()
@@ -177,7 +189,7 @@ class Task:
             self.meta = {
                 "object_positions": [pos.tolist()],
                 "cube_yaw": float(yaw),
-                "cube_region": cube_region,
+                "cube_region": cube_region if isinstance(cube_region, str) else region_rects(cube_region),
             }
         return dict(self.meta)
 

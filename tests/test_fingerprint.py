@@ -76,3 +76,29 @@ def test_a_changed_cube_region_makes_cube_results_stale(monkeypatch):
     assert "layout differ" in staleness_note(m, task="cube_in_box")
     assert staleness_note(m, task="sort_cans") is None
     assert "layout differ" in staleness_note(m)  # without a task, both are compared
+
+
+def test_the_operator_fingerprint_is_per_task(monkeypatch):
+    """A change to how the cans are placed leaves cube results fresh, and the other way round."""
+    from uaf_mini.teleop import operator
+
+    m = make_manifest("uaf eval ...", "smoke", "seeds", 1.0)
+    monkeypatch.setattr(operator, "CAN_SETTLE", operator.CAN_SETTLE + 0.1)
+    fingerprint._cached.cache_clear()
+    assert "operator differ" in staleness_note(m, task="sort_cans")
+    assert staleness_note(m, task="cube_in_box") is None
+    monkeypatch.undo()
+    monkeypatch.setattr(operator, "SQUEEZE", operator.SQUEEZE + 0.01)  # read by the cube planner only
+    fingerprint._cached.cache_clear()
+    assert "operator differ" in staleness_note(m, task="cube_in_box")
+    assert staleness_note(m, task="sort_cans") is None
+
+
+def test_results_from_before_per_task_operator_hashes_compare_the_constants(monkeypatch):
+    from uaf_mini.teleop import operator
+
+    fp = {k: v for k, v in fingerprint.sim_fingerprint("smoke").items() if k != "operator_code"}
+    assert fingerprint.stale_reason(fp, task="sort_cans") is None
+    monkeypatch.setattr(operator, "SQUEEZE", operator.SQUEEZE + 0.01)
+    fingerprint._cached.cache_clear()
+    assert "operator differ" in fingerprint.stale_reason(fp, task="sort_cans")  # the old rule: any constant

@@ -9,7 +9,10 @@ emulated operator. :func:`sim_fingerprint` hashes what decides the data:
 * the object layout of each task (where objects may start: the cube's region
   at the scale, the can row and its jitter);
 * the operator's parameters (:class:`~uaf_mini.teleop.operator.OperatorStyle`
-  and the module's choreography constants);
+  and the module's choreography constants), and per task the operator's code
+  that task runs (the module's syntax tree without docstrings and without the
+  other task's planner and constants), so that a change to how the cans are
+  placed does not make cube results stale;
 * the sensor parameters (:class:`~uaf_mini.sim.sensors.PressureConfig`,
   :class:`~uaf_mini.sim.sensors.TorqueConfig`).
 
@@ -60,6 +63,50 @@ def former_layout(scale: str) -> dict:
     }
 
 
+#: The planner method of each task in :class:`~uaf_mini.teleop.operator.EmulatedOperator`.
+_PLANNERS = {"sort_cans": "_plan_cans", "cube_in_box": "_plan_cube"}
+
+
+def _operator_code(task: str) -> str:
+    """Hash of the operator code that ``task`` runs (see the module docstring)."""
+    import ast
+    import inspect
+
+    from uaf_mini.teleop import operator
+
+    tree = ast.parse(inspect.getsource(operator))
+    other = {m for t, m in _PLANNERS.items() if t != task}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef) and node.name == "EmulatedOperator":
+            node.body = [n for n in node.body if not (isinstance(n, ast.FunctionDef) and n.name in other)]
+    for node in ast.walk(tree):  # docstrings do not change behaviour
+        body = getattr(node, "body", None)
+        if (
+            isinstance(body, list)
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(getattr(body[0], "value", None), ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
+            body[0] = ast.Pass()
+    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
+
+    def other_task_constant(n) -> bool:  # an upper-case constant that nothing kept reads
+        if isinstance(n, ast.Assign):
+            targets = n.targets
+        elif isinstance(n, ast.AnnAssign):
+            targets = [n.target]
+        else:
+            return False
+        names = [t.id for t in targets if isinstance(t, ast.Name)]
+        return bool(names) and all(x.isupper() and x not in used for x in names)
+
+    tree.body = [n for n in tree.body if not other_task_constant(n)]
+    # the values the kept code reads at run time, and the style's defaults
+    values = {k: getattr(operator, k) for k in sorted(used) if k.isupper() and hasattr(operator, k)}
+    return _hash({"code": ast.dump(tree), "constants": values, "style": asdict(operator.OperatorStyle())})
+
+
 def _model_hash(task: str, scale: str) -> str:
     import mujoco
     import numpy as np
@@ -84,6 +131,7 @@ def _cached(scale: str) -> tuple:
         "model": {task: _model_hash(task, scale) for task in TASKS},
         "layout": {task: _layout(task, scale) for task in TASKS},
         "operator": _hash({"style": asdict(operator.OperatorStyle()), "constants": constants}),
+        "operator_code": {task: _operator_code(task) for task in TASKS},
         "sensors": _hash({"pressure": asdict(PressureConfig()), "torque": asdict(TorqueConfig())}),
     }
     return tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in fp.items()))
@@ -120,7 +168,12 @@ def stale_reason(stored: dict | None, task: str | None = None) -> str | None:
     ):
         if any(was.get(t) != is_.get(t) for t in tasks):
             changed.append(part)
-    changed += [k for k in ("operator", "sensors") if stored.get(k) != now.get(k)]
+    if "operator_code" in stored:  # per task; results made before it compare the module constants
+        if any(stored["operator_code"].get(t) != now["operator_code"].get(t) for t in tasks):
+            changed.append("operator")
+    elif stored.get("operator") != now.get("operator"):
+        changed.append("operator")
+    changed += [k for k in ("sensors",) if stored.get(k) != now.get(k)]
     if not changed:
         return None
     return "the simulator has changed since it was made (" + ", ".join(changed) + " differ)"

@@ -4,7 +4,7 @@
 # be run again after an interruption. Heavy jobs run one at a time (they would
 # halve each other on 2 cores).
 #
-#   bash scripts/course_results.sh            # everything below, about 3.5 h on 2 cores
+#   bash scripts/course_results.sh            # everything below, about 3 h on 2 cores
 #   bash scripts/course_results.sh collect    # only copy finished results into data/
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -20,10 +20,10 @@ use() {  # task: set the folders of one task
   EV=runs/course/eval/$TASK
   OUT=data/course_eval/$TASK
 }
-record() {
+record() {  # [extra flags]
   local n; n=$(python -c "from uaf_mini.scale import get_scale; print(get_scale('course').episodes['$TASK'])")
   [[ -f $DS/meta/uaf_episodes.jsonl && $(wc -l <"$DS/meta/uaf_episodes.jsonl") -ge $n ]] ||
-    uaf record --task "$TASK" --scale course --root "$DS" $([[ -d $DS ]] && echo --resume)
+    uaf record --task "$TASK" --scale course --root "$DS" $([[ -d $DS ]] && echo --resume) "$@"
 }
 train() {  # name policy [extra flags]
   local name=$1 p=$2; shift 2
@@ -43,13 +43,19 @@ if m:  # runs made before summaries carried a manifest keep their hand-written m
     open(sys.argv[2], "w").write(json.dumps(m, indent=1) + "\n")
 EOF
 }
-SHOWN_VIDEOS=" A WA-P expert A_native privileged "  # the evaluations whose GIFs the chapter shows
+SHOWN_VIDEOS=" A WA-P expert A_native "  # the evaluations whose GIFs the chapter shows
 collect() {  # copies every finished result of both tasks into data/; leaves the current task selected
   local t d r n keep=${TASK:-}
   for t in cube_in_box sort_cans; do
     use $t
     [[ -d $EV ]] || continue
     mkdir -p "$OUT"
+    if [[ -f $DS/meta/uaf_episodes.jsonl ]]; then  # the master dataset's own metadata (not its frames)
+      mkdir -p "$OUT/dataset"
+      for f in info.json uaf_recording.json uaf_episodes.jsonl uaf_skipped_takes.jsonl; do
+        [[ -f $DS/meta/$f ]] && cp "$DS/meta/$f" "$OUT/dataset/"
+      done
+    fi
     for d in "$EV"/*/; do
       [[ -f $d/summary.json ]] || continue
       n=$(basename "$d"); rm -rf "${OUT:?}/$n"; mkdir -p "$OUT/$n"
@@ -70,33 +76,30 @@ collect() {  # copies every finished result of both tasks into data/; leaves the
 }
 [[ "${1:-}" == collect ]] && { collect; exit 0; }
 
+# cube_in_box: the cube starts in the course region (two 6 x 12 cm patches, one per hand; see
+# uaf_mini.sim.scene.CUBE_REGIONS), and failed takes are not recorded. The results of the former
+# 10 x 40 cm patch, in data/course_eval/former_region/, were made by this script at commit 309717d
+# (git show 309717d:scripts/course_results.sh lists their commands).
 use cube_in_box
 record
-train A A                                                   # BatchNorm, 3000 steps (the course preset)
-evaluate A "$TR/A/final" 50                                 # ensembling as trained (coefficient 0.015)
-evaluate expert expert 50
-evaluate A_no_ensembling "$TR/A/final" 50 --ensemble off --n-action-steps 10
-evaluate A@1000 "$TR/A/checkpoints/001000" 20               # learning curve
-evaluate A@2000 "$TR/A/checkpoints/002000" 20
-collect
-# normalisation comparison at equal steps: lerobot's frozen layers as shipped, 1000 steps
-train A_frozen A --backbone-norm frozen --steps 1000
-evaluate A_frozen@1000 "$TR/A_frozen/final" 20
-collect
-train WA-P WA-P
-evaluate WA-P "$TR/WA-P/final" 50
-collect
-# rung 2 of the diagnostic ladder: no camera, the cube's initial pose given (uaf_mini.privileged)
-[[ -f $TR/privileged/summary.json ]] || uaf train --policy privileged --dataset "$DS" --out "$TR/privileged" \
-  --seed 0 --no-progress
-evaluate privileged "$TR/privileged/final" 50
-# the policy's images at their native 96x128 instead of 48x64 (the cube covers 1-2 px at 48x64)
-train A_native A --image-downsample 1
+train A_native A --image-downsample 1                       # A on the native 96x128 images
 evaluate A_native "$TR/A_native/final" 50
+evaluate expert expert 50
+collect
+train A A                                                   # the course preset: 48x64 images
+evaluate A "$TR/A/final" 50
+collect
+# the out-of-distribution check: the cube in the held-out strip nearer the robot
+evaluate A_native@held_out "$TR/A_native/final" 50 --cube-region held_out
+evaluate expert@held_out expert 50 --cube-region held_out
+evaluate A_native@1000 "$TR/A_native/checkpoints/001000" 20  # learning curve
+evaluate A_native@2000 "$TR/A_native/checkpoints/002000" 20
 collect
 
 use sort_cans
-record
+# every take kept, as when these results were made (before failed takes were skipped): the operator
+# completes only about 4 in 10 can trials perfectly, so skipping would discard most takes
+record --keep-failed
 train A A
 evaluate A "$TR/A/final" 20
 evaluate expert expert 20
@@ -118,10 +121,4 @@ evaluate A_6000 "$TR/A_6000/final" 20
 evaluate A_6000@4500 "$TR/A_6000/checkpoints/004500" 20
 collect
 
-use cube_in_box
-# more steps at the native image size: the same settings as A_native (seed 0), to 6000 steps
-# (not yet in data/: the run was started and stopped; about 55 min of training and 6 min of evaluation)
-train A_native_6000 A --image-downsample 1 --steps 6000
-evaluate A_native_6000 "$TR/A_native_6000/final" 50
-collect
 echo "course results complete"

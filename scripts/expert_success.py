@@ -81,6 +81,10 @@ def main(argv=None) -> int:
             "min_success": float(succ.min()),
             "mean_execution_time_s": float(np.mean(times)) if times else None,
             "returned_home": float(np.mean([r["returned_home"] for r in rows])),
+            "events_per_trial": {
+                k: float(np.mean([r["event_counts"].get(k, 0) for r in rows]))
+                for k in rows[0]["event_counts"]
+            },
             "wall_time_s": round(time.time() - t0, 1),
             "per_trial": rows,
         }

@@ -70,3 +70,44 @@ def open_loop_errors(
     per_joint = err.mean(axis=0)
     per_part = {p: float(per_joint[layout.action_slice(p)].mean()) for p in layout.PARTS}
     return {"frames": int(len(err)), "per_part_rad": per_part, "per_joint_rad": per_joint}
+
+
+def hand_choice(eval_dir: str | Path) -> list[dict]:
+    """Which hand went for the cube in each trial of a ``cube_in_box`` evaluation.
+
+    The operator picks the cube with the hand on its side (``y > 0``: left).
+    A policy that does not see where the cube is cannot make that choice and
+    tends to use one hand, aimed at where cubes usually are. This reads the
+    committed trajectories (``trajectories/seed_<seed>.npz``) and, per trial,
+    reports the cube's side, the hand that moved farther from its start, and
+    how close that hand's pinch point came to the cube.
+
+    Args:
+        eval_dir: An evaluation folder written by ``uaf eval`` with trajectories.
+
+    Returns:
+        One dict per trial: ``seed``, ``cube_xy``, ``cube_side``, ``moving_hand``,
+        ``right_hand`` (the moving hand is the cube's side), ``closest_m`` (of
+        the moving hand to the cube) and ``reach_xy`` (where it came closest).
+    """
+    out = []
+    for path in sorted(Path(eval_dir, "trajectories").glob("seed_*.npz")):
+        z = np.load(path)
+        cube = z["object_cube"][0]
+        moved = {s: float(np.linalg.norm(z[f"ee_{s}"] - z[f"ee_{s}"][0], axis=1).max()) for s in layout.SIDES}
+        hand = max(moved, key=moved.get)
+        dist = np.linalg.norm(z[f"ee_{hand}"] - z["object_cube"], axis=1)
+        i = int(dist.argmin())
+        side = "left" if cube[1] > 0 else "right"
+        out.append(
+            {
+                "seed": int(path.stem.split("_")[1]),
+                "cube_xy": [float(cube[0]), float(cube[1])],
+                "cube_side": side,
+                "moving_hand": hand,
+                "right_hand": hand == side,
+                "closest_m": float(dist[i]),
+                "reach_xy": [float(z[f"ee_{hand}"][i, 0]), float(z[f"ee_{hand}"][i, 1])],
+            }
+        )
+    return out

@@ -43,7 +43,7 @@ if m:  # runs made before summaries carried a manifest keep their hand-written m
     open(sys.argv[2], "w").write(json.dumps(m, indent=1) + "\n")
 EOF
 }
-SHOWN_VIDEOS=" A WA-P expert A_native "  # the evaluations whose GIFs the chapter shows
+SHOWN_VIDEOS=" A WA-P expert A_native privileged "  # the evaluations whose GIFs the chapter shows
 collect() {  # copies every finished result of both tasks into data/; leaves the current task selected
   local t d r n keep=${TASK:-}
   for t in cube_in_box sort_cans; do
@@ -89,11 +89,18 @@ collect
 train A A                                                   # the course preset: 48x64 images
 evaluate A "$TR/A/final" 50
 collect
-# the out-of-distribution check: the cube in the held-out strip nearer the robot
-evaluate A_native@held_out "$TR/A_native/final" 50 --cube-region held_out
-evaluate expert@held_out expert 50 --cube-region held_out
-evaluate A_native@1000 "$TR/A_native/checkpoints/001000" 20  # learning curve
+evaluate A_native@1000 "$TR/A_native/checkpoints/001000" 20  # learning curves
 evaluate A_native@2000 "$TR/A_native/checkpoints/002000" 20
+# rung 2 of the diagnostic ladder: no camera, the cube's initial pose given (uaf_mini.privileged)
+[[ -f $TR/privileged/summary.json ]] || uaf train --policy privileged --dataset "$DS" --out "$TR/privileged" \
+  --seed 0 --no-progress $([[ -d $TR/privileged ]] && echo --resume)
+evaluate privileged "$TR/privileged/final" 50
+# the out-of-distribution check: the cube in the held-out strip nearer the robot
+evaluate expert@held_out expert 50 --cube-region held_out
+evaluate privileged@held_out "$TR/privileged/final" 50 --cube-region held_out
+evaluate A@held_out "$TR/A/final" 50 --cube-region held_out
+evaluate A@1000 "$TR/A/checkpoints/001000" 20
+evaluate A@2000 "$TR/A/checkpoints/002000" 20
 collect
 
 use sort_cans

@@ -134,3 +134,14 @@ def test_env_places_the_cube_in_the_chosen_region():
         env.close()
     with pytest.raises(ValueError, match="unknown cube region 'nowhere'.*held_out"):
         make_env("cube_in_box", scale="smoke", render_cameras=False, cube_region="nowhere")
+
+
+def test_skips_logged_after_lost_episodes_do_not_shift_a_resume(short_ds, tmp_path):
+    """A cut-back dataset may keep skip records of takes after its last episode; a resume ignores them."""
+    root = _record(tmp_path / "ds", 1)
+    with open(root / SKIPPED_FILE, "a") as fh:  # as if episodes 1-4 had been recorded, then cut back
+        stale = {"take": 9, "seed": episode_seed(5, 9), "before_episode": 4, "reason": "x"}
+        fh.write(json.dumps(stale) + "\n")
+    _record(root, 2, resume=True)
+    assert (root / EPISODE_META_FILE).read_text() == (short_ds / EPISODE_META_FILE).read_text()
+    assert [s["take"] for s in load_skipped_takes(root)] == [0, 1]

@@ -106,6 +106,19 @@ def _next_take(root: Path, seed: int, episodes: list[dict]) -> int:
     return max(takes, default=-1) + 1
 
 
+def _prune_skipped(root: Path, done: int) -> None:
+    """Drop logged skips that came after the last kept episode (a cut-back dataset lost those episodes)."""
+    path = root / SKIPPED_FILE
+    if not path.is_file():
+        return
+    keep = [r for r in load_skipped_takes(root) if int(r.get("before_episode", 0)) <= done]
+    text = "".join(json.dumps(r) + "\n" for r in keep)
+    if path.read_text() != text:
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+
+
 def _append_skipped(root: Path, record: dict) -> None:
     if any(r.get("take") == record["take"] for r in load_skipped_takes(root)):
         return
@@ -393,6 +406,7 @@ def _record(
         ds = open_master_dataset(root, repo_id, create=False)
         done = int(ds.meta.total_episodes)
         _align_episode_meta(root, done, task, seed, env, run_demonstration, env_options, keep_failed)
+        _prune_skipped(root, done)
     else:
         if resume is False and _is_dataset(root):
             shutil.rmtree(root)  # this recorder's own dataset, holding no episode
@@ -605,7 +619,8 @@ def _align_episode_meta(
         replay = type(env)(
             task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans, render_cameras=False, **opts
         )
-        take = _next_take(root, seed, records)
+        # after the last listed episode; the replay re-decides the failed takes between them
+        take = max((int(r["seed"]) - int(seed) * 100003 for r in records), default=-1) + 1
         while len(records) < done:
             s = episode_seed(seed, take)
             out = run_demonstration(replay, s)

@@ -147,9 +147,9 @@ def stale_reason(stored: dict | None, task: str | None = None) -> str | None:
 
     Args:
         stored: The fingerprint a result recorded (``manifest["sim_fingerprint"]``).
-        task: The task the result is about; only that task's model and layout
-            are compared then (a change to the other task does not make it
-            stale). ``None`` compares both.
+        task: The task the result is about; only that task's model, layout
+            and operator code are compared then (a change to the other task
+            does not make it stale). ``None`` compares both.
 
     A result without a fingerprint (made before fingerprints existed) is
     reported as unknown; one without a ``layout`` entry is compared against

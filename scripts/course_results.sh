@@ -71,6 +71,9 @@ collect() {  # copies every finished result of both tasks into data/; leaves the
       manifest_of "$r/summary.json" "$OUT/train/$n/manifest.json"
     done
   done
+  # the committed copies name files relative to the checkout, not by this machine's absolute paths
+  find data/course_eval -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.csv' \) \
+    -exec grep -l "$PWD/" {} + 2>/dev/null | xargs -r sed -i "s#$PWD/##g"
   [[ -n $keep ]] && use "$keep"
   return 0
 }

@@ -59,10 +59,10 @@ BOX_RGBA = {"red": (0.65, 0.25, 0.22, 1.0), "green": (0.25, 0.55, 0.28, 1.0), "b
 #: (``scripts/cube_reach.py``; the evaluation chapter shows the map and the
 #: operator's mean and lowest success inside each region):
 #:
-#: * ``workspace``: the region in which the operator reaches and completes the
-#:   task -- in front of the box and beside it, not in the strip right in front
-#:   of the box's near wall. The paper randomises the cube "across the entire
-#:   workspace"; the paper scale uses it.
+#: * ``workspace``: the region in which the operator reaches and mostly
+#:   completes the task -- in front of the box and beside it, not in the strip
+#:   right in front of the box's near wall. The paper randomises the cube
+#:   "across the entire workspace"; the paper scale uses it.
 #: * ``course``: two 6 x 12 cm patches, one per hand, inside the workspace and
 #:   clear of the centre line where the picking hand switches; the course and
 #:   smoke scales use it (60 demonstrations cover it far more densely).

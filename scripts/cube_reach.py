@@ -12,7 +12,6 @@ were drawn on this map; the evaluation chapter shows it.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -35,7 +34,7 @@ def main(argv=None) -> int:
     from tqdm import tqdm
 
     import uaf_mini
-    from uaf_mini.manifest import command_line, make_manifest
+    from uaf_mini.manifest import command_line, make_manifest, write_result
     from uaf_mini.teleop.operator import run_demonstration
 
     scale = uaf_mini.get_scale(args.scale)
@@ -69,10 +68,7 @@ def main(argv=None) -> int:
         f"{np.mean(success >= 0.9):.0%} of the grid at >= 90 % success ({time.time() - t0:.0f} s)"
     )
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(out, indent=1) + "\n")
-        tmp.replace(args.out)
+        write_result(args.out, out, indent=1)
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

@@ -12,7 +12,6 @@ object" from "reaching for it". The results are written with a manifest; the
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -36,7 +35,7 @@ def main(argv=None) -> int:
         ap.error("--seeds must be at least 1 and --levels non-negative")
 
     import uaf_mini
-    from uaf_mini.manifest import command_line, make_manifest
+    from uaf_mini.manifest import command_line, make_manifest, write_result
     from uaf_mini.pressure_snr import snr_sweep
     from uaf_mini.record import episode_seed
 
@@ -57,10 +56,7 @@ def main(argv=None) -> int:
         time.time() - t0,
     )
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(out, indent=1) + "\n")
-        tmp.replace(args.out)
+        write_result(args.out, out, indent=1)
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

@@ -13,7 +13,6 @@ with a manifest; the "Simulated G1" chapter reads them.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -33,7 +32,7 @@ def main(argv=None) -> int:
     from tqdm import tqdm
 
     import uaf_mini
-    from uaf_mini.manifest import command_line, make_manifest
+    from uaf_mini.manifest import command_line, make_manifest, write_result
     from uaf_mini.record import episode_seed
     from uaf_mini.visibility import phase_visibility, summarize
 
@@ -63,10 +62,7 @@ def main(argv=None) -> int:
     )
     print(f"{args.seeds} demonstrations per task in {time.time() - t0:.0f} s")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(json.dumps(out, indent=0, allow_nan=True) + "\n")
-        tmp.replace(args.out)
+        write_result(args.out, out, indent=0)
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
 

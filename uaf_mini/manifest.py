@@ -101,3 +101,21 @@ def staleness_note(manifest: dict, task: str | None = None) -> str | None:
     if reason is None:
         return None
     return f"warning: this result may be stale: {reason}. Re-make it with: {manifest.get('command', '?')}"
+
+
+def write_result(path: str | Path, result: dict, indent: int = 1) -> Path:
+    """Write a result (with its manifest) as JSON, atomically: a crash never leaves half a file.
+
+    Args:
+        path: Target file; its folder is created.
+        result: The JSON-serialisable result.
+        indent: JSON indentation.
+    """
+    import json
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(result, indent=indent) + "\n")
+    tmp.replace(path)
+    return path

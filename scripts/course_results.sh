@@ -95,8 +95,9 @@ collect
 evaluate A_native@1000 "$TR/A_native/checkpoints/001000" 20  # learning curves
 evaluate A_native@2000 "$TR/A_native/checkpoints/002000" 20
 # rung 2 of the diagnostic ladder: no camera, the cube's initial pose given (uaf_mini.privileged)
-[[ -f $TR/privileged/summary.json ]] || uaf train --policy privileged --dataset "$DS" --out "$TR/privileged" \
-  --seed 0 --no-progress $([[ -d $TR/privileged ]] && echo --resume)
+# (it trains in minutes and does not resume: an unfinished run folder is removed first)
+[[ -f $TR/privileged/summary.json ]] || { rm -rf "$TR/privileged"; uaf train --policy privileged --dataset "$DS" \
+  --out "$TR/privileged" --seed 0 --no-progress; }
 evaluate privileged "$TR/privileged/final" 50
 # the out-of-distribution check: the cube in the held-out strip nearer the robot
 evaluate expert@held_out expert 50 --cube-region held_out

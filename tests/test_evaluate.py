@@ -278,6 +278,9 @@ def test_privileged_diagnostic_trains_and_evaluates(tiny_checkpoint, tmp_path):
     s = train_privileged(ds, tmp_path / "priv", steps=20, progress=False)
     final = tmp_path / "priv" / "final"
     assert s["steps"] == 20 and is_privileged(final)
+    m = s["manifest"]  # a committed privileged run carries its manifest like every other result
+    assert m["command"].startswith("uaf train --policy privileged") and m["seeds"] == 0
+    assert m["sim_fingerprint"] and m["wall_time_s"] >= 0
     policy = ACTPolicy.from_pretrained(final)
     assert not policy.config.image_features and ENV_STATE_KEY in policy.config.input_features
     out = ev.evaluate(

@@ -107,6 +107,7 @@ def train_privileged(
     steps: int | None = None,
     preset: PrivilegedPreset | None = None,
     progress: bool = True,
+    command: str | None = None,
 ) -> dict:
     """Train the privileged ACT on a ``cube_in_box`` master dataset.
 
@@ -257,6 +258,15 @@ def train_privileged(
     with (out / "log.csv").open("w") as f:
         f.write("step,l1,val_l1\n" + "".join(f"{r['step']},{r['l1']:.6g},\n" for r in log))
         f.write(f"{p.steps},{log[-1]['l1']:.6g},{summary['final_val_l1']}\n" if val else "")
+    from uaf_mini.manifest import make_manifest
+
+    scale = recording_info(root).get("scale") or "course"
+    summary["manifest"] = make_manifest(
+        command or f"uaf train --policy privileged --dataset {dataset_root} --out {out_dir} --seed {seed}",
+        scale,
+        int(seed),
+        summary["wall_time_s"],
+    )
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 

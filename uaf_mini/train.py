@@ -701,8 +701,15 @@ def _run_cli(args) -> int:
 
         if args.resume:
             raise ValueError("the privileged diagnostic trains in minutes and does not resume; drop --resume")
+        from uaf_mini.manifest import command_line
+
         s = train_privileged(
-            args.dataset, args.out, seed=args.seed, steps=args.steps, progress=not args.no_progress
+            args.dataset,
+            args.out,
+            seed=args.seed,
+            steps=args.steps,
+            progress=not args.no_progress,
+            command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
         )
         print(
             f"privileged: {s['steps']} steps in {s['wall_time_s'] / 60:.1f} min, L1 {s['first_l1']:.3f} -> "

@@ -43,6 +43,26 @@ if m:  # runs made before summaries carried a manifest keep their hand-written m
     open(sys.argv[2], "w").write(json.dumps(m, indent=1) + "\n")
 EOF
 }
+dataset_manifest() {  # uaf_recording.json -> manifest.json beside the committed dataset metadata
+  python - "$1" "$2" <<'EOF'
+import json, sys
+r = json.load(open(sys.argv[1]))
+flags = " --keep-failed" if r.get("keep_failed") else ""
+command = r.get("command") or (  # datasets recorded before the command was stored: as this script runs it
+    f"uaf record --task {r['task']} --scale {r['scale']} --root runs/{r['scale']}/{r['task']} --seed {r['seed']}"
+    + flags)
+m = {
+    "command": command,
+    "scale": r["scale"],
+    "seeds": f"episode_seed({r['seed']}, take) = {r['seed']} * 100003 + take",
+    "code_version": r.get("uaf_mini_version"),
+    "machine": r.get("machine", "not recorded (made before recordings stored their machine)"),
+    "wall_time_s": r.get("last_run_wall_time_s"),
+    "sim_fingerprint": r.get("sim_fingerprint"),
+}
+open(sys.argv[2], "w").write(json.dumps(m, indent=1) + "\n")
+EOF
+}
 SHOWN_VIDEOS=" A WA-P expert A_native privileged "  # the evaluations whose GIFs the chapter shows
 collect() {  # copies every finished result of both tasks into data/; leaves the current task selected
   local t d r n keep=${TASK:-}
@@ -55,6 +75,7 @@ collect() {  # copies every finished result of both tasks into data/; leaves the
       for f in info.json uaf_recording.json uaf_episodes.jsonl uaf_skipped_takes.jsonl; do
         [[ -f $DS/meta/$f ]] && cp "$DS/meta/$f" "$OUT/dataset/"
       done
+      dataset_manifest "$DS/meta/uaf_recording.json" "$OUT/dataset/manifest.json"
     fi
     for d in "$EV"/*/; do
       [[ -f $d/summary.json ]] || continue

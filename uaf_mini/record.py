@@ -236,6 +236,7 @@ def record_dataset(
     progress: bool = True,
     env_options: dict | None = None,
     keep_failed: bool = False,
+    command: str | None = None,
 ) -> Path:
     """Record (or finish recording) a master dataset.
 
@@ -255,6 +256,7 @@ def record_dataset(
         env_options: Extra options for :func:`uaf_mini.make_env`.
         keep_failed: Write failed takes into the dataset too (by default they
             are skipped and listed in ``meta/uaf_skipped_takes.jsonl``).
+        command: The command line, stored in ``meta/uaf_recording.json``.
 
     Returns:
         The dataset folder.
@@ -294,6 +296,7 @@ def record_dataset(
             env_options,
             tqdm,
             keep_failed,
+            command,
         )
 
 
@@ -353,6 +356,7 @@ def _record(
     env_options,
     tqdm,
     keep_failed=False,
+    command=None,
 ) -> Path:
     _check_root(root, resume)
     # Build the environment first: a bad image size fails before any file is written.
@@ -418,7 +422,14 @@ def _record(
         )
         (root / RECORDING_FILE).write_text(
             json.dumps(
-                {**identity, "scale": sc.name, "repo_id": repo_id, "uaf_mini_version": _version()},
+                {
+                    **identity,
+                    "scale": sc.name,
+                    "repo_id": repo_id,
+                    "uaf_mini_version": _version(),
+                    "command": command,
+                    "machine": _machine(),
+                },
                 indent=2,
             )
         )
@@ -635,6 +646,12 @@ def _align_episode_meta(
     tmp.replace(path)
 
 
+def _machine() -> str:
+    from uaf_mini.manifest import machine
+
+    return machine()
+
+
 def _fingerprint(scale: str) -> dict | None:
     from uaf_mini.manifest import safe_fingerprint
 
@@ -684,6 +701,8 @@ def add_cli(subparsers) -> None:
 
 
 def _cli_record(args: argparse.Namespace) -> int:
+    from uaf_mini.manifest import command_line
+
     root = record_dataset(
         args.task,
         args.root,
@@ -695,6 +714,7 @@ def _cli_record(args: argparse.Namespace) -> int:
         fps=args.fps,
         use_videos=args.video,
         keep_failed=args.keep_failed,
+        command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
     )
     meta = load_episode_metadata(root)
     succ = [m["expert_success"] for m in meta]

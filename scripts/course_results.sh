@@ -127,6 +127,9 @@ evaluate A@held_out "$TR/A/final" 50 --cube-region held_out
 evaluate A@1000 "$TR/A/checkpoints/001000" 20
 evaluate A@2000 "$TR/A/checkpoints/002000" 20
 collect
+train WA-P WA-P                                             # the paper's richest camera set
+evaluate WA-P "$TR/WA-P/final" 50
+collect
 
 use sort_cans
 # every take kept, as when these results were made (before failed takes were skipped): the operator

@@ -14,10 +14,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from uaf_mini import evaluate, handout, integrity, record, train
+    from uaf_mini import encoder, evaluate, handout, integrity, record, train
 
     record.add_cli(sub)
     train.add_cli(sub)
+    encoder.add_cli(sub)
     evaluate.add_cli(sub)
     integrity.add_cli(sub)
     handout.add_cli(sub)

@@ -110,6 +110,8 @@ class MaskedDataset(torch.utils.data.Dataset):
         image_size: ``(height, width)`` the policy sees; frames are
             area-resampled per batch by :func:`mask_observation` (``None``:
             native size). The cache always holds native frames.
+        images: Load the camera frames (``False``: state and actions only,
+            for training on cached image features, see :mod:`uaf_mini.encoder`).
 
     Raises:
         FileNotFoundError: If ``root`` holds no LeRobotDataset.
@@ -127,6 +129,7 @@ class MaskedDataset(torch.utils.data.Dataset):
         decode_threads: int | None = None,
         verbose: bool = True,
         image_size: tuple[int, int] | None = None,
+        images: bool = True,
     ) -> None:
         from lerobot.datasets import LeRobotDatasetMetadata
         from lerobot.datasets.feature_utils import check_delta_timestamps, get_delta_indices
@@ -143,6 +146,7 @@ class MaskedDataset(torch.utils.data.Dataset):
         self.source_state_names = state_names_of(self.meta.features)
         self._state_index = state_indices(self.cfg, self.source_state_names)
         self.image_size = tuple(image_size) if image_size is not None else None
+        self.load_images = bool(images)
         self.features = masked_features(self.cfg, self.meta.features, self.image_size)
         self.stats = masked_stats(self.cfg, self.meta.stats, self.source_state_names)
 
@@ -173,8 +177,9 @@ class MaskedDataset(torch.utils.data.Dataset):
         paths = sorted((self.root / "data").glob("*/*.parquet"))  # same order as LeRobotDataset
         if not paths:
             raise FileNotFoundError(f"no parquet files under {self.root / 'data'}")
-        image_cols = [k for k in self.cfg.image_keys if self.meta.features[k]["dtype"] == "image"]
-        video_cols = [k for k in self.cfg.image_keys if self.meta.features[k]["dtype"] == "video"]
+        loaded = self.cfg.image_keys if self.load_images else ()
+        image_cols = [k for k in loaded if self.meta.features[k]["dtype"] == "image"]
+        video_cols = [k for k in loaded if self.meta.features[k]["dtype"] == "video"]
         columns = [layout.STATE_KEY, layout.ACTION_KEY, *INDEX_COLUMNS, *image_cols]
         wanted = pa.array(self.episodes, pa.int64())
         tables = []
@@ -217,9 +222,9 @@ class MaskedDataset(torch.utils.data.Dataset):
         for key in self.cfg.image_keys:
             h, w = self.meta.features[key]["shape"][:2]
             break
-        nbytes = self.n_frames * len(self.cfg.image_keys) * h * w * 3
+        nbytes = self.n_frames * len(loaded) * h * w * 3 if loaded else 0
         self.cache_bytes = nbytes
-        if verbose:
+        if verbose and loaded:
             logging.getLogger(__name__).info(
                 f"[masking] {self.cfg}: caching {len(self.cfg.image_keys)} camera(s) "
                 f"x {self.n_frames} frames "
@@ -284,11 +289,16 @@ class MaskedDataset(torch.utils.data.Dataset):
         the cache followed by :func:`mask_observation`.
         """
         rows_t = torch.as_tensor(np.asarray(rows, dtype=np.int64))
-        obs = {k: v.index_select(0, rows_t) for k, v in self._images.items()}
-        obs[layout.STATE_KEY] = self._state_full.index_select(0, rows_t)
-        batch: dict = mask_observation(
-            obs, self.cfg, self.source_state_names, self._state_index, self.image_size
-        )
+        if self.load_images:
+            obs = {k: v.index_select(0, rows_t) for k, v in self._images.items()}
+            obs[layout.STATE_KEY] = self._state_full.index_select(0, rows_t)
+            batch: dict = mask_observation(
+                obs, self.cfg, self.source_state_names, self._state_index, self.image_size
+            )
+        else:  # state only: the image inputs come from a feature cache
+            batch = {
+                layout.STATE_KEY: self._state_full.index_select(0, rows_t).index_select(-1, self._state_index)
+            }
         if self.delta_indices is None:
             batch[layout.ACTION_KEY] = self._action.index_select(0, rows_t)
         else:

@@ -204,14 +204,21 @@ def read_log(run_dir: str | Path):
 
 # ------------------------------------------------------------------ train
 @torch.no_grad()
-def validation_l1(policy, pre, dataset: MaskedDataset, rows: np.ndarray, batch_size: int) -> float:
-    """Mean L1 over ``rows`` in eval mode (no dropout, zero latent, no RNG use)."""
+def validation_l1(
+    policy, pre, dataset: MaskedDataset, rows: np.ndarray, batch_size: int, features=None
+) -> float:
+    """Mean L1 over ``rows`` in eval mode (no dropout, zero latent, no RNG use).
+
+    ``features`` (a :class:`uaf_mini.encoder.FeatureCache`) supplies cached
+    image maps in place of the images.
+    """
     was_training = policy.training
     policy.eval()
     total, n = 0.0, 0
     for s in range(0, len(rows), batch_size):
-        batch = dataset.get_batch(rows[s : s + batch_size])
-        _, info = policy.forward(pre(batch))
+        batch = _batch(pre, dataset, rows[s : s + batch_size], features)
+        with _maybe_cached(policy, features):
+            _, info = policy.forward(batch)
         k = len(rows[s : s + batch_size])
         total += float(info["l1_loss"]) * k
         n += k
@@ -219,20 +226,42 @@ def validation_l1(policy, pre, dataset: MaskedDataset, rows: np.ndarray, batch_s
     return total / max(n, 1)
 
 
+def _batch(pre, dataset: MaskedDataset, rows, features) -> dict:
+    """A pre-processed batch; with a feature cache, the cached maps stand in for the images."""
+    batch = pre(dataset.get_batch(rows))
+    if features is not None:
+        batch.update(features.lookup(rows))
+    return batch
+
+
+def _maybe_cached(policy, features):
+    from contextlib import nullcontext
+
+    if features is None:
+        return nullcontext()
+    from uaf_mini.encoder import cached_backbone
+
+    return cached_backbone(policy)
+
+
 #: Preset fields that may differ on resume: a run can be extended to more steps.
 RESUMABLE_FIELDS = ("steps",)
 
 
-def run_identity(policy: str, dataset_root: Path, scale: str, seed: int, preset: ActPreset) -> dict:
-    """What must be equal for ``--resume`` to continue a run (the whole preset but ``steps``)."""
+def run_identity(
+    policy: str, dataset_root: Path, scale: str, seed: int, preset: ActPreset, encoder: dict | None = None
+) -> dict:
+    """What must be equal for ``--resume`` to continue a run (the whole preset but ``steps``, the encoder)."""
     fixed = {k: v for k, v in preset.to_dict().items() if k not in RESUMABLE_FIELDS}
-    return {
+    identity = {
         "policy": policy,
         "dataset": str(Path(dataset_root).resolve()),
         "scale": scale,
         "seed": int(seed),
         "preset_fixed": fixed,
+        "encoder": encoder,  # None: end to end
     }
+    return identity
 
 
 def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
@@ -283,6 +312,7 @@ def train_policy(
     verbose: bool = True,
     callback: Callable[[int, dict], None] | None = None,
     device: str = "cpu",
+    encoder: str | Path | None = None,
 ) -> TrainResult:
     """Train one policy of the ablation on the master dataset.
 
@@ -304,6 +334,10 @@ def train_policy(
             to stop the run like Ctrl-C.
         device: Torch device (``auto``: a GPU if there is one). A run started
             on one device can be resumed on another.
+        encoder: A trained encoder folder (:mod:`uaf_mini.encoder`): the
+            backbone is that frozen encoder, and training reads its cached
+            ``layer4`` maps instead of the images (lever (a) of the course
+            recipe). ``None``: end to end.
 
     Returns:
         A :class:`TrainResult`.
@@ -327,6 +361,7 @@ def train_policy(
         threads,
         device,
         verbose,
+        encoder,
     )
     _build(t)
     _resume(t, resume, verbose)
@@ -373,6 +408,8 @@ class _Session:
     log: Any = None
     step: int = 0
     wall: float = 0.0
+    encoder_dir: Path | None = None
+    features: Any = None
 
 
 def _prepare(
@@ -388,6 +425,7 @@ def _prepare(
     threads,
     device,
     verbose,
+    encoder=None,
 ) -> _Session:
     """Settings, run folder and data: everything that can fail before a model is built."""
     cfg = as_config(policy_name)
@@ -402,7 +440,13 @@ def _prepare(
     p = replace(preset if preset is not None else get_preset(sc), **overrides)
     dataset_root = Path(dataset_root)
     run_dir = Path(out_dir)
-    identity = run_identity(str(cfg), dataset_root, sc.name, seed, p)
+    enc_id = None
+    if encoder is not None:
+        from uaf_mini.encoder import read_info
+
+        enc_info = read_info(encoder)
+        enc_id = {"dir": str(Path(encoder).resolve()), "backbone_sha256": enc_info["backbone_sha256"]}
+    identity = run_identity(str(cfg), dataset_root, sc.name, seed, p, enc_id)
     prev = _check_run_dir(run_dir, resume, identity)
     if threads is None and prev is not None and prev.get("threads"):
         threads = int(prev["threads"])  # same thread count as before: same floating-point reductions
@@ -433,7 +477,32 @@ def _prepare(
     t.meta, t.split, t.image_size = meta, split, image_size
     t.policy_config = act_config(cfg, sc, features=meta.features, preset=p, device=t.device)
     delta = {layout.ACTION_KEY: [i / meta.fps for i in t.policy_config.action_delta_indices]}
-    t.data = MaskedDataset(dataset_root, cfg, delta_timestamps=delta, verbose=verbose, image_size=image_size)
+    t.data = MaskedDataset(
+        dataset_root,
+        cfg,
+        delta_timestamps=delta,
+        verbose=verbose,
+        image_size=image_size,
+        images=encoder is None,
+    )
+    if encoder is not None:
+        from uaf_mini.encoder import FeatureCache
+
+        seen = tuple(image_size or meta.features[cfg.image_keys[0]]["shape"][:2])
+        if tuple(enc_info["image_size"]) != seen:
+            raise ValueError(
+                f"the encoder in {encoder} was trained at {enc_info['image_size']} pixels, the policy sees "
+                f"{list(seen)}; train the encoder with the preset's image_downsample"
+            )
+        t.encoder_dir = Path(encoder)
+        t.features = FeatureCache(encoder, cfg.image_keys, t.data._index.numpy())
+        if verbose:
+            from uaf_mini.loader import human_bytes
+
+            logger.info(
+                f"[train] {cfg}: frozen encoder {encoder}; cached maps of {len(cfg.image_keys)} camera(s) "
+                f"= {human_bytes(t.features.nbytes)}"
+            )
     t.train_rows = t.data.rows_of_episodes(split.train)
     t.val_rows_all = t.data.rows_of_episodes(split.val)
     vperm = np.random.default_rng(seed).permutation(len(t.val_rows_all))
@@ -447,7 +516,12 @@ def _prepare(
 def _build(t: _Session) -> None:
     """The policy, its processors and the optimiser; the sensor file's contents."""
     t.backbone_pretrained = t.policy_config.pretrained_backbone_weights is not None
-    t.policy, t.pre, t.post = build_policy(t.policy_config, t.data.stats, backbone_norm=t.p.backbone_norm)
+    norm = "frozen" if t.encoder_dir is not None else t.p.backbone_norm
+    t.policy, t.pre, t.post = build_policy(t.policy_config, t.data.stats, backbone_norm=norm)
+    if t.encoder_dir is not None:
+        from uaf_mini.encoder import use_encoder
+
+        use_encoder(t.policy, t.encoder_dir)
     t.policy.to(t.device)
     t.trainable_bn = has_trainable_batchnorm(t.policy)
     t.optimizer = make_optimizer(t.policy)
@@ -553,9 +627,10 @@ def _loop(t: _Session, progress: bool, callback) -> None:
     try:
         while step < p.steps:
             t0 = time.perf_counter()
-            batch = t.pre(t.data.get_batch(batch_rows(t.train_rows, p.batch_size, t.seed, step)))
+            batch = _batch(t.pre, t.data, batch_rows(t.train_rows, p.batch_size, t.seed, step), t.features)
             t1 = time.perf_counter()
-            loss, info = gradient_step(policy, optimizer, batch, p.grad_clip)
+            with _maybe_cached(policy, t.features):
+                loss, info = gradient_step(policy, optimizer, batch, p.grad_clip)
             t2 = time.perf_counter()
             step += 1
             acc["loss"] += float(loss.detach())
@@ -568,7 +643,7 @@ def _loop(t: _Session, progress: bool, callback) -> None:
             bar.set_postfix(loss=f"{float(loss.detach()):.3f}", l1=f"{float(info['l1_loss']):.3f}")
             do_val = len(t.val_rows) > 0 and (step % p.val_every == 0 or step == p.steps)
             if do_val:
-                last_val = validation_l1(policy, t.pre, t.data, t.val_rows, p.batch_size)
+                last_val = validation_l1(policy, t.pre, t.data, t.val_rows, p.batch_size, t.features)
             if step % p.log_every == 0 or step == p.steps or do_val:
                 n = max(acc["n"], 1)
                 t.log.write(
@@ -640,6 +715,7 @@ def _finish(t: _Session, verbose: bool) -> TrainResult:
         "final_val_l1": vals[-1] if vals else None,
         "backbone_pretrained": run_info["backbone_pretrained"],
         "backbone_norm_trained": t.trainable_bn,
+        "encoder": run_info.get("encoder"),
         "final_dir": str(final_dir),
     }
     from uaf_mini.manifest import command_line, make_manifest
@@ -744,6 +820,7 @@ def _run_cli(args) -> int:
             threads=args.threads,
             progress=not args.no_progress,
             device=args.device,
+            encoder=args.encoder,
         )
     return 0
 
@@ -813,6 +890,11 @@ def add_cli(subparsers) -> None:
     p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores, max 8)")
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, mps or auto (default: cpu)")
+    p.add_argument(
+        "--encoder",
+        default=None,
+        help="a trained encoder folder (uaf encoder): its frozen backbone and cached maps are used",
+    )
     g = p.add_argument_group(
         "preset fields", "override any field of the scale's ACT preset (uaf_mini.presets.PRESETS)"
     )

@@ -1,0 +1,661 @@
+"""A per-task image encoder, trained once on the master dataset's frames, then frozen and cached.
+
+Lever (a) of the course recipe. End-to-end ACT spends most of every training
+step in the ResNet18 backbone (forward and backward, per camera), and every
+configuration of the ablation pays for it again. Here the backbone is trained
+once per task, on a *pretext target*, and then frozen:
+
+1. :func:`train_encoder` trains lerobot's backbone (torchvision ResNet18 up to
+   ``layer4``, the module ACT builds) with real BatchNorm on frames of every
+   dataset camera. The pretext target is privileged information that the
+   simulator knows and a camera can see: the start positions ``(x, y)`` of the
+   task's objects (for ``sort_cans`` also each can's colour), read from the
+   episode metadata. One linear head per camera maps the flattened ``layer4``
+   map to the targets, so the map must keep *where* things are. ImageNet
+   weights cannot be downloaded on the course machines, so this replaces
+   them; it is a stated deviation from the paper (ImageNet ResNet18, trained
+   end to end at a backbone learning rate of 1e-5).
+2. The BatchNorm statistics are folded into ``FrozenBatchNorm2d`` buffers and
+   saved under lerobot's key names (:data:`BACKBONE_FILE`).
+3. :func:`build_feature_cache` runs the frozen backbone once over every frame
+   and camera of the master dataset and stores the ``layer4`` maps
+   (``float16``). All configurations of the task share this cache, so each
+   one trains only the transformer side (``uaf train --encoder DIR``).
+
+The trained policy is a plain lerobot ``ACTPolicy`` whose backbone holds the
+frozen encoder, so ``ACTPolicy.from_pretrained`` reloads it unchanged and
+evaluation computes the features from the images as usual. Random-shift
+augmentation is used while the encoder is trained, not while the policy is
+trained on cached maps.
+
+An encoder folder::
+
+    <dir>/
+      encoder.json                what it was trained on, its validation errors, a manifest
+      backbone.safetensors        lerobot's ACT backbone (FrozenBatchNorm2d), key names as in ACT
+      train_state.pt              while training: the newest state, for --resume
+      features/index.npy          the dataset 'index' of every cached row
+      features/<camera>.npy       float16 (frames, 512, h, w) layer4 maps
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uaf_mini import layout
+from uaf_mini.scale import Scale, get_scale
+
+logger = logging.getLogger(__name__)
+
+INFO_FILE = "encoder.json"
+BACKBONE_FILE = "backbone.safetensors"
+STATE_FILE = "train_state.pt"
+FEATURES_DIR = "features"
+#: Every dataset camera: the encoder is shared by all configurations of a task.
+ALL_CAMERAS_POLICY = "SWA"
+
+
+@dataclass(frozen=True)
+class EncoderPreset:
+    """Settings of the pretext training.
+
+    Attributes:
+        steps: Gradient steps.
+        batch_size: Camera frames per step (each a random camera of a random training frame).
+        lr: AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        shift: Random-shift augmentation in pixels (pad and crop back; 0: off).
+        val_fraction: Fraction of episodes held out (the same split rule as policy training).
+        image_downsample: Frames are area-downsampled by this factor, as the policy sees them.
+        checkpoint_every: Steps between resumable states.
+        val_frames: Held-out frames (per camera) used for the validation errors.
+    """
+
+    steps: int
+    batch_size: int
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    shift: int = 2
+    val_fraction: float = 0.1
+    image_downsample: int = 2
+    checkpoint_every: int = 100
+    val_frames: int = 256
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 2:
+            raise ValueError(
+                f"encoder preset needs steps >= 1 and batch_size >= 2 (BatchNorm), got {self.steps}, "
+                f"{self.batch_size}"
+            )
+        if self.image_downsample < 1 or self.shift < 0:
+            raise ValueError("image_downsample must be >= 1 and shift >= 0")
+
+
+ENCODER_PRESETS: dict[str, EncoderPreset] = {
+    "smoke": EncoderPreset(steps=6, batch_size=4, image_downsample=1, checkpoint_every=3, val_frames=8),
+    "course": EncoderPreset(steps=900, batch_size=32),
+    "paper": EncoderPreset(steps=20_000, batch_size=64, lr=3e-4, image_downsample=1, checkpoint_every=1000),
+}
+
+
+def get_encoder_preset(scale: str | Scale | None = None, **overrides) -> EncoderPreset:
+    """The encoder preset of a scale, with optional field overrides (``None`` keeps a field)."""
+    sc = scale if isinstance(scale, Scale) else get_scale(scale)
+    return replace(ENCODER_PRESETS[sc.name], **{k: v for k, v in overrides.items() if v is not None})
+
+
+# ------------------------------------------------------------- targets
+def pretext_targets(episode_meta: Sequence[Mapping]) -> tuple[np.ndarray, list[str]]:
+    """The pretext target of every episode: object start positions (and can colours).
+
+    Args:
+        episode_meta: The rows of ``meta/uaf_episodes.jsonl``, in episode order.
+
+    Returns:
+        ``(targets, names)``: ``float32 (n_episodes, k)`` and the ``k`` names,
+        e.g. ``object0_x, object0_y`` and, for cans, ``object0_red``.
+    """
+    rows, names = [], None
+    for m in episode_meta:
+        vals, ns = [], []
+        for i, pos in enumerate(m["object_positions"]):
+            vals += [float(pos[0]), float(pos[1])]
+            ns += [f"object{i}_x", f"object{i}_y"]
+        for i, colour in enumerate(m.get("colours") or []):
+            vals.append(1.0 if colour == "red" else 0.0)
+            ns.append(f"object{i}_red")
+        if names is None:
+            names = ns
+        elif ns != names:
+            raise ValueError(
+                f"episode {m.get('episode_index')} has pretext targets {ns}, the first episode {names}; "
+                "the encoder needs the same objects in every episode"
+            )
+        rows.append(vals)
+    if not rows:
+        raise ValueError("the dataset has no episodes")
+    return np.asarray(rows, dtype=np.float32), list(names)
+
+
+# ---------------------------------------------------------------- model
+def lerobot_backbone(norm: str = "frozen") -> torch.nn.Module:
+    """The module lerobot's ACT builds as ``model.backbone`` (ResNet18 to ``layer4``).
+
+    Args:
+        norm: ``"frozen"`` (lerobot's ``FrozenBatchNorm2d``) or ``"batchnorm"`` (trainable).
+    """
+    import torchvision
+    from torchvision.models._utils import IntermediateLayerGetter
+    from torchvision.ops.misc import FrozenBatchNorm2d
+
+    layer = FrozenBatchNorm2d if norm == "frozen" else torch.nn.BatchNorm2d
+    net = torchvision.models.resnet18(weights=None, norm_layer=layer)
+    return IntermediateLayerGetter(net, return_layers={"layer4": "feature_map"})
+
+
+class PretextNet(torch.nn.Module):
+    """The backbone with one linear head per camera on its flattened ``layer4`` map."""
+
+    def __init__(self, cameras: Sequence[str], n_targets: int, map_hw: tuple[int, int]) -> None:
+        super().__init__()
+        self.backbone = lerobot_backbone("batchnorm")
+        self.cameras = list(cameras)
+        n_in = 512 * map_hw[0] * map_hw[1]
+        self.heads = torch.nn.ModuleDict({c: torch.nn.Linear(n_in, n_targets) for c in self.cameras})
+
+    def forward(self, images: torch.Tensor, camera_ids: torch.Tensor) -> torch.Tensor:
+        f = self.backbone(images)["feature_map"].flatten(1)
+        out = torch.empty(len(images), next(iter(self.heads.values())).out_features, dtype=f.dtype)
+        for i, c in enumerate(self.cameras):
+            sel = camera_ids == i
+            if sel.any():
+                out[sel] = self.heads[c](f[sel])
+        return out
+
+
+def folded_backbone_state(backbone: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """A trained BatchNorm backbone's state dict as lerobot's frozen backbone holds it."""
+    import copy
+
+    from uaf_mini.backbone_norm import _swap, _to_frozen
+
+    frozen = copy.deepcopy(backbone).eval()
+    _swap(frozen, _to_frozen)
+    return {k: v.detach().contiguous() for k, v in frozen.state_dict().items()}
+
+
+def map_size(image_size: tuple[int, int]) -> tuple[int, int]:
+    """The ``layer4`` map of ResNet18 for an ``(H, W)`` image (stride 32, rounded up)."""
+    return math.ceil(image_size[0] / 32), math.ceil(image_size[1] / 32)
+
+
+def _random_shift(x: torch.Tensor, pad: int, g: torch.Generator) -> torch.Tensor:
+    """DrQ-style random shift: replicate-pad by ``pad`` and crop back at a random offset per image."""
+    if pad == 0:
+        return x
+    n, _, h, w = x.shape
+    padded = torch.nn.functional.pad(x, (pad, pad, pad, pad), mode="replicate")
+    off = torch.randint(0, 2 * pad + 1, (n, 2), generator=g)
+    return torch.stack([padded[i, :, oy : oy + h, ox : ox + w] for i, (oy, ox) in enumerate(off.tolist())])
+
+
+# -------------------------------------------------------------- helpers
+def _normaliser(features, stats, image_downsample: int):
+    """lerobot's ACT pre-processor for every camera, so images are normalised exactly as in training."""
+    from uaf_mini.policy import act_config, build_policy
+
+    # only the processors are used; a smoke-sized config keeps building the model cheap
+    cfg = act_config(ALL_CAMERAS_POLICY, "smoke", features=features, image_downsample=image_downsample)
+    _, pre, _ = build_policy(cfg, stats, backbone_norm="frozen")
+    return pre
+
+
+def _file_sha(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()[:16]
+
+
+def read_info(encoder_dir: str | Path) -> dict:
+    """``encoder.json`` of a trained encoder; a clear error if the folder holds none."""
+    path = Path(encoder_dir) / INFO_FILE
+    if not path.is_file() or not (Path(encoder_dir) / BACKBONE_FILE).is_file():
+        raise FileNotFoundError(
+            f"{encoder_dir} holds no trained encoder ({INFO_FILE} and {BACKBONE_FILE}); make one with "
+            f"uaf encoder --dataset DATASET --out {encoder_dir}"
+        )
+    return json.loads(path.read_text())
+
+
+# ---------------------------------------------------------------- train
+def train_encoder(
+    dataset_root: str | Path,
+    out_dir: str | Path,
+    scale: str | None = None,
+    seed: int = 0,
+    preset: EncoderPreset | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    verbose: bool = True,
+    build_cache: bool = True,
+) -> dict:
+    """Train the task's image encoder on the pretext target, save it frozen, and cache its maps.
+
+    Args:
+        dataset_root: The master dataset.
+        out_dir: The encoder folder (absent or empty unless ``resume``).
+        scale: Scale of the preset (``None`` reads ``UAF_SCALE``).
+        seed: Seed of initialisation, batch order, augmentation and episode split.
+        preset: Settings (default: the scale's :data:`ENCODER_PRESETS` entry).
+        resume: Continue an interrupted run from its newest state.
+        progress: Show progress bars.
+        verbose: Log what is trained.
+        build_cache: Also run :func:`build_feature_cache`.
+
+    Returns:
+        The contents of ``encoder.json``.
+    """
+    from tqdm import tqdm
+
+    from uaf_mini.loader import MaskedDataset
+    from uaf_mini.manifest import command_line, make_manifest
+    from uaf_mini.masking import policy_image_size, split_episodes
+    from uaf_mini.record import load_episode_metadata, recording_info
+
+    sc = get_scale(scale)
+    p = preset or get_encoder_preset(sc)
+    root, out = Path(dataset_root), Path(out_dir)
+    identity = {"dataset": str(root.resolve()), "scale": sc.name, "seed": int(seed), "preset": asdict(p)}
+    if (out / INFO_FILE).is_file():
+        info = json.loads((out / INFO_FILE).read_text())
+        if info.get("identity") == identity:
+            if verbose:
+                logger.info(f"[encoder] {out} is already trained with these settings")
+            if build_cache:
+                build_feature_cache(out, root, progress=progress, verbose=verbose)
+            return info
+        raise FileExistsError(f"{out} holds an encoder trained with other settings; pass another --out")
+    if out.exists() and any(out.iterdir()) and not resume:
+        raise FileExistsError(f"{out} is not empty; pass --resume to continue it, or another --out")
+    out.mkdir(parents=True, exist_ok=True)
+
+    episodes = load_episode_metadata(root)
+    targets, names = pretext_targets(episodes)
+    split = split_episodes(len(episodes), p.val_fraction, seed)
+    data = MaskedDataset(root, ALL_CAMERAS_POLICY, verbose=verbose)
+    image_size = policy_image_size(data.meta.features, p.image_downsample) or tuple(
+        data.meta.features[layout.image_key(layout.CAMERAS[0])]["shape"][:2]
+    )
+    data.image_size = tuple(image_size) if p.image_downsample > 1 else None
+    pre = _normaliser(data.meta.features, data.stats, p.image_downsample)
+    cams = list(layout.CAMERAS)
+    keys = [layout.image_key(c) for c in cams]
+    train_rows, val_rows = data.rows_of_episodes(split.train), data.rows_of_episodes(split.val)
+    ep_of_row = data._episode_index.numpy()
+    t_mean = targets[list(split.train)].mean(0)
+    t_std = targets[list(split.train)].std(0) + 1e-6
+
+    torch.manual_seed(seed)
+    net = PretextNet(cams, len(names), map_size(image_size))
+    opt = torch.optim.AdamW(net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
+    start, wall_before = 0, 0.0
+    state_path = out / STATE_FILE
+    if resume and state_path.is_file():
+        st = torch.load(state_path, weights_only=False)
+        if st["identity"] != identity:
+            raise ValueError(f"{out} was started with other settings: {st['identity']}")
+        net.load_state_dict(st["net"])
+        opt.load_state_dict(st["opt"])
+        start, wall_before = int(st["step"]), float(st["wall_time_s"])
+    if verbose:
+        logger.info(
+            f"[encoder] {sc.name}: ResNet18 on {len(cams)} cameras at {image_size[0]}x{image_size[1]}, "
+            f"pretext target {names}; {len(train_rows)} train / {len(val_rows)} val frames; "
+            f"steps {start}->{p.steps}, batch {p.batch_size}"
+        )
+
+    def images_of(rows: np.ndarray, cam_ids: np.ndarray) -> torch.Tensor:
+        batch = pre(data.get_batch(rows))
+        return torch.stack([batch[keys[c]][i] for i, c in enumerate(cam_ids.tolist())])
+
+    tn = torch.from_numpy((targets - t_mean) / t_std)
+    session = time.perf_counter()
+    losses: list[float] = []
+    net.train()
+    bar = tqdm(total=p.steps, initial=start, desc="train encoder", disable=not progress, dynamic_ncols=True)
+    try:
+        for step in range(start, p.steps):
+            rng = np.random.default_rng([seed, step])
+            rows = train_rows[rng.integers(0, len(train_rows), p.batch_size)]
+            cam_ids = rng.integers(0, len(cams), p.batch_size)
+            g = torch.Generator().manual_seed(seed * 1_000_003 + step)
+            x = _random_shift(images_of(rows, cam_ids), p.shift, g)
+            y = tn[ep_of_row[rows]]
+            loss = torch.nn.functional.mse_loss(net(x, torch.from_numpy(cam_ids)), y)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+            bar.update(1)
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
+            done = step + 1
+            if done % p.checkpoint_every == 0 and done < p.steps:
+                tmp = state_path.with_suffix(".tmp")
+                torch.save(
+                    {
+                        "identity": identity,
+                        "net": net.state_dict(),
+                        "opt": opt.state_dict(),
+                        "step": done,
+                        "wall_time_s": wall_before + time.perf_counter() - session,
+                    },
+                    tmp,
+                )
+                tmp.replace(state_path)
+    except KeyboardInterrupt:
+        bar.close()
+        logger.warning(f"[encoder] interrupted; resume with --resume (state in {state_path})")
+        raise
+    bar.close()
+    wall = wall_before + time.perf_counter() - session
+
+    # validation: per camera, on held-out frames, in metres; and the cube's side for every start frame
+    net.eval()
+    val = {}
+    rng = np.random.default_rng(seed)
+    pick = (
+        np.sort(rng.choice(val_rows, min(p.val_frames, len(val_rows)), replace=False))
+        if len(val_rows)
+        else []
+    )
+    first = np.array([r for r in val_rows if int(data._frame_index[r]) == 0], dtype=np.int64)
+    with torch.no_grad():
+        for c, cam in enumerate(cams):
+            entry = {}
+            for label, rows in (("all_frames", pick), ("first_frames", first)):
+                if len(rows) == 0:
+                    continue
+                pred = (
+                    torch.cat(
+                        [
+                            net(
+                                images_of(rows[s : s + 64], np.full(len(rows[s : s + 64]), c)),
+                                torch.full((len(rows[s : s + 64]),), c),
+                            )
+                            for s in range(0, len(rows), 64)
+                        ]
+                    ).numpy()
+                    * t_std
+                    + t_mean
+                )
+                true = targets[ep_of_row[rows]]
+                xy = [i for i, n in enumerate(names) if n.endswith(("_x", "_y"))]
+                entry[label] = {
+                    "frames": int(len(rows)),
+                    "position_rmse_cm": round(
+                        float(np.sqrt(np.mean((pred[:, xy] - true[:, xy]) ** 2)) * 100), 2
+                    ),
+                    "side_accuracy": round(float(np.mean(np.sign(pred[:, 1]) == np.sign(true[:, 1]))), 3),
+                    # the error of always answering the training mean, for comparison
+                    "mean_guess_rmse_cm": round(
+                        float(np.sqrt(np.mean((t_mean[xy] - true[:, xy]) ** 2)) * 100), 2
+                    ),
+                }
+            val[cam] = entry
+
+    backbone_state = folded_backbone_state(net.backbone)
+    from safetensors.torch import save_file
+
+    tmp = out / (BACKBONE_FILE + ".tmp")
+    save_file(backbone_state, str(tmp))
+    tmp.replace(out / BACKBONE_FILE)
+    recording = recording_info(root)
+    info = {
+        "identity": identity,
+        "task": recording.get("task"),
+        "dataset": str(root),
+        "n_frames": int(len(data)),
+        "image_size": list(image_size),
+        "map_size": list(map_size(image_size)),
+        "cameras": cams,
+        "targets": names,
+        "target_mean": t_mean.tolist(),
+        "target_std": t_std.tolist(),
+        "split": asdict(split),
+        "steps": p.steps,
+        "first_loss": round(float(np.mean(losses[:20])), 4) if losses else None,
+        "final_loss": round(float(np.mean(losses[-20:])), 4) if losses else None,
+        "validation": val,
+        "backbone_sha256": _file_sha(out / BACKBONE_FILE),
+        "wall_time_s": round(wall, 1),
+        "manifest": make_manifest(
+            command_line(prog="uaf"),
+            sc.name,
+            f"encoder seed {seed}; split seed {seed}",
+            wall,
+            dataset_sim_fingerprint=recording.get("sim_fingerprint"),
+            task=recording.get("task"),
+        ),
+    }
+    from uaf_mini.manifest import write_result
+
+    write_result(out / INFO_FILE, info)
+    state_path.unlink(missing_ok=True)
+    if verbose:
+        act = {c: v.get("first_frames", {}).get("side_accuracy") for c, v in val.items()}
+        logger.info(
+            f"[encoder] trained in {wall / 60:.1f} min; loss {info['first_loss']} -> "
+            f"{info['final_loss']}; side accuracy at the first frame {act}"
+        )
+    data = None  # free the frame cache before the feature cache loads its own
+    if build_cache:
+        build_feature_cache(out, root, progress=progress, verbose=verbose)
+    return info
+
+
+# ---------------------------------------------------------------- cache
+def load_frozen_backbone(encoder_dir: str | Path) -> torch.nn.Module:
+    """The trained encoder as lerobot's frozen ACT backbone (eval mode, no gradients)."""
+    from safetensors.torch import load_file
+
+    bb = lerobot_backbone("frozen")
+    bb.load_state_dict(load_file(str(Path(encoder_dir) / BACKBONE_FILE)))
+    for q in bb.parameters():
+        q.requires_grad_(False)
+    return bb.eval()
+
+
+def build_feature_cache(
+    encoder_dir: str | Path,
+    dataset_root: str | Path,
+    batch_size: int = 64,
+    progress: bool = True,
+    verbose: bool = True,
+) -> Path:
+    """Compute the frozen encoder's ``layer4`` maps for every frame and camera of the dataset.
+
+    Cameras already cached are kept (the work resumes per camera). Each file
+    is written under a temporary name and renamed when complete.
+
+    Returns:
+        The cache folder.
+    """
+    from tqdm import tqdm
+
+    from uaf_mini.loader import MaskedDataset
+
+    enc, root = Path(encoder_dir), Path(dataset_root)
+    info = read_info(enc)
+    cache = enc / FEATURES_DIR
+    cache.mkdir(exist_ok=True)
+    todo = [c for c in info["cameras"] if not (cache / f"{c}.npy").is_file()]
+    if not todo:
+        return cache
+    h, w = info["image_size"]
+    data = MaskedDataset(root, ALL_CAMERAS_POLICY, verbose=verbose, image_size=(h, w))
+    if len(data) != info["n_frames"]:
+        raise ValueError(
+            f"the dataset at {root} has {len(data)} frames, the encoder was trained on {info['n_frames']}; "
+            "train an encoder for this dataset"
+        )
+    if data.image_size == tuple(data.meta.features[layout.image_key(layout.CAMERAS[0])]["shape"][:2]):
+        data.image_size = None
+    pre = _normaliser(data.meta.features, data.stats, info["identity"]["preset"]["image_downsample"])
+    bb = load_frozen_backbone(enc)
+    np.save(cache / "index.npy", data._index.numpy())
+    mh, mw = info["map_size"]
+    started = time.perf_counter()
+    bar = tqdm(total=len(todo) * len(data), desc="feature cache", disable=not progress, dynamic_ncols=True)
+    with torch.no_grad():
+        for cam in todo:
+            key = layout.image_key(cam)
+            arr = np.lib.format.open_memmap(
+                cache / f"{cam}.npy.tmp", mode="w+", dtype=np.float16, shape=(len(data), 512, mh, mw)
+            )
+            for s in range(0, len(data), batch_size):
+                rows = np.arange(s, min(s + batch_size, len(data)))
+                batch = pre(data.get_batch(rows))
+                arr[rows] = bb(batch[key])["feature_map"].numpy().astype(np.float16)
+                bar.update(len(rows))
+            arr.flush()
+            del arr
+            (cache / f"{cam}.npy.tmp").replace(cache / f"{cam}.npy")
+    bar.close()
+    if verbose:
+        logger.info(
+            f"[encoder] cached {len(todo)} camera(s) x {len(data)} frames in "
+            f"{(time.perf_counter() - started) / 60:.1f} min: {cache}"
+        )
+    return cache
+
+
+class FeatureCache:
+    """The cached ``layer4`` maps of some cameras, looked up by dataset row.
+
+    Args:
+        encoder_dir: A trained encoder with its cache.
+        image_keys: ``observation.images.<cam>`` keys to load.
+        index: The dataset ``index`` of every row of the :class:`MaskedDataset`
+            that will look features up (it must list the same frames in the same order).
+    """
+
+    def __init__(self, encoder_dir: str | Path, image_keys: Sequence[str], index: np.ndarray) -> None:
+        self.dir = Path(encoder_dir)
+        self.info = read_info(self.dir)
+        cache = self.dir / FEATURES_DIR
+        missing = [
+            k for k in image_keys if not (cache / f"{k[len(layout.IMAGE_KEY_PREFIX) :]}.npy").is_file()
+        ]
+        if missing:
+            raise FileNotFoundError(
+                f"{cache} lacks the maps of {missing}; build them with "
+                f"uaf encoder --dataset DATASET --out {self.dir}"
+            )
+        cached_index = np.load(cache / "index.npy")
+        if not np.array_equal(cached_index, np.asarray(index)):
+            raise ValueError(
+                f"the feature cache in {cache} lists other frames than the dataset being trained "
+                f"({len(cached_index)} against {len(index)}); use the encoder of this dataset"
+            )
+        self.maps = {
+            k: torch.from_numpy(np.load(cache / f"{k[len(layout.IMAGE_KEY_PREFIX) :]}.npy"))
+            for k in image_keys
+        }
+        self.nbytes = sum(m.numel() * m.element_size() for m in self.maps.values())
+
+    def lookup(self, rows) -> dict[str, torch.Tensor]:
+        """The maps of the given rows, as ``float32 (B, 512, h, w)`` under each image key."""
+        r = torch.as_tensor(np.asarray(rows, dtype=np.int64))
+        return {k: m.index_select(0, r).to(torch.float32) for k, m in self.maps.items()}
+
+
+class _Precomputed(torch.nn.Module):
+    """Stands in for the backbone while training on cached maps: returns its input as the map."""
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"feature_map": x}
+
+
+def use_encoder(policy, encoder_dir: str | Path) -> int:
+    """Load the frozen encoder into an ``ACTPolicy``'s backbone and stop its gradients.
+
+    Returns:
+        The number of backbone parameters frozen.
+    """
+    from safetensors.torch import load_file
+
+    bb = policy.model.backbone
+    bb.load_state_dict(load_file(str(Path(encoder_dir) / BACKBONE_FILE)))
+    n = 0
+    for q in bb.parameters():
+        q.requires_grad_(False)
+        n += q.numel()
+    return n
+
+
+@contextmanager
+def cached_backbone(policy) -> Iterator[None]:
+    """Inside the block the policy takes cached maps in place of images (its backbone is bypassed)."""
+    real = policy.model.backbone
+    policy.model.backbone = _Precomputed()
+    try:
+        yield
+    finally:
+        policy.model.backbone = real
+
+
+# ------------------------------------------------------------------ CLI
+def _run_cli(args) -> int:
+    overrides = {"steps": args.steps, "batch_size": args.batch_size}
+    p = get_encoder_preset(args.scale, **overrides)
+    info = train_encoder(
+        args.dataset,
+        args.out,
+        scale=args.scale,
+        seed=args.seed,
+        preset=p,
+        resume=args.resume,
+        progress=not args.no_progress,
+    )
+    first = {c: v.get("first_frames", {}).get("position_rmse_cm") for c, v in info["validation"].items()}
+    print(
+        f"encoder: {info['steps']} steps in {info['wall_time_s'] / 60:.1f} min; held-out position error at "
+        f"the first frame (cm) {first}; saved {args.out}"
+    )
+    return 0
+
+
+def add_cli(subparsers) -> None:
+    """Register ``uaf encoder`` on an ``argparse`` sub-parser collection."""
+    p = subparsers.add_parser(
+        "encoder",
+        help="train a task's frozen image encoder on a pretext target and cache its feature maps",
+        description=(
+            "Train lerobot's ResNet18 backbone once on the master dataset's frames of every camera, with "
+            "the objects' start positions (and can colours) as the target, fold its BatchNorm into "
+            "FrozenBatchNorm2d, and cache its layer4 maps for every frame. uaf train --encoder OUT then "
+            "trains any configuration of the task on the cached maps."
+        ),
+    )
+    p.add_argument("--dataset", required=True, help="root folder of the master LeRobotDataset")
+    p.add_argument("--out", required=True, help="encoder folder (must be absent or empty unless --resume)")
+    p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the scale's preset)")
+    p.add_argument("--batch-size", type=int, default=None, help="frames per step (default: the preset's)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_cli)

@@ -17,6 +17,8 @@ Usage::
 
     python scripts/bench_train.py                   # synthetic dataset at course image size
     python scripts/bench_train.py --dataset DIR     # a recorded master dataset
+    python scripts/bench_train.py --dataset DIR --encoder ENC --batch-size 32 --train-steps 10000
+                                                    # the frozen-encoder recipe (uaf encoder), on cached maps
 
 This is a benchmark, not a test: the numbers depend on the machine and on
 what else runs on it (the load average is printed with the results).
@@ -107,18 +109,36 @@ def bench_loader(
     }
 
 
-def bench_policy(root: Path, name: str, scale, steps: int, latency_calls: int, seed: int) -> dict:
-    """Training step time, data-wait fraction and inference latency of one policy."""
+def bench_policy(
+    root: Path, name: str, scale, steps: int, latency_calls: int, seed: int, encoder=None, **overrides
+) -> dict:
+    """Training step time, data-wait fraction and inference latency of one policy.
+
+    With ``encoder`` (a trained encoder folder) the steps run on its cached
+    maps with the backbone frozen, as ``uaf train --encoder`` does.
+    """
+    from contextlib import nullcontext
+
     from lerobot.datasets import LeRobotDatasetMetadata
 
-    preset = get_preset(scale)
+    from uaf_mini.encoder import FeatureCache, cached_backbone, use_encoder
+
+    preset = get_preset(scale, **overrides)
     meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
     torch.manual_seed(seed)
     pc = act_config(name, scale, features=meta.features, preset=preset)
     image_size = policy_image_size(meta.features, preset.image_downsample)
     delta = {layout.ACTION_KEY: [i / meta.fps for i in pc.action_delta_indices]}
-    data = MaskedDataset(root, name, delta_timestamps=delta, verbose=False, image_size=image_size)
-    policy, pre, post = build_policy(pc, data.stats)
+    data = MaskedDataset(
+        root, name, delta_timestamps=delta, verbose=False, image_size=image_size, images=encoder is None
+    )
+    cache = None
+    if encoder is not None:
+        policy, pre, post = build_policy(pc, data.stats, backbone_norm="frozen")
+        use_encoder(policy, encoder)
+        cache = FeatureCache(encoder, data.cfg.image_keys, data._index.numpy())
+    else:
+        policy, pre, post = build_policy(pc, data.stats)
     opt = make_optimizer(policy)
     policy.train()
     g = torch.Generator().manual_seed(seed)
@@ -128,8 +148,11 @@ def bench_policy(root: Path, name: str, scale, steps: int, latency_calls: int, s
         t0 = time.perf_counter()
         rows = torch.randint(0, len(data), (preset.batch_size,), generator=g)
         batch = pre(data.get_batch(rows))
+        if cache is not None:
+            batch.update(cache.lookup(rows))
         t1 = time.perf_counter()
-        gradient_step(policy, opt, batch, preset.grad_clip)
+        with cached_backbone(policy) if cache is not None else nullcontext():
+            gradient_step(policy, opt, batch, preset.grad_clip)
         t2 = time.perf_counter()
         if s > 0:
             data_s.append(t1 - t0)
@@ -170,11 +193,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loader-policy", default="WA-P")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--encoder", type=Path, default=None, help="a trained encoder of --dataset (uaf encoder)")
+    ap.add_argument("--batch-size", type=int, default=None, help="override the preset's batch size")
+    ap.add_argument("--train-steps", type=int, default=None, help="override the preset's step count")
     args = ap.parse_args(argv)
+    if args.encoder is not None and args.dataset is None:
+        ap.error("--encoder needs the --dataset it was trained on")
 
     warnings.filterwarnings("ignore", message="ImageNet ResNet18 weights")
     scale = get_scale(args.scale)
-    preset = get_preset(scale)
+    overrides = {"batch_size": args.batch_size, "steps": args.train_steps}
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    preset = get_preset(scale, **overrides)
     threads = set_torch_threads(args.threads)
     tmp = None
     if args.dataset is None:
@@ -227,7 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"\n== training and inference at {scale.name} scale "
         f"(batch {preset.batch_size}, chunk {preset.chunk_size}, images /{preset.image_downsample}, "
-        f"dim {preset.dim_model}, median of {args.steps} steps) =="
+        f"dim {preset.dim_model}, median of {args.steps} steps"
+        + (f"; frozen encoder {args.encoder}, cached maps" if args.encoder else "")
+        + ") =="
     )
     head = (
         f"{'policy':15s} {'cams':>4s} {'state':>5s} {'tokens':>6s} {'params M':>8s} {'step s':>7s} "
@@ -237,7 +269,9 @@ def main(argv: list[str] | None = None) -> int:
     print("-" * len(head))
     rows = {}
     for name in names:
-        r = bench_policy(root, name, scale, args.steps, args.latency_calls, args.seed)
+        r = bench_policy(
+            root, name, scale, args.steps, args.latency_calls, args.seed, args.encoder, **overrides
+        )
         rows[name] = r
         print(
             f"{name:15s} {r['cams']:4d} {r['state']:5d} {r['tokens']:6d} {r['params_m']:8.2f} "
@@ -256,9 +290,18 @@ def main(argv: list[str] | None = None) -> int:
             for n in runs:
                 wall += preset.steps * rows[n]["step_s"] * (1 + val_frac / 3)
                 cpu += preset.steps * rows[n]["cpu_s"] * (1 + val_frac / 3)
+        once = ""
+        if args.encoder is not None:  # the encoder is trained once per task (and its maps cached)
+            import json
+
+            enc = json.loads((args.encoder / "encoder.json").read_text())
+            enc_s = float(enc["wall_time_s"]) + float(enc.get("cache_wall_time_s") or 0.0)
+            wall += 2 * enc_s
+            cpu += 2 * enc_s * threads
+            once = f" (incl. 2 x {enc_s / 60:.1f} min for the two tasks' encoders, as measured for this one)"
         print(
-            f"\nprojected training time of the 15 Table I runs at {preset.steps} steps: "
-            f"{wall / 3600:.2f} h from the measured wall time per step;"
+            f"\nprojected training time of the 15 Table I runs at {preset.steps} steps, batch "
+            f"{preset.batch_size}: {wall / 3600:.2f} h from the measured wall time per step{once};"
         )
         print(
             f"  {cpu / threads / 3600:.2f} h if the process had its {threads} thread(s) to itself "

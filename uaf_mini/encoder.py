@@ -34,6 +34,7 @@ An encoder folder::
       encoder.json                what it was trained on, its validation errors, a manifest
       backbone.safetensors        lerobot's ACT backbone (FrozenBatchNorm2d), key names as in ACT
       train_state.pt              while training: the newest state, for --resume
+      log.csv                     step, loss, wall time
       features/index.npy          the dataset 'index' of every cached row
       features/<camera>.npy       float16 (frames, 512, h, w) layer4 maps
 """
@@ -61,6 +62,7 @@ logger = logging.getLogger(__name__)
 INFO_FILE = "encoder.json"
 BACKBONE_FILE = "backbone.safetensors"
 STATE_FILE = "train_state.pt"
+LOG_FILE = "log.csv"  # step, mean loss of the last 25 steps, wall time (s); appended as training runs
 FEATURES_DIR = "features"
 #: Every dataset camera: the encoder is shared by all configurations of a task.
 ALL_CAMERAS_POLICY = "SWA"
@@ -320,6 +322,10 @@ def train_encoder(
         net.load_state_dict(st["net"])
         opt.load_state_dict(st["opt"])
         start, wall_before = int(st["step"]), float(st["wall_time_s"])
+    log = out / LOG_FILE
+    if log.is_file():  # rows past the state being continued are written again
+        keep = [r for r in log.read_text().splitlines() if r and int(r.split(",")[0]) <= start]
+        log.write_text("".join(k + "\n" for k in keep))
     if verbose:
         logger.info(
             f"[encoder] {sc.name}: ResNet18 on {len(cams)} cameras at {image_size[0]}x{image_size[1]}, "
@@ -349,6 +355,10 @@ def train_encoder(
             loss.backward()
             opt.step()
             losses.append(float(loss.detach()))
+            if (step + 1) % 25 == 0 or step + 1 == p.steps:
+                with (out / LOG_FILE).open("a") as f:
+                    wall_now = wall_before + time.perf_counter() - session
+                    f.write(f"{step + 1},{np.mean(losses[-25:]):.5f},{wall_now:.1f}\n")
             bar.update(1)
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
             done = step + 1
@@ -534,6 +544,12 @@ def build_feature_cache(
             del arr
             (cache / f"{cam}.npy.tmp").replace(cache / f"{cam}.npy")
     bar.close()
+    from uaf_mini.manifest import write_result
+
+    info["cache_wall_time_s"] = round(
+        float(info.get("cache_wall_time_s") or 0.0) + time.perf_counter() - started, 1
+    )
+    write_result(enc / INFO_FILE, info)
     if verbose:
         logger.info(
             f"[encoder] cached {len(todo)} camera(s) x {len(data)} frames in "

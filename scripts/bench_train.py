@@ -123,7 +123,7 @@ def bench_policy(
 
     from uaf_mini.encoder import FeatureCache, cached_backbone, use_encoder
 
-    preset = get_preset(scale, **overrides)
+    preset = get_preset(scale, cached_maps=encoder is not None, **overrides)
     meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
     torch.manual_seed(seed)
     pc = act_config(name, scale, features=meta.features, preset=preset)
@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     scale = get_scale(args.scale)
     overrides = {"batch_size": args.batch_size, "steps": args.train_steps}
     overrides = {k: v for k, v in overrides.items() if v is not None}
-    preset = get_preset(scale, **overrides)
+    preset = get_preset(scale, cached_maps=args.encoder is not None, **overrides)
     threads = set_torch_threads(args.threads)
     tmp = None
     if args.dataset is None:

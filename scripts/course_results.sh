@@ -19,6 +19,11 @@ use() {  # task: set the folders of one task
   TR=runs/course/train/$TASK
   EV=runs/course/eval/$TASK
   OUT=data/course_eval/$TASK
+  ENC=runs/course/encoder/$TASK
+}
+encoder() {  # the task's frozen encoder and its feature cache (uaf encoder; it resumes)
+  [[ -f $ENC/encoder.json && -f $ENC/features/cam_right_active.npy ]] ||
+    uaf encoder --dataset "$DS" --out "$ENC" --scale course --no-progress $([[ -d $ENC ]] && echo --resume)
 }
 record() {  # [extra flags]
   local n; n=$(python -c "from uaf_mini.scale import get_scale; print(get_scale('course').episodes['$TASK'])")
@@ -34,6 +39,12 @@ evaluate() {  # name checkpoint trials [extra flags]
   local name=$1 ck=$2 n=$3; shift 3
   [[ -f $EV/$name/summary.json ]] || uaf eval --checkpoint "$ck" --task "$TASK" --scale course \
     --trials "$n" --out "$EV/$name" --no-progress "$@"
+}
+ckpt() {  # run step: the checkpoint folder of a run after that many steps (final/ for its last step)
+  local last
+  last=$(python -c "import json,sys; print(json.load(open(sys.argv[1]))['steps'])" "$TR/$1/summary.json" \
+    2>/dev/null || echo none)
+  if [[ $last == "$2" ]]; then echo "$TR/$1/final"; else echo "$TR/$1/checkpoints/$(printf %06d "$2")"; fi
 }
 manifest_of() {  # summary.json -> manifest.json beside it (command, scale, seeds, code version, machine, ...)
   python - "$1" "$2" <<'EOF'
@@ -63,7 +74,7 @@ m = {
 open(sys.argv[2], "w").write(json.dumps(m, indent=1) + "\n")
 EOF
 }
-SHOWN_VIDEOS=" A WA-P expert A_native privileged "  # the evaluations whose GIFs the chapter shows
+SHOWN_VIDEOS=" A WA-P expert A_native privileged A_enc "  # the evaluations whose GIFs the chapter shows
 collect() {  # copies every finished result of both tasks into data/; leaves the current task selected
   local t d r n keep=${TASK:-}
   for t in cube_in_box sort_cans; do
@@ -85,6 +96,10 @@ collect() {  # copies every finished result of both tasks into data/; leaves the
       [[ -d $d/videos && $SHOWN_VIDEOS == *" $n "* ]] && cp -r "$d"/videos "$OUT/$n/"
       [[ -d $d/trajectories ]] && cp -r "$d"/trajectories "$OUT/$n/"
     done
+    if [[ -f $ENC/encoder.json ]]; then  # the encoder's record (not its weights or maps)
+      mkdir -p "$OUT/encoder" && cp "$ENC/encoder.json" "$ENC/log.csv" "$OUT/encoder/"
+      manifest_of "$ENC/encoder.json" "$OUT/encoder/manifest.json"
+    fi
     for r in "$TR"/*/; do
       [[ -f $r/summary.json ]] || continue
       n=$(basename "$r"); mkdir -p "$OUT/train/$n"
@@ -130,6 +145,24 @@ collect
 train WA-P WA-P                                             # the paper's richest camera set
 evaluate WA-P "$TR/WA-P/final" 50
 collect
+# lever (a) of the recipe: a frozen encoder trained once on this dataset's frames (pretext target: the
+# cube's start position; uaf_mini.encoder), then A on its cached maps, batch 32. The step count of the
+# recipe (ON_CACHED_MAPS in uaf_mini/presets.py) was chosen on the selection seeds, from checkpoints of
+# one 10 000-step run; the chosen checkpoint is then evaluated on the evaluation seeds. (With a constant
+# learning rate and a batch order that depends on (seed, step) only, the k-step checkpoint of this run
+# is the final policy of a k-step run.)
+encoder
+train A_enc A --encoder "$ENC" --steps 10000
+for k in 2000 3000 4000 5000 6000 8000 10000; do
+  evaluate "A_enc@${k}_selection" "$(ckpt A_enc $k)" 20 --seed-set selection --no-video
+done
+K=$(python -c "from uaf_mini.presets import get_preset; print(get_preset('course', cached_maps=True).steps)")
+evaluate A_enc "$(ckpt A_enc "$K")" 50
+evaluate A_enc@held_out "$(ckpt A_enc "$K")" 50 --cube-region held_out
+evaluate A_enc@2000 "$TR/A_enc/checkpoints/002000" 20    # the learning curve on the evaluation seeds
+evaluate A_enc@5000 "$TR/A_enc/checkpoints/005000" 20
+evaluate A_enc@10000 "$TR/A_enc/final" 50
+collect
 
 use sort_cans
 # every take kept, as when these results were made (before failed takes were skipped): the operator
@@ -154,6 +187,18 @@ fi
 train A_6000 A --steps 6000
 evaluate A_6000 "$TR/A_6000/final" 20
 evaluate A_6000@4500 "$TR/A_6000/checkpoints/004500" 20
+collect
+# lever (a) on the cans: the task's frozen encoder (pretext: the cans' start positions and colours), and A
+# on its cached maps with the recipe's step count
+encoder
+train A_enc A --encoder "$ENC"
+evaluate A_enc "$TR/A_enc/final" 20
+collect
+
+# WA-P on the cube encoder's cached maps: the sensor comparison of Table I with the encoder recipe
+use cube_in_box
+train WA-P_enc WA-P --encoder "$ENC"
+evaluate WA-P_enc "$TR/WA-P_enc/final" 50
 collect
 
 echo "course results complete"

@@ -45,6 +45,10 @@ def test_eval_seeds_are_disjoint_from_recorded_episode_seeds():
     assert seeds.isdisjoint(recorded)
     with pytest.raises(ValueError, match="at least 1"):
         ev.eval_seeds(0)
+    selection = set(ev.eval_seeds(200, "selection"))
+    assert len(selection) == 200 and selection.isdisjoint(seeds) and selection.isdisjoint(recorded)
+    with pytest.raises(ValueError, match="unknown seed set"):
+        ev.eval_seeds(3, "test")
 
 
 # ------------------------------------------------------------------ rollout loop
@@ -214,6 +218,30 @@ def test_expert_on_the_same_seeds(tmp_path):
     )
     assert s["policy"] == "expert" and s["mean_success"] > 0.9
     assert list(ev.load_trials(tmp_path / "expert")["seed"]) == ev.eval_seeds(2)
+    sel = ev.evaluate(
+        "expert",
+        "cube_in_box",
+        tmp_path / "sel",
+        trials=2,
+        batch=2,
+        scale="smoke",
+        progress=False,
+        videos=False,
+        seed_set="selection",
+    )
+    assert list(ev.load_trials(tmp_path / "sel")["seed"]) == ev.eval_seeds(2, "selection")
+    assert sel["seed_set"] == "selection" and "selection" in sel["manifest"]["seeds"]
+    with pytest.raises(ValueError, match="other settings"):  # the same folder with the other list
+        ev.evaluate(
+            "expert",
+            "cube_in_box",
+            tmp_path / "sel",
+            trials=2,
+            batch=2,
+            scale="smoke",
+            progress=False,
+            videos=False,
+        )
 
 
 def test_ensembling_override(tiny_checkpoint):

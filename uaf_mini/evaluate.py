@@ -44,6 +44,11 @@ from uaf_mini.scale import TASKS, check_task, get_scale
 #: Evaluation seeds are ``EVAL_SEED_BASE + i``: far from the recorded episodes'
 #: seeds (``dataset_seed * 100003 + k``, see :func:`uaf_mini.record.episode_seed`).
 EVAL_SEED_BASE = 900_000_000
+#: The seed lists of ``uaf eval --seed-set``: ``evaluation`` for the results that are reported,
+#: ``selection`` for choosing a checkpoint or a setting first (disjoint from the evaluation seeds
+#: and from every recorded episode's seed), so that a reported result is not the best of several
+#: tries on its own seeds.
+SEED_SETS = {"evaluation": EVAL_SEED_BASE, "selection": 800_000_000}
 EXPERT = "expert"
 TRIALS_FILE = "trials.jsonl"
 EVAL_FILE = "eval.json"
@@ -51,11 +56,19 @@ SUMMARY_FILE = "summary.json"
 BOOTSTRAP_RESAMPLES = 10_000
 
 
-def eval_seeds(n: int) -> list[int]:
-    """The first ``n`` evaluation seeds (the same list for every task and policy)."""
+def eval_seeds(n: int, seed_set: str = "evaluation") -> list[int]:
+    """The first ``n`` seeds of a seed list (the same list for every task and policy).
+
+    Args:
+        n: Number of trials.
+        seed_set: ``evaluation`` (reported results) or ``selection`` (choosing a checkpoint
+            or setting before it is evaluated); see :data:`SEED_SETS`.
+    """
     if n < 1:
         raise ValueError(f"the number of trials must be at least 1, got {n}")
-    return [EVAL_SEED_BASE + i for i in range(int(n))]
+    if seed_set not in SEED_SETS:
+        raise ValueError(f"unknown seed set {seed_set!r}; use one of {sorted(SEED_SETS)}")
+    return [SEED_SETS[seed_set] + i for i in range(int(n))]
 
 
 # ------------------------------------------------------------------ statistics
@@ -285,6 +298,7 @@ def evaluate(
     progress: bool = True,
     command: str | None = None,
     cube_region: str | None = None,
+    seed_set: str = "evaluation",
 ) -> dict:
     """Evaluate a checkpoint (or ``"expert"``) on ``trials`` trials of ``task``.
 
@@ -308,6 +322,9 @@ def evaluate(
         cube_region: Where the cube starts (``cube_in_box``): a name in
             :data:`uaf_mini.sim.scene.CUBE_REGIONS`; default the scale's
             training region. ``held_out`` is the out-of-distribution check.
+        seed_set: ``evaluation`` (default; the reported results) or
+            ``selection`` (a disjoint list for choosing a checkpoint or a
+            setting before evaluating it); see :data:`SEED_SETS`.
 
     Returns:
         The contents of ``summary.json``.
@@ -331,7 +348,7 @@ def evaluate(
         raise ValueError(f"--batch must be at least 1, got {batch}")
     if video_every < 1:
         raise ValueError(f"video_every must be at least 1, got {video_every}")
-    seeds = eval_seeds(n)
+    seeds = eval_seeds(n, seed_set)
     overlap = _dataset_seeds(target) & set(seeds)
     if overlap:
         raise ValueError(f"evaluation seeds {sorted(overlap)[:5]} were used to record the training data")
@@ -481,6 +498,7 @@ def evaluate(
         "policy": target.name,
         "task": task,
         **({"cube_region": env_kw["cube_region"]} if "cube_region" in env_kw else {}),
+        **({"seed_set": seed_set} if seed_set != "evaluation" else {}),
         **summarize(done),
         "inference_ms_per_step": latency,
         "batched_inference_ms_per_trial_step": (
@@ -498,7 +516,7 @@ def evaluate(
     summary["manifest"] = make_manifest(
         command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}",
         sc.name,
-        f"eval_seeds({n}) = {EVAL_SEED_BASE} + i, i < {n}",
+        f"eval_seeds({n}, {seed_set!r}) = {SEED_SETS[seed_set]} + i, i < {n}",
         wall_total,
         checkpoint=str(target.checkpoint) if target.checkpoint else EXPERT,
         training=_training_manifest(target),
@@ -635,6 +653,13 @@ def add_cli(subparsers) -> None:
         help="cube_in_box: where the cube starts, a region of uaf_mini.sim.scene.CUBE_REGIONS "
         "(default: the scale's training region; held_out: the out-of-distribution check)",
     )
+    p.add_argument(
+        "--seed-set",
+        default="evaluation",
+        choices=sorted(SEED_SETS),
+        help="evaluation (default): the seeds of reported results; selection: a disjoint list for "
+        "choosing a checkpoint or a setting before it is evaluated on the evaluation seeds",
+    )
     p.add_argument("--no-video", action="store_true", help="write no videos")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cli_eval)
@@ -646,6 +671,7 @@ def format_summary(s: dict) -> str:
     clo, chi = s["completed_ci95"]
     t = s["mean_execution_time_s"]
     where = f" (cube region {s['cube_region']})" if s.get("cube_region") else ""
+    where += f" ({s['seed_set']} seeds)" if s.get("seed_set") else ""
     lines = [
         f"{s['policy']} on {s['task']}{where}: {s['trials']} trials",
         f"  mean success    {100 * s['mean_success']:.1f} %  "
@@ -678,6 +704,7 @@ def _cli_eval(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
         cube_region=args.cube_region,
+        seed_set=args.seed_set,
     )
     print(format_summary(s))
     print(f"wrote {args.out}/{SUMMARY_FILE}", file=sys.stderr)

@@ -210,12 +210,26 @@ PRESETS: dict[str, ActPreset] = {
 }
 
 
-def get_preset(scale: str | Scale | None = None, **overrides: Any) -> ActPreset:
+#: Fields of a scale's preset that change when a policy trains on the cached maps of a frozen
+#: encoder (``uaf train --encoder``, :mod:`uaf_mini.encoder`). A step then costs only the
+#: transformer side (about a quarter of an end-to-end step at batch 8 on the course machine,
+#: at four times the batch), so the same minutes buy four times the batch and more steps: the
+#: course recipe on cached maps is 10 000 steps of batch 32 (320 000 samples, against 24 000).
+ON_CACHED_MAPS: dict[str, dict[str, Any]] = {
+    "smoke": {},
+    "course": {"batch_size": 32, "steps": 10_000, "checkpoint_every": 1000},
+    "paper": {},
+}
+
+
+def get_preset(scale: str | Scale | None = None, cached_maps: bool = False, **overrides: Any) -> ActPreset:
     """Return the preset of a scale, with optional field overrides.
 
     Args:
         scale: Scale name or :class:`~uaf_mini.scale.Scale`; ``None`` reads
             ``UAF_SCALE``.
+        cached_maps: The preset for training on a frozen encoder's cached maps
+            (:data:`ON_CACHED_MAPS` applied before the overrides).
         **overrides: Preset fields to replace (e.g. ``steps=200``); ``None``
             values are ignored.
 
@@ -224,6 +238,8 @@ def get_preset(scale: str | Scale | None = None, **overrides: Any) -> ActPreset:
     """
     sc = scale if isinstance(scale, Scale) else get_scale(scale)
     preset = PRESETS[sc.name]
+    if cached_maps:
+        preset = replace(preset, **ON_CACHED_MAPS[sc.name])
     overrides = {k: v for k, v in overrides.items() if v is not None}
     unknown = set(overrides) - set(ActPreset.__dataclass_fields__)
     if unknown:

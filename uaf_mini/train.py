@@ -437,7 +437,9 @@ def _prepare(
     unknown = set(overrides) - set(ActPreset.__dataclass_fields__)
     if unknown:
         raise ValueError(f"unknown preset field(s) {sorted(unknown)}")
-    p = replace(preset if preset is not None else get_preset(sc), **overrides)
+    p = replace(
+        preset if preset is not None else get_preset(sc, cached_maps=encoder is not None), **overrides
+    )
     dataset_root = Path(dataset_root)
     run_dir = Path(out_dir)
     enc_id = None

@@ -212,12 +212,15 @@ PRESETS: dict[str, ActPreset] = {
 
 #: Fields of a scale's preset that change when a policy trains on the cached maps of a frozen
 #: encoder (``uaf train --encoder``, :mod:`uaf_mini.encoder`). A step then costs only the
-#: transformer side (about a quarter of an end-to-end step at batch 8 on the course machine,
-#: at four times the batch), so the same minutes buy four times the batch and more steps: the
-#: course recipe on cached maps is 10 000 steps of batch 32 (320 000 samples, against 24 000).
+#: transformer side (on the course machine, a step of batch 32 on cached maps takes about a
+#: quarter of an end-to-end step of batch 8), so the same minutes buy four times the batch and
+#: more steps. The course step count, 4000 of batch 32 (128 000 samples, against 24 000 end to
+#: end), was chosen in closed loop on the selection seeds (``uaf eval --seed-set selection``)
+#: from the checkpoints of one 10 000-step run of ``A`` on ``cube_in_box``: success rose to
+#: 4000 steps and fell after it (the evaluation chapter shows the curve).
 ON_CACHED_MAPS: dict[str, dict[str, Any]] = {
     "smoke": {},
-    "course": {"batch_size": 32, "steps": 10_000, "checkpoint_every": 1000},
+    "course": {"batch_size": 32, "steps": 4000, "checkpoint_every": 1000},
     "paper": {},
 }
 

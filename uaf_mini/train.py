@@ -229,8 +229,9 @@ def validation_l1(
 def _batch(pre, dataset: MaskedDataset, rows, features) -> dict:
     """A pre-processed batch; with a feature cache, the cached maps stand in for the images."""
     batch = pre(dataset.get_batch(rows))
-    if features is not None:
-        batch.update(features.lookup(rows))
+    if features is not None:  # on the device the pre-processor moved the batch to
+        device = batch[layout.STATE_KEY].device
+        batch.update({k: v.to(device) for k, v in features.lookup(rows).items()})
     return batch
 
 

@@ -33,6 +33,21 @@ def trained(cube, tmp_path_factory):
     return out, info
 
 
+def _train_on_maps(cube, encoder_dir, run_dir):
+    """A smoke-sized A run on the encoder's cached maps."""
+    return train_policy(
+        "A",
+        cube,
+        run_dir,
+        scale="smoke",
+        steps=4,
+        overrides=QUICK,
+        progress=False,
+        verbose=False,
+        encoder=encoder_dir,
+    )
+
+
 def test_pretext_targets_of_cubes_and_cans():
     cube = [{"object_positions": [[0.3, -0.1, 0.77]]}, {"object_positions": [[0.28, 0.15, 0.77]]}]
     t, names = pretext_targets(cube)
@@ -134,17 +149,7 @@ def test_policy_on_cached_maps_keeps_the_encoder_and_reloads_with_plain_lerobot(
     from lerobot.policies.act import ACTPolicy
 
     out, info = trained
-    res = train_policy(
-        "A",
-        cube,
-        tmp_path / "A",
-        scale="smoke",
-        steps=4,
-        overrides=QUICK,
-        progress=False,
-        verbose=False,
-        encoder=out,
-    )
+    res = _train_on_maps(cube, out, tmp_path / "A")
     run = json.loads((tmp_path / "A" / "run.json").read_text())
     assert run["encoder"] == {"dir": str(out.resolve()), "backbone_sha256": info["backbone_sha256"]}
     assert res.summary["encoder"] == run["encoder"]
@@ -177,17 +182,7 @@ def _stack(policy, batch):
 
 def test_resume_with_another_encoder_is_refused(trained, cube, tmp_path):
     out, _ = trained
-    train_policy(
-        "A",
-        cube,
-        tmp_path / "A",
-        scale="smoke",
-        steps=4,
-        overrides=QUICK,
-        progress=False,
-        verbose=False,
-        encoder=out,
-    )
+    _train_on_maps(cube, out, tmp_path / "A")
     with pytest.raises(ValueError, match="encoder"):  # the same run without the encoder: refused
         train_policy(
             "A",

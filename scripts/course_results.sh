@@ -165,34 +165,26 @@ evaluate A_enc@10000 "$TR/A_enc/final" 50
 collect
 
 use sort_cans
-# every take kept, as when these results were made (before failed takes were skipped): the operator
-# completes only about 4 in 10 can trials perfectly, so skipping would discard most takes
-record --keep-failed
-train A A
-evaluate A "$TR/A/final" 20
+# the careful operator (three drop slots per box, a low release, a carry height that clears the
+# placed cans; see uaf_mini.teleop.operator) completes nearly every take, so failed takes are skipped
+# as for the cube. The results made before it, with every take kept, are no longer made by this script.
+record
 evaluate expert expert 20
-collect
-train WA-P WA-P
-evaluate WA-P "$TR/WA-P/final" 20
-collect
-# learning curve of A on sort_cans
-evaluate A@1000 "$TR/A/checkpoints/001000" 20
-evaluate A@2000 "$TR/A/checkpoints/002000" 20
-collect
-
-# A continued to 6000 steps: a copy of the A run (seed 0) resumed from its 3000-step checkpoint
-if [[ ! -d $TR/A_6000 ]]; then
-  cp -r "$TR/A" "$TR/A_6000.tmp" && rm -f "$TR/A_6000.tmp/summary.json" && mv "$TR/A_6000.tmp" "$TR/A_6000"
-fi
-train A_6000 A --steps 6000
-evaluate A_6000 "$TR/A_6000/final" 20
-evaluate A_6000@4500 "$TR/A_6000/checkpoints/004500" 20
-collect
-# lever (a) on the cans: the task's frozen encoder (pretext: the cans' start positions and colours), and A
-# on its cached maps with the recipe's step count
+# the encoder recipe first (lever (a)): the task's frozen encoder (pretext: the cans' start positions
+# and colours), then A and WA-P on its cached maps with the recipe's step count
 encoder
 train A_enc A --encoder "$ENC"
 evaluate A_enc "$TR/A_enc/final" 20
+collect
+train WA-P_enc WA-P --encoder "$ENC"
+evaluate WA-P_enc "$TR/WA-P_enc/final" 20
+collect
+# end to end, the course preset
+train A A
+evaluate A "$TR/A/final" 20
+collect
+train WA-P WA-P
+evaluate WA-P "$TR/WA-P/final" 20
 collect
 
 # WA-P on the cube encoder's cached maps: the sensor comparison of Table I with the encoder recipe

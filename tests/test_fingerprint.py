@@ -55,15 +55,23 @@ def test_a_result_without_fingerprint_is_flagged():
     assert "no simulator fingerprint" in staleness_note({"command": "x"})
 
 
-def test_a_result_of_the_former_cube_region_is_stale_for_the_cube_only():
-    """Results made before layouts were fingerprinted had the cube in the former 10 x 40 cm patch."""
+def test_a_result_made_before_layouts_were_fingerprinted_compares_with_the_former_layout(monkeypatch):
+    """Such results had the cube in the former 10 x 40 cm patch and four drop slots per can box."""
+    from uaf_mini.sim import scene
+
     fp = fingerprint.sim_fingerprint("course")
     before = {k: v for k, v in fp.items() if k != "layout"}  # what such a result stored
-    assert "layout differ" in fingerprint.stale_reason(before, task="cube_in_box")
-    assert fingerprint.stale_reason(before, task="sort_cans") is None
     m = {"command": "uaf eval ...", "sim_fingerprint": before}
-    assert "layout differ" in staleness_note(m, task="cube_in_box")
-    assert staleness_note(m, task="sort_cans") is None
+    for task in ("cube_in_box", "sort_cans"):  # today's cube region and three slots differ from both
+        assert "layout differ" in fingerprint.stale_reason(before, task=task)
+        assert "layout differ" in staleness_note(m, task=task)
+    # with the four slots of that time the cans' layout is the former one again, the cube's is not
+    monkeypatch.setattr(scene, "BOX_SLOTS", fingerprint._FOUR_SLOTS)
+    fingerprint._cached.cache_clear()
+    before = {k: v for k, v in fingerprint.sim_fingerprint("course").items() if k != "layout"}
+    assert fingerprint.stale_reason(before, task="sort_cans") is None
+    assert "layout differ" in fingerprint.stale_reason(before, task="cube_in_box")
+    fingerprint._cached.cache_clear()
 
 
 def test_a_changed_cube_region_makes_cube_results_stale(monkeypatch):

@@ -44,22 +44,29 @@ def _layout(task: str, scale: str, cube_rects=None) -> str:
 
             cube_rects = scene.CUBE_REGIONS[get_scale(scale).cube_region]
         return _hash({"cube_rects": cube_rects, "cube_yaw": scene.CUBE_YAW})
-    return _hash({"can_row_x": scene.CAN_ROW_X, "can_jitter": scene.CAN_JITTER})
+    layout = {"can_row_x": scene.CAN_ROW_X, "can_jitter": scene.CAN_JITTER}
+    if scene.BOX_SLOTS != _FOUR_SLOTS:  # the slots cap the cans of one colour (results before kept four)
+        layout["box_slots"] = scene.BOX_SLOTS
+    return _hash(layout)
+
+
+#: The 2 x 2 drop slots of a sort_cans box before the careful operator's three.
+_FOUR_SLOTS = ((-0.040, -0.048), (0.040, -0.048), (-0.040, 0.048), (0.040, 0.048))
 
 
 def former_layout(scale: str) -> dict:
     """The layout fingerprint of results made before layouts were fingerprinted.
 
     Until then the cube started in one 10 x 40 cm patch
-    (:data:`uaf_mini.sim.scene.FORMER_CUBE_REGION`) at every scale, and the
-    cans as today; a stored fingerprint without a ``layout`` entry is compared
+    (:data:`uaf_mini.sim.scene.FORMER_CUBE_REGION`) at every scale, and a
+    sort_cans box had four drop slots; a stored fingerprint without a ``layout`` entry is compared
     against this.
     """
     from uaf_mini.sim import scene
 
     return {
         "cube_in_box": _layout("cube_in_box", scale, scene.FORMER_CUBE_REGION),
-        "sort_cans": _layout("sort_cans", scale),
+        "sort_cans": _hash({"can_row_x": scene.CAN_ROW_X, "can_jitter": scene.CAN_JITTER}),
     }
 
 

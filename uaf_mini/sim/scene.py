@@ -41,6 +41,7 @@ CUBE_MASS = 0.02
 CUBE_RGBA = (0.95, 0.75, 0.10, 1.0)
 
 BOX_WALL = 0.006
+BOX_FLOOR = 0.006  # thickness of a box's floor slab
 BOX_HEIGHT = 0.055
 #: Box centres (x, y) and inner half sizes (x, y), per task.
 SORT_BOXES = {
@@ -87,8 +88,13 @@ FORMER_CUBE_REGION = (((0.25, 0.35), (-0.20, 0.20)),)
 CUBE_YAW = 0.5  # the cube's yaw is drawn from [-CUBE_YAW, CUBE_YAW]
 
 MAX_CANS = 6
-#: Drop slots inside a sort_cans box, relative to its centre (2 x 2 cans).
-BOX_SLOTS = ((-0.040, -0.048), (0.040, -0.048), (-0.040, 0.048), (0.040, 0.048))
+#: Drop slots inside a sort_cans box, relative to its centre (x, y): a
+#: triangle of three cans, two in the near row and one in the far row. The far
+#: slot stays 1.3 cm short of where the thumb passes while it grasps a can of
+#: the row, and every slot leaves about 7 mm to the walls and 2 cm to its
+#: neighbours; a box's 16 x 20 cm leaves no room for a fourth can with the
+#: three-finger hand around it. A trial has at most three cans of one colour.
+BOX_SLOTS = ((0.025, 0.0), (-0.040, -0.057), (-0.040, 0.057))
 
 
 def can_row_y(n_cans: int) -> np.ndarray:
@@ -126,8 +132,8 @@ def _add_box(wb, name: str, centre, inner_half, rgba, height: float = BOX_HEIGHT
         body,
         name=f"{name}_floor",
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[hx + t, hy + t, 0.003],
-        pos=[0, 0, 0.003],
+        size=[hx + t, hy + t, BOX_FLOOR / 2],
+        pos=[0, 0, BOX_FLOOR / 2],
         rgba=rgba,
     )
     walls = {

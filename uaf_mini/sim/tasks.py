@@ -33,6 +33,9 @@ SUBTASKS = ("move_to_object", "grasp", "move_to_box", "in_box")
 HOME_SITE = {"left": np.array([0.24, 0.22, 0.94]), "right": np.array([0.24, -0.22, 0.94])}
 HOME_TOLERANCE = 0.05
 LIFT_HEIGHT = 0.02
+#: A hand that let an object go is releasing it until it is off the object and
+#: its grasp point is this far (m) from the object's centre.
+RELEASE_DISTANCE = 0.08
 
 
 def max_duration(task: str, n_cans: int) -> float:
@@ -133,6 +136,7 @@ class Task:
         self.progress: list[ObjectProgress] = []
         self.events: dict[str, int] = {}
         self._active_contacts: set = set()
+        self._letting_go: dict[str, str] = {}  # object -> the side that last held it, while it still touches
         self.meta: dict = {}
 
     # ------------------------------------------------------------------ reset
@@ -149,6 +153,7 @@ class Task:
         """
         self.events = {"rim_contact": 0, "placed_object_contact": 0, "table_contact_while_holding": 0}
         self._active_contacts = set()
+        self._letting_go = {}
         self.progress = []
         if self.name == "sort_cans":
             ys = scene.can_row_y(n_cans)
@@ -211,18 +216,32 @@ class Task:
         return float(np.linalg.norm(d))
 
     def update(self, data: mujoco.MjData) -> list[str]:
-        """Update the scores from the current state; return new contact events."""
+        """Update the scores from the current state; return new contact events.
+
+        Contact events count bumps, not the task's own contacts: the table
+        under an object counts only once the object has been lifted (not
+        while the hand closes on it where it stands), and the pads of the
+        hand that just let an object go do not count as touching a placed
+        object until they have come off it.
+        """
         touching: dict[str, set] = {o: set() for o in self.obj_geom}
         new_events: list[str] = []
         current: set = set()
         placed = {p.name for p in self.progress if p.scores["in_box"] >= 1.0}
-        holding = {o for o in self.obj_geom if self._held(o, data)}
+        holder = {o: self._holder(o, data) for o in self.obj_geom}
+        holding = {o for o, side in holder.items() if side is not None}
+        for o in holding:
+            self._letting_go[o] = holder[o]
+        lifted = {p.name for p in self.progress if p.scores["grasp"] >= 1.0}
+        still_touching: set = set()
         for i in range(data.ncon):
             c = data.contact[i]
             g1, g2 = c.geom1, c.geom2
             for ga, gb in ((g1, g2), (g2, g1)):
                 if ga in self.geom_obj and gb in self.robot_geom_side:
                     touching[self.geom_obj[ga]].add(gb)
+                    if self._letting_go.get(self.geom_obj[ga]) == self.robot_geom_side[gb]:
+                        still_touching.add(self.geom_obj[ga])
                 is_actor = ga in self.robot_geom_side or (
                     ga in self.geom_obj and self.geom_obj[ga] in holding
                 )
@@ -230,14 +249,31 @@ class Task:
                     continue
                 if gb in self.rim_geoms:
                     current.add(("rim_contact", ga, gb))
-                if gb == self.table_geom and ga in self.geom_obj and self.geom_obj[ga] in holding:
+                if (
+                    gb == self.table_geom
+                    and ga in self.geom_obj
+                    and self.geom_obj[ga] in holding
+                    and self.geom_obj[ga] in lifted
+                ):
                     current.add(("table_contact_while_holding", ga, gb))
                 if (
                     gb in self.geom_obj
                     and self.geom_obj[gb] in placed
                     and self.geom_obj.get(ga) != self.geom_obj[gb]
+                    and not (
+                        ga in self.robot_geom_side
+                        and self._letting_go.get(self.geom_obj[gb]) == self.robot_geom_side[ga]
+                    )
                 ):
                     current.add(("placed_object_contact", ga, gb))
+        for o, side in list(self._letting_go.items()):
+            # The release ends when the hand is off the object and has moved away from it.
+            away = (
+                np.linalg.norm(data.site_xpos[self.grasp_site[side]] - data.xpos[self.obj_body[o]])
+                > RELEASE_DISTANCE
+            )
+            if o not in holding and o not in still_touching and away:
+                del self._letting_go[o]
         for ev in current - self._active_contacts:
             self.events[ev[0]] += 1
             new_events.append(ev[0])
@@ -289,8 +325,8 @@ class Task:
         t = float(np.clip(np.dot(point - pos, axis), -scene.CAN_HALF_HEIGHT, scene.CAN_HALF_HEIGHT))
         return float(np.linalg.norm(point - (pos + t * axis)))
 
-    def _held(self, obj: str, data: mujoco.MjData) -> bool:
-        """True when pads of one hand touch the object on opposite sides."""
+    def _holder(self, obj: str, data: mujoco.MjData) -> str | None:
+        """The hand (``left``/``right``) whose pads touch the object on opposite sides, or ``None``."""
         gid = self.obj_geom[obj]
         sides: dict[str, set] = {}
         for i in range(data.ncon):
@@ -303,7 +339,14 @@ class Task:
                 "thumb" if "thumb" in body else "finger" if ("middle" in body or "index" in body) else "palm"
             )
             sides.setdefault(self.robot_geom_side[other], set()).add(finger)
-        return any({"thumb", "finger"} <= f for f in sides.values())
+        for side, fingers in sides.items():
+            if {"thumb", "finger"} <= fingers:
+                return side
+        return None
+
+    def _held(self, obj: str, data: mujoco.MjData) -> bool:
+        """True when pads of one hand touch the object on opposite sides."""
+        return self._holder(obj, data) is not None
 
     # ---------------------------------------------------------------- queries
     def at_home(self, data: mujoco.MjData) -> bool:

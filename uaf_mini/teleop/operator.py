@@ -63,10 +63,22 @@ class OperatorStyle:
     gaze_noise: float = 0.006
 
 
-#: A can's bottom lies this far below the grasp point (grasped 2 cm above its centre).
-CAN_BELOW_GRASP = 0.077
-#: Height of a can's bottom above the box rim when it is let go (m).
-CAN_DROP_CLEARANCE = 0.01
+#: The operator grasps a can this far (m) above its centre ...
+CAN_GRASP_ABOVE_CENTRE = 0.02
+#: ... so its bottom hangs this far below the grasp point (it sags 2 mm in the grip).
+CAN_BELOW_GRASP = scene.CAN_HALF_HEIGHT + CAN_GRASP_ABOVE_CENTRE + 0.002
+#: Height of a can's bottom above the box floor when it is let go (m): low
+#: enough that the can lands upright, high enough that the pads stay above the
+#: cans already in the box.
+CAN_RELEASE_HEIGHT = 0.01
+#: Pad opening (m) at which the hand lets a can go: a few millimetres wider than the can.
+CAN_RELEASE_WIDTH = 0.072
+#: Clearance (m) of a carried can's bottom above the tops of the placed cans.
+CAN_CARRY_CLEARANCE = 0.04
+#: Across the body, the arc first backs out of the can row to this x (m) ...
+CROSS_BACK_X = 0.31
+#: ... and crests this much (m) above the carry height over the boxes' shared wall.
+CROSS_CREST = 0.04
 #: Pause over the slot before opening the hand (s).
 CAN_SETTLE = 0.3
 GRASP_LIFT = 0.002  # pinch 2 mm above the cube's centre
@@ -186,15 +198,18 @@ class EmulatedOperator:
     def _plan_cans(self) -> None:
         used_slots = {b: set() for b in ("box_red", "box_green")}
         objects = self.scene.objects
+        # A careful operator carries a can high enough to clear every can
+        # already standing in a box, and lets go just above the box floor.
+        placed_top = scene.TABLE_TOP + scene.BOX_FLOOR + 2 * scene.CAN_HALF_HEIGHT
+        carry_z = placed_top + CAN_CARRY_CLEARANCE + CAN_BELOW_GRASP
         for i, p in enumerate(objects):
             side = p.side
             s = 1.0 if side == "left" else -1.0
             rot = palm_down_rotation(side)
             can = p.position.copy()
             off = self.offset + self.rng.normal(0.0, self.style.approach_offset, 3) * np.array([1, 1, 0.3])
-            grasp = can + np.array([0.0, 0.0, 0.02]) + off
+            grasp = can + np.array([0.0, 0.0, CAN_GRASP_ABOVE_CENTRE]) + off
             pre = grasp + np.array([-0.01, 0.0, 0.09])
-            carry_z = scene.TABLE_TOP + 0.19
             wide = self.shaper.shape(side, "can", 0.094)
             closed = self.shaper.shape(side, "can", 0.046)
             centre = np.array(scene.SORT_BOXES[p.colour][0])
@@ -204,72 +219,44 @@ class EmulatedOperator:
                 [
                     drop_xy[0],
                     drop_xy[1],
-                    scene.TABLE_TOP + scene.BOX_HEIGHT + CAN_DROP_CLEARANCE + CAN_BELOW_GRASP,
+                    scene.TABLE_TOP + scene.BOX_FLOOR + CAN_RELEASE_HEIGHT + CAN_BELOW_GRASP,
                 ]
             )
+            above = np.array([drop[0], drop[1], carry_z])
             box_gaze = np.array([centre[0], centre[1], scene.TABLE_TOP + 0.03])
             # Reaching across the body, a person turns the hand toward the target.
             shoulder_y = s * robot.SHOULDER_OFFSET[1]
             yaw = float(np.clip(np.arctan2(drop[1] - shoulder_y, drop[0]) * 0.8, -0.7, 0.7))
             rot_box = palm_down_rotation(side, yaw=yaw)
             can_gaze = can - np.array([0, 0, 0.02])
+            lift = np.array([grasp[0] - 0.03, grasp[1], carry_z])
             self._add(Segment("approach", self._dur(1.4), pre, wide, can_gaze, side, rot, i))
             self._add(Segment("descend", self._dur(0.8), grasp, wide, can_gaze, side, rot, i))
             self._add(Segment("grasp", self._dur(0.6), grasp, closed, can_gaze, side, rot, i))
-            self._add(
-                Segment(
-                    "lift",
-                    self._dur(0.7),
-                    np.array([grasp[0] - 0.03, grasp[1], carry_z]),
-                    closed,
-                    can_gaze,
-                    side,
-                    rot,
-                    i,
+            self._add(Segment("lift", self._dur(0.7), lift, closed, can_gaze, side, rot, i))
+            # The two boxes give each hand two transport modes with distinct
+            # paths (see the module docstring): to the box on the hand's own
+            # side in one diagonal sweep, or across the body along an arc
+            # that first backs out of the row and crests over the boxes'
+            # shared wall.
+            if (drop[1] > 0) == (side == "left"):
+                self._add(Segment("transport", self._dur(1.3), above, closed, box_gaze, side, rot_box, i))
+            else:
+                back = np.array([CROSS_BACK_X, grasp[1], carry_z])
+                crest = np.array(
+                    [0.5 * (CROSS_BACK_X + drop[0]), 0.5 * (grasp[1] + drop[1]), carry_z + CROSS_CREST]
                 )
-            )
-            # Back out of the row first, then across to the box: the two
-            # boxes give each hand two distinct transport paths.
-            self._add(
-                Segment(
-                    "transport",
-                    self._dur(0.6),
-                    np.array([0.31, grasp[1], carry_z]),
-                    closed,
-                    box_gaze,
-                    side,
-                    rot,
-                    i,
-                )
-            )
-            self._add(
-                Segment(
-                    "transport",
-                    self._dur(1.0),
-                    np.array([drop[0], drop[1], carry_z]),
-                    closed,
-                    box_gaze,
-                    side,
-                    rot_box,
-                    i,
-                )
-            )
-            self._add(Segment("lower", self._dur(0.5), drop, closed, box_gaze, side, rot_box, i))
+                self._add(Segment("transport", self._dur(0.6), back, closed, box_gaze, side, rot, i))
+                self._add(Segment("transport", self._dur(0.6), crest, closed, box_gaze, side, rot_box, i))
+                self._add(Segment("transport", self._dur(0.6), above, closed, box_gaze, side, rot_box, i))
+            self._add(Segment("lower", self._dur(0.8), drop, closed, box_gaze, side, rot_box, i))
             if CAN_SETTLE > 0:  # hold still over the slot before letting go
                 self.segments.append(Segment("settle", CAN_SETTLE, drop, closed, box_gaze, side, rot_box, i))
-            self._add(Segment("release", self._dur(0.6), drop, open_pose(side), box_gaze, side, rot_box, i))
-            self._add(
-                Segment(
-                    "retreat",
-                    self._dur(0.6),
-                    drop + np.array([0.0, 0.0, 0.10]),
-                    open_pose(side),
-                    box_gaze,
-                    side,
-                    rot_box,
-                    i,
-                )
-            )
+            # Open just enough to let go, and keep that opening straight up
+            # out of the box: the pads stay clear of the cans beside the slot.
+            loose = self.shaper.shape(side, "can", CAN_RELEASE_WIDTH)
+            self._add(Segment("release", self._dur(0.6), drop, loose, box_gaze, side, rot_box, i))
+            self._add(Segment("retreat", self._dur(0.7), above, loose, box_gaze, side, rot_box, i))
             nxt = objects[i + 1] if i + 1 < len(objects) else None
             if nxt is None or nxt.side != side:
                 self._add(
@@ -308,17 +295,19 @@ class EmulatedOperator:
     def _pick_slot(box: str, centre, side: str, used: set) -> tuple[float, float]:
         s = 1.0 if side == "left" else -1.0
 
-        # Prefer slots on the hand's own side (less reach across the body),
-        # then the far row of the box (larger x first).
+        # The far slot first, then the near row on the hand's own side first
+        # (less reach across the body). Filled the other way round, the hand
+        # that places the far can last comes down between the two near cans,
+        # and more cans end up leaning on a wall.
         def key(slot):
             y = centre[1] + slot[1]
-            return (-s * y, -slot[0])  # own side first, then the far row
+            return (-slot[0], -s * y)
 
         for slot in sorted(scene.BOX_SLOTS, key=key):
             if slot not in used:
                 used.add(slot)
                 return slot
-        return (0.0, 0.0)
+        raise ValueError(f"{box} has no free slot left ({len(scene.BOX_SLOTS)} slots)")
 
     def _plan_cube(self) -> None:
         p = self.scene.objects[0]

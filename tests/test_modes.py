@@ -1,0 +1,84 @@
+"""The two transport modes of sort_cans, their average, and the contact events of a careful operator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import uaf_mini
+from uaf_mini import modes
+from uaf_mini.record import episode_seed
+from uaf_mini.rollout import rollout
+from uaf_mini.sim import scene
+from uaf_mini.teleop.operator import OperatorAgent, run_demonstration
+
+
+@pytest.fixture(scope="module")
+def comparison():
+    carries, rims = modes.operator_carries([episode_seed(0, k) for k in range(8)], can_index=0, n_cans=2)
+    return carries, rims, modes.transport_modes(carries, rims)
+
+
+def test_clearance_of_a_can_against_a_wall_and_a_can():
+    wall = np.array([[0.0, 0.0, 0.05, 0.003, 0.1, 0.05]])  # a wall 6 mm thick along y, 10 cm high
+    r = scene.CAN_RADIUS
+    h = scene.CAN_HALF_HEIGHT
+    beside = np.array([[0.003 + r + 0.02, 0.0, 0.06]])  # 2 cm beside it, overlapping in height
+    above = np.array([[0.0, 0.0, 0.1 + h + 0.03]])  # 3 cm above its top
+    through = np.array([[0.0, 0.0, 0.06]])
+    assert modes.clearance(beside, wall)[0] == pytest.approx(0.02)
+    assert modes.clearance(above, wall)[0] == pytest.approx(0.03)
+    assert modes.clearance(through, wall)[0] < 0
+    standing = np.array([[0.0, 0.2, 0.0, 2 * h]])
+    assert modes.clearance(np.array([[0.0, 0.2 - 2 * r - 0.01, h]]), np.zeros((0, 6)), standing)[0] == pytest.approx(
+        0.01
+    )
+
+
+def test_the_average_of_the_two_modes_hits_a_rim_that_each_mode_clears(comparison):
+    carries, _, mc = comparison
+    assert {c.box for c in carries} == {"box_red", "box_green"}
+    assert mc.clearance["box_red"] > 0.005 and mc.clearance["box_green"] > 0.005
+    assert mc.clearance["average"] < 0  # the mean runs down into the boxes' shared wall
+    # and it leaves the envelope: farther from every demonstration than any carry from its mode
+    assert mc.outside.max() > mc.spread
+    # the mean ends between the boxes, where no demonstration goes
+    assert abs(mc.average[-1, 1]) < 0.03
+    assert all(abs(m[-1, 1]) > 0.05 for m in mc.mode_means.values())
+
+
+def test_both_modes_need_both_boxes(comparison):
+    carries, rims, _ = comparison
+    with pytest.raises(ValueError, match="both boxes"):
+        modes.transport_modes([c for c in carries if c.box == "box_red"], rims)
+
+
+def test_grasping_an_object_where_it_stands_is_not_a_table_contact():
+    env = uaf_mini.make_env("cube_in_box", render_cameras=False)
+    events = [run_demonstration(env, s)["event_counts"] for s in (0, 1)]
+    env.close()
+    assert all(e["table_contact_while_holding"] == 0 for e in events), events
+
+
+def test_the_hand_letting_go_of_its_can_is_not_a_placed_object_contact():
+    """With one can there is no other placed can: every such event would be the release itself."""
+    env = uaf_mini.make_env("sort_cans", render_cameras=False, n_cans=1)
+    agent = OperatorAgent(env)
+    touched_after_placed = []
+
+    def watch(obs, action, info):
+        p = env.task.progress[0]
+        if p.scores["in_box"] >= 1.0:
+            gid = env.task.obj_geom[p.name]
+            touched_after_placed.append(
+                any(
+                    gid in (c.geom1, c.geom2) and ({c.geom1, c.geom2} - {gid}) & set(env.task.robot_geom_side)
+                    for c in env.data.contact[: env.data.ncon]
+                )
+            )
+
+    out = [rollout(env, agent, s, callback=watch).as_dict() for s in (0, 1, 2)]
+    env.close()
+    assert all(o["success"] == 1.0 for o in out)
+    assert any(touched_after_placed)  # the pads were still on the placed can: the rule matters
+    assert all(o["event_counts"]["placed_object_contact"] == 0 for o in out)

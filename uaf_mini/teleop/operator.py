@@ -17,7 +17,15 @@ in the data, not to be an optimal planner:
   to grasp, then the target box) with a lag; for the cube, a short visual
   search comes first;
 * in ``sort_cans`` each can goes to the red or the green box by colour, so
-  every hand has two distinct transport paths and the dataset is bimodal.
+  every hand has two transport modes with distinct paths: to the box on its
+  own side in one diagonal sweep, or across the body along an arc that backs
+  out of the can row and crests over the boxes' shared wall. The dataset is
+  bimodal, and the pointwise mean of the two modes runs into that wall
+  (:mod:`uaf_mini.modes` measures it);
+* care with the cans, as a person takes it: a carried can clears the cans
+  already in the boxes by :data:`CAN_CARRY_CLEARANCE`, it is set down
+  :data:`CAN_RELEASE_HEIGHT` above the box floor instead of dropped, and the
+  hand opens just past the can and leaves the box that narrow.
 """
 
 from __future__ import annotations

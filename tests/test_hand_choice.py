@@ -26,3 +26,39 @@ def test_hand_choice_reports_side_hand_and_reach(tmp_path):
     assert abs(rows[1]["closest_m"] - 0.01) < 1e-9
     assert rows[2]["cube_side"] == "right" and rows[2]["moving_hand"] == "left" and not rows[2]["right_hand"]
     assert np.allclose(rows[2]["reach_xy"], [0.3, -0.10])
+
+
+def _carry(start, drop, n=60):
+    """A can lifted 15 cm from ``start``, carried over and set down at ``drop``."""
+    up = np.linspace(start, start + [0, 0, 0.15], n // 3)
+    over = np.linspace(up[-1], np.r_[drop[:2], start[2] + 0.15], n // 3)
+    down = np.linspace(over[-1], np.r_[drop[:2], start[2] + 0.005], n - 2 * (n // 3))
+    return np.concatenate([up, over, down])
+
+
+def test_can_drops_classifies_where_each_carried_can_came_down(tmp_path):
+    import uaf_mini
+    from uaf_mini.diagnostics import can_drops
+    from uaf_mini.sim import scene
+
+    env = uaf_mini.make_env("sort_cans", scale="smoke", render_cameras=False, n_cans=2)
+    traj = tmp_path / "trajectories"
+    traj.mkdir()
+    want = {}
+    for seed, target in ((7, "correct box"), (8, "between the boxes"), (9, "wrong box")):
+        env.reset(seed=seed)
+        colour = env.episode_meta["colours"][0]
+        start = np.array(env.episode_meta["object_positions"][0])
+        own = np.array(scene.SORT_BOXES[colour][0])
+        other = np.array(scene.SORT_BOXES["green" if colour == "red" else "red"][0])
+        drop = {"correct box": own, "between the boxes": np.array([own[0], 0.0]), "wrong box": other}[target]
+        can0 = _carry(start, drop)
+        can1 = np.tile(env.episode_meta["object_positions"][1], (len(can0), 1))  # never lifted
+        np.savez(
+            traj / f"seed_{seed}.npz", t=np.arange(len(can0)) * 0.1, object_can_0=can0, object_can_1=can1
+        )
+        want[seed] = target
+    env.close()
+    rows = can_drops(tmp_path, scale="smoke")
+    assert [r["can"] for r in rows] == [0, 0, 0]  # the can that stayed in the row is not reported
+    assert {r["seed"]: r["where"] for r in rows} == want

@@ -30,9 +30,9 @@ def test_clearance_of_a_can_against_a_wall_and_a_can():
     assert modes.clearance(above, wall)[0] == pytest.approx(0.03)
     assert modes.clearance(through, wall)[0] < 0
     standing = np.array([[0.0, 0.2, 0.0, 2 * h]])
-    assert modes.clearance(np.array([[0.0, 0.2 - 2 * r - 0.01, h]]), np.zeros((0, 6)), standing)[0] == pytest.approx(
-        0.01
-    )
+    assert modes.clearance(np.array([[0.0, 0.2 - 2 * r - 0.01, h]]), np.zeros((0, 6)), standing)[
+        0
+    ] == pytest.approx(0.01)
 
 
 def test_the_average_of_the_two_modes_hits_a_rim_that_each_mode_clears(comparison):

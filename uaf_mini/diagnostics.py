@@ -111,3 +111,88 @@ def hand_choice(eval_dir: str | Path) -> list[dict]:
             }
         )
     return out
+
+
+def can_drops(eval_dir: str | Path, scale: str | None = None) -> list[dict]:
+    """Where each carried can came down in the trials of a ``sort_cans`` evaluation.
+
+    The operator lowers every can straight into a slot of its box. A policy
+    that averages the two transport modes of a hand (to the box on its own
+    side, or across the body to the other) brings the can down between the
+    boxes, onto their shared wall, or into the wrong box. This reads the
+    trajectories (``trajectories/seed_<seed>.npz``), replays each trial's
+    reset to learn the cans' colours, and reports for every can that was
+    lifted where it first came down below the boxes' rims after its highest
+    point (or where it ended, if it never came down).
+
+    Args:
+        eval_dir: An evaluation folder written by ``uaf eval`` with trajectories.
+        scale: The scale the evaluation ran at (default: the one in its ``eval.json``).
+
+    Returns:
+        One dict per lifted can: ``seed``, ``can``, ``colour``, ``drop_xy``
+        and ``where``: ``correct box``, ``wrong box``, ``between the boxes``
+        (the can overlaps their shared wall) or ``elsewhere``.
+    """
+    import json
+
+    from uaf_mini.env import make_env
+    from uaf_mini.sim import scene
+    from uaf_mini.sim.tasks import LIFT_HEIGHT
+
+    eval_dir = Path(eval_dir)
+    if scale is None:
+        info = json.loads((eval_dir / "eval.json").read_text())
+        scale = info.get("scale")
+    rim_top = (
+        scene.TABLE_TOP + scene.BOX_HEIGHT + scene.CAN_HALF_HEIGHT
+    )  # can centre when its bottom is at the rims
+    shared = scene.BOX_WALL + scene.CAN_RADIUS  # a can centred this close to y = 0 stands on the shared wall
+    out = []
+    paths = sorted(eval_dir.glob("trajectories/seed_*.npz"))
+    if not paths:
+        raise ValueError(f"{eval_dir} has no trajectories/seed_*.npz; evaluate with `uaf eval` to write them")
+    env = None
+    try:
+        for path in paths:
+            z = np.load(path)
+            cans = sorted(k for k in z.files if k.startswith("object_can_"))
+            if env is None:
+                env = make_env("sort_cans", scale=scale, render_cameras=False, n_cans=len(cans))
+            seed = int(path.stem.split("_")[1])
+            env.reset(seed=seed)
+            colours = env.episode_meta["colours"]
+            for k, key in enumerate(cans):
+                p = z[key]
+                if p[:, 2].max() - p[0, 2] < LIFT_HEIGHT:
+                    continue  # never lifted
+                top = int(p[:, 2].argmax())
+                below = np.flatnonzero(p[top:, 2] < rim_top)
+                xy = p[top + below[0], :2] if below.size else p[-1, :2]
+                own = f"box_{colours[k]}"
+                inside = {b: bool(np.all(np.abs(xy - c) <= h)) for b, (c, h) in _sort_boxes(scene).items()}
+                if abs(xy[1]) < shared and scene.TABLE_X[0] < xy[0] < scene.TABLE_X[0] + 0.2:
+                    where = "between the boxes"
+                elif inside[own]:
+                    where = "correct box"
+                elif any(inside.values()):
+                    where = "wrong box"
+                else:
+                    where = "elsewhere"
+                out.append(
+                    {
+                        "seed": seed,
+                        "can": k,
+                        "colour": colours[k],
+                        "drop_xy": [float(v) for v in xy],
+                        "where": where,
+                    }
+                )
+    finally:
+        if env is not None:
+            env.close()
+    return out
+
+
+def _sort_boxes(scene) -> dict:
+    return {f"box_{c}": (np.array(centre), np.array(half)) for c, (centre, half) in scene.SORT_BOXES.items()}

@@ -222,7 +222,8 @@ class Task:
         under an object counts only once the object has been lifted (not
         while the hand closes on it where it stands), and the pads of the
         hand that just let an object go do not count as touching a placed
-        object until they have come off it.
+        object until they have come off it and the hand has moved
+        :data:`RELEASE_DISTANCE` away.
         """
         touching: dict[str, set] = {o: set() for o in self.obj_geom}
         new_events: list[str] = []
@@ -343,10 +344,6 @@ class Task:
             if {"thumb", "finger"} <= fingers:
                 return side
         return None
-
-    def _held(self, obj: str, data: mujoco.MjData) -> bool:
-        """True when pads of one hand touch the object on opposite sides."""
-        return self._holder(obj, data) is not None
 
     # ---------------------------------------------------------------- queries
     def at_home(self, data: mujoco.MjData) -> bool:

@@ -76,8 +76,7 @@ CAN_GRASP_ABOVE_CENTRE = 0.02
 #: ... so its bottom hangs this far below the grasp point (it sags 2 mm in the grip).
 CAN_BELOW_GRASP = scene.CAN_HALF_HEIGHT + CAN_GRASP_ABOVE_CENTRE + 0.002
 #: Height of a can's bottom above the box floor when it is let go (m): low
-#: enough that the can lands upright, high enough that the pads stay above the
-#: cans already in the box.
+#: enough that the can lands upright (let go from 3.5 cm or more, cans tip over).
 CAN_RELEASE_HEIGHT = 0.01
 #: Pad opening (m) at which the hand lets a can go: a few millimetres wider than the can.
 CAN_RELEASE_WIDTH = 0.072

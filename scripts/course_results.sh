@@ -204,6 +204,7 @@ if needed A A@held_out A@1000 A@2000; then
   evaluate A@2000 "$TR/A/checkpoints/002000" 20
   collect
 fi
+one_policy WA-P WA-P 50  # the paper's richest camera set, end to end
 if needed A_native A_native@1000 A_native@2000; then  # A on the native 96x128 images
   record
   train A_native A --image-downsample 1
@@ -212,7 +213,6 @@ if needed A_native A_native@1000 A_native@2000; then  # A on the native 96x128 i
   evaluate A_native@2000 "$TR/A_native/checkpoints/002000" 20
   collect
 fi
-one_policy WA-P WA-P 50  # the paper's richest camera set, end to end
 }
 
 cans_results() {

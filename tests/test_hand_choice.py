@@ -7,12 +7,16 @@ import numpy as np
 from uaf_mini.diagnostics import hand_choice
 
 
-def _trial(folder, seed, cube_y, moving):
+def _trial(folder, seed, cube_y, moving, other=None):
+    """One trial: the ``moving`` hand goes to 1 cm above the cube, ``other`` (if given) to that point."""
     t = np.arange(50) * 0.1
     cube = np.tile([0.3, cube_y, 0.77], (50, 1))
     home = {"left": np.array([0.2, 0.2, 0.9]), "right": np.array([0.2, -0.2, 0.9])}
     ee = {s: np.tile(home[s], (50, 1)) for s in home}
     ee[moving] = home[moving] + np.linspace(0, 1, 50)[:, None] * (cube[0] + [0, 0, 0.01] - home[moving])
+    if other is not None:
+        s = "right" if moving == "left" else "left"
+        ee[s] = home[s] + np.linspace(0, 1, 50)[:, None] * (np.asarray(other) - home[s])
     np.savez(folder / f"seed_{seed}.npz", t=t, ee_left=ee["left"], ee_right=ee["right"], object_cube=cube)
 
 
@@ -26,6 +30,21 @@ def test_hand_choice_reports_side_hand_and_reach(tmp_path):
     assert abs(rows[1]["closest_m"] - 0.01) < 1e-9
     assert rows[2]["cube_side"] == "right" and rows[2]["moving_hand"] == "left" and not rows[2]["right_hand"]
     assert np.allclose(rows[2]["reach_xy"], [0.3, -0.10])
+
+
+def test_hand_choice_reports_both_hands_when_the_idle_one_moves_as_well(tmp_path):
+    traj = tmp_path / "trajectories"
+    traj.mkdir()
+    # the left hand reaches the cube on the left; the right one goes 30 cm out as well
+    _trial(traj, 1, 0.12, "left", other=[0.35, 0.02, 0.95])
+    # the right hand goes only 3 cm: the left one is still the moving hand
+    _trial(traj, 2, 0.12, "left", other=[0.2, -0.17, 0.9])
+    rows = {r["seed"]: r for r in hand_choice(tmp_path)}
+    assert rows[1]["moving_hand"] == "both" and not rows[1]["right_hand"]
+    assert rows[1]["moved_m"]["right"] > 0.1
+    assert abs(rows[1]["closest_m"] - 0.01) < 1e-9  # of the hand that came closer (the left)
+    assert np.allclose(rows[1]["reach_xy"], [0.3, 0.12])
+    assert rows[2]["moving_hand"] == "left" and rows[2]["right_hand"]
 
 
 def _carry(start, drop, n=60):

@@ -72,23 +72,34 @@ def open_loop_errors(
     return {"frames": int(len(err)), "per_part_rad": per_part, "per_joint_rad": per_joint}
 
 
+#: In :func:`hand_choice`, both hands count as moving when the one that moved
+#: less went at least this fraction as far from its start as the other (the
+#: operator's idle hand stays within a centimetre).
+BOTH_HANDS_FRACTION = 0.5
+
+
 def hand_choice(eval_dir: str | Path) -> list[dict]:
     """Which hand went for the cube in each trial of a ``cube_in_box`` evaluation.
 
     The operator picks the cube with the hand on its side (``y > 0``: left).
-    A policy that does not see where the cube is cannot make that choice and
-    tends to use one hand, aimed at where cubes usually are. This reads the
-    committed trajectories (``trajectories/seed_<seed>.npz``) and, per trial,
-    reports the cube's side, the hand that moved farther from its start, and
-    how close that hand's pinch point came to the cube.
+    A policy that does not see where the cube is cannot make that choice: it
+    tends to use one hand, aimed at where cubes usually are, or to send both
+    hands out. This reads the committed trajectories
+    (``trajectories/seed_<seed>.npz``) and, per trial, reports the cube's
+    side, the hand that moved from its start (``"both"`` when the other hand
+    moved at least :data:`BOTH_HANDS_FRACTION` as far), and how close the
+    moving hand's pinch point came to the cube.
 
     Args:
         eval_dir: An evaluation folder written by ``uaf eval`` with trajectories.
 
     Returns:
-        One dict per trial: ``seed``, ``cube_xy``, ``cube_side``, ``moving_hand``,
-        ``right_hand`` (the moving hand is the cube's side), ``closest_m`` (of
-        the moving hand to the cube) and ``reach_xy`` (where it came closest).
+        One dict per trial: ``seed``, ``cube_xy``, ``cube_side``, ``moving_hand``
+        (``"left"``, ``"right"`` or ``"both"``), ``right_hand`` (only the hand
+        on the cube's side moved), ``moved_m`` (each hand's largest distance
+        from its start), ``closest_m`` (of the moving hand to the cube; with
+        both hands moving, of the one that came closer) and ``reach_xy``
+        (where it came closest).
     """
     out = []
     for path in sorted(Path(eval_dir, "trajectories").glob("seed_*.npz")):
@@ -96,18 +107,21 @@ def hand_choice(eval_dir: str | Path) -> list[dict]:
         cube = z["object_cube"][0]
         moved = {s: float(np.linalg.norm(z[f"ee_{s}"] - z[f"ee_{s}"][0], axis=1).max()) for s in layout.SIDES}
         hand = max(moved, key=moved.get)
-        dist = np.linalg.norm(z[f"ee_{hand}"] - z["object_cube"], axis=1)
-        i = int(dist.argmin())
+        both = min(moved.values()) >= BOTH_HANDS_FRACTION * moved[hand]
+        dist = {s: np.linalg.norm(z[f"ee_{s}"] - z["object_cube"], axis=1) for s in layout.SIDES}
+        near = min(layout.SIDES, key=lambda s: dist[s].min()) if both else hand
+        i = int(dist[near].argmin())
         side = "left" if cube[1] > 0 else "right"
         out.append(
             {
                 "seed": int(path.stem.split("_")[1]),
                 "cube_xy": [float(cube[0]), float(cube[1])],
                 "cube_side": side,
-                "moving_hand": hand,
-                "right_hand": hand == side,
-                "closest_m": float(dist[i]),
-                "reach_xy": [float(z[f"ee_{hand}"][i, 0]), float(z[f"ee_{hand}"][i, 1])],
+                "moving_hand": "both" if both else hand,
+                "right_hand": not both and hand == side,
+                "moved_m": moved,
+                "closest_m": float(dist[near][i]),
+                "reach_xy": [float(z[f"ee_{near}"][i, 0]), float(z[f"ee_{near}"][i, 1])],
             }
         )
     return out

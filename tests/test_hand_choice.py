@@ -47,6 +47,18 @@ def test_hand_choice_reports_both_hands_when_the_idle_one_moves_as_well(tmp_path
     assert rows[2]["moving_hand"] == "left" and rows[2]["right_hand"]
 
 
+def test_hand_choice_does_not_call_two_idle_hands_both(tmp_path):
+    traj = tmp_path / "trajectories"
+    traj.mkdir()
+    # the left hand goes 2 cm toward the cube, the right one 1.5 cm: neither reaches
+    _trial(traj, 1, 0.12, "right", other=[0.2, 0.18, 0.9])
+    z = dict(np.load(traj / "seed_1.npz"))
+    z["ee_right"] = z["ee_right"][0] + np.linspace(0, 1, 50)[:, None] * [0.0, 0.015, 0.0]
+    np.savez(traj / "seed_1.npz", **z)
+    (row,) = hand_choice(tmp_path)
+    assert row["moving_hand"] == "left" and row["right_hand"]
+
+
 def _carry(start, drop, n=60):
     """A can lifted 15 cm from ``start``, carried over and set down at ``drop``."""
     up = np.linspace(start, start + [0, 0, 0.15], n // 3)

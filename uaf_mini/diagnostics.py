@@ -74,8 +74,11 @@ def open_loop_errors(
 
 #: In :func:`hand_choice`, both hands count as moving when the one that moved
 #: less went at least this fraction as far from its start as the other (the
-#: operator's idle hand stays within a centimetre).
+#: operator's idle hand stays within a centimetre) and the other went at least
+#: :data:`MIN_REACH_M` (a trial in which neither hand goes anywhere is not one
+#: that uses both).
 BOTH_HANDS_FRACTION = 0.5
+MIN_REACH_M = 0.05
 
 
 def hand_choice(eval_dir: str | Path) -> list[dict]:
@@ -107,7 +110,7 @@ def hand_choice(eval_dir: str | Path) -> list[dict]:
         cube = z["object_cube"][0]
         moved = {s: float(np.linalg.norm(z[f"ee_{s}"] - z[f"ee_{s}"][0], axis=1).max()) for s in layout.SIDES}
         hand = max(moved, key=moved.get)
-        both = min(moved.values()) >= BOTH_HANDS_FRACTION * moved[hand]
+        both = moved[hand] >= MIN_REACH_M and min(moved.values()) >= BOTH_HANDS_FRACTION * moved[hand]
         dist = {s: np.linalg.norm(z[f"ee_{s}"] - z["object_cube"], axis=1) for s in layout.SIDES}
         near = min(layout.SIDES, key=lambda s: dist[s].min()) if both else hand
         i = int(dist[near].argmin())

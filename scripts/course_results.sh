@@ -133,8 +133,9 @@ collect() {  # copies every finished result of both tasks into data/; leaves the
     done
   done
   # the committed copies name files relative to the checkout, not by this machine's absolute paths
-  find data/course_eval -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.csv' \) \
-    -exec grep -l "$PWD/" {} + 2>/dev/null | xargs -r sed -i "s#$PWD/##g"
+  # (grep -l exits 1 where no file names one; that is not a failure of the collection)
+  { find data/course_eval -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.csv' \) \
+    -exec grep -l "$PWD/" {} + 2>/dev/null || true; } | xargs -r sed -i "s#$PWD/##g"
   [[ -n $keep ]] && use "$keep"
   return 0
 }

@@ -61,6 +61,7 @@ def main(argv=None) -> int:
             scale.name,
             f"800000000 + s, s < {args.seeds}, at every grid point",
             time.time() - t0,
+            task="cube_in_box",  # the map is about the cube alone: a change to the can task leaves it current
         ),
     }
     print(

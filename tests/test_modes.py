@@ -97,11 +97,29 @@ def test_the_hand_turns_its_thumb_away_from_a_can_standing_behind():
     assert np.linalg.norm(thumb - [0.28, 0.105]) > np.linalg.norm(np.array([0.295, 0.13]) - [0.28, 0.105])
 
 
-def _grasp_contacts(monkeypatch, dodge: float) -> int:
-    """Placed-can contacts while the operator reaches for and grasps the cans (six cans, one trial)."""
-    monkeypatch.setattr(operator, "MAX_DODGE", dodge)
-    monkeypatch.setattr(operator, "BLOCK_DY", 0.0)  # the far slot is filled first, whatever stands behind it
-    env = uaf_mini.make_env("sort_cans", render_cameras=False, n_cans=6)
+def _grasp_contacts(
+    monkeypatch, dodge: float, block_dy: float = 0.0, look_again: bool = True, scale: str | None = None
+) -> int:
+    """Placed-can contacts while the operator reaches for and grasps the cans (six cans, one trial).
+
+    Args:
+        dodge: How far the hand may turn (:data:`~uaf_mini.teleop.operator.MAX_DODGE`).
+        block_dy: :data:`~uaf_mini.teleop.operator.BLOCK_DY` (0: the far slot is
+            filled first, whatever stands behind it).
+        look_again: Whether the operator re-plans the heading from where the cans
+            stand as each reach begins (:meth:`EmulatedOperator._look_again`).
+        scale: The scale of the scene (its timing and noise).
+    """
+    with monkeypatch.context() as mp:  # undone on return: one test may compare several settings
+        mp.setattr(operator, "MAX_DODGE", dodge)
+        mp.setattr(operator, "BLOCK_DY", block_dy)
+        if not look_again:
+            mp.setattr(EmulatedOperator, "_look_again", lambda self, seg: None)
+        return _count_grasp_contacts(scale)
+
+
+def _count_grasp_contacts(scale: str | None) -> int:
+    env = uaf_mini.make_env("sort_cans", scale=scale, render_cameras=False, n_cans=6)
     agent = OperatorAgent(env)
     update, counted = env.task.update, []
 
@@ -123,6 +141,13 @@ def test_turning_the_hand_keeps_the_thumb_off_the_cans_in_the_boxes(monkeypatch)
     dodge = operator.MAX_DODGE
     assert _grasp_contacts(monkeypatch, 0.0) > 0  # without turning, the thumb hits a placed can
     assert _grasp_contacts(monkeypatch, dodge) == 0
+
+
+def test_looking_again_before_a_reach_keeps_the_thumb_off_a_can_that_stands_off_its_slot(monkeypatch):
+    """At paper scale a can set down stands off its slot, and the heading planned from the slot is wrong."""
+    dodge, block = operator.MAX_DODGE, operator.BLOCK_DY
+    assert _grasp_contacts(monkeypatch, dodge, block, look_again=False, scale="paper") > 0
+    assert _grasp_contacts(monkeypatch, dodge, block, look_again=True, scale="paper") == 0
 
 
 def test_the_far_slot_waits_while_a_row_can_stands_behind_it():

@@ -82,9 +82,13 @@ def former_layout(scale: str) -> dict:
 #: --task cube_in_box --seeds 4`` prints the same hash of the operator's action
 #: stream at commit 2e3e0dd (the last with hash 9ffd00cd...) and at the code
 #: of hash 2a105908... (``48987d45a44ef18d``); the cube reach map re-made
-#: with it matches the earlier map on every grid point.
+#: with it matches the earlier map on every grid point. It changed again when
+#: segments gained an ``on_start`` hook (the can operator looks again as a
+#: reach begins): ``scripts/operator_actions.py --task cube_in_box --seeds 4``
+#: prints ``17e8e4d11bab6986`` with the code of hash fed7c837... and with that
+#: of hash 573619b1....
 EQUIVALENT_OPERATOR_CODE: dict[str, dict[str, str]] = {
-    "cube_in_box": {"9ffd00cd7304f988": "2a1059085b612a9b"},
+    "cube_in_box": {"9ffd00cd7304f988": "2a1059085b612a9b", "fed7c837310584c9": "573619b1a0a89bab"},
 }
 #: The same for results made before the per-task hashes, which carry only the
 #: hash of all the operator's constants: that hash, and the per-task hashes of
@@ -99,7 +103,7 @@ EQUIVALENT_OPERATOR: dict[str, dict[str, str]] = {
 #: The methods of :class:`~uaf_mini.teleop.operator.EmulatedOperator` that only
 #: one task's planner runs.
 _PLANNERS = {
-    "sort_cans": ("_plan_cans", "_clear_yaw", "_pick_slot", "_reachable"),
+    "sort_cans": ("_plan_cans", "_look_again", "_clear_yaw", "_pick_slot", "_reachable"),
     "cube_in_box": ("_plan_cube",),
 }
 

@@ -45,8 +45,8 @@ BOX_FLOOR = 0.006  # thickness of a box's floor slab
 BOX_HEIGHT = 0.055
 #: Box centres (x, y) and inner half sizes (x, y), per task.
 SORT_BOXES = {
-    "red": ((0.255, 0.105), (0.08, 0.10)),
-    "green": ((0.255, -0.105), (0.08, 0.10)),
+    "red": ((0.250, 0.105), (0.09, 0.10)),
+    "green": ((0.250, -0.105), (0.09, 0.10)),
 }
 CUBE_BOX = ((0.425, 0.0), (0.045, 0.075))
 CUBE_BOX_HEIGHT = 0.045
@@ -90,11 +90,13 @@ CUBE_YAW = 0.5  # the cube's yaw is drawn from [-CUBE_YAW, CUBE_YAW]
 MAX_CANS = 6
 #: Drop slots inside a sort_cans box, relative to its centre (x, y): a
 #: triangle of three cans, two in the near row and one in the far row. The far
-#: slot stays 1.3 cm short of where the thumb passes while it grasps a can of
-#: the row, and every slot leaves about 7 mm to the walls and 2 cm to its
-#: neighbours; a box's 16 x 20 cm leaves no room for a fourth can with the
-#: three-finger hand around it. A trial has at most three cans of one colour.
-BOX_SLOTS = ((0.025, 0.0), (-0.040, -0.057), (-0.040, 0.057))
+#: can stands 3.6 cm from each near can edge to edge, so that a hand lowering
+#: a can into one slot keeps its fingers off the cans in the others; the cans
+#: keep 1.2 cm to the near wall, 1.7 cm to the far wall and 1 cm to the side
+#: walls of a box 18 x 20 cm inside, which leaves no room for a fourth can
+#: with the three-finger hand around it. A trial has at most three cans of one
+#: colour.
+BOX_SLOTS = ((0.040, 0.0), (-0.045, -0.057), (-0.045, 0.057))
 
 
 def can_row_y(n_cans: int) -> np.ndarray:

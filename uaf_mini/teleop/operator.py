@@ -30,11 +30,15 @@ in the data, not to be an optimal planner:
   :data:`CAN_RELEASE_HEIGHT` above the box floor instead of dropped, the
   hand opens just past the can and leaves the box that narrow, and, reaching
   for a can of the row, it turns so that the thumb stays off the cans already
-  standing in the boxes behind it (:meth:`EmulatedOperator._clear_yaw`).
+  standing in the boxes behind it (:meth:`EmulatedOperator._clear_yaw`),
+  looking again as each reach begins to see where the placed cans actually
+  stand (:meth:`EmulatedOperator._look_again`), and it lifts a grasped can
+  :data:`CAN_LIFT_CLEAR` straight up before backing out of the row.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -90,6 +94,9 @@ CAN_GRIP_WIDTH = 0.046
 CAN_RELEASE_WIDTH = 0.072
 #: Clearance (m) of a carried can's bottom above the tops of the placed cans.
 CAN_CARRY_CLEARANCE = 0.04
+#: A grasped can first goes this far (m) straight up, clear of the cans beside
+#: it in the row, before the hand backs out of the row toward the carry height.
+CAN_LIFT_CLEAR = 0.08
 #: Across the body, the arc first backs out of the can row to this x (m) ...
 CROSS_BACK_X = 0.31
 #: ... and crests this much (m) above the carry height over the boxes' shared wall.
@@ -105,7 +112,7 @@ HAND_REACH = ((0.62, 0.072), (-0.62, 0.072), (np.pi, 0.105))
 #: Radius (m) of a finger link around those points.
 FINGER_RADIUS = 0.01
 #: Clearance (m) the operator keeps between the fingers and a neighbouring can.
-FINGER_CLEARANCE = 0.006
+FINGER_CLEARANCE = 0.012
 #: How far (rad) the operator turns the hand from its natural heading to keep
 #: the fingers off a neighbouring can.
 MAX_DODGE = 0.8
@@ -169,6 +176,8 @@ class Segment:
     hand_start: np.ndarray | None = None
     rot_start: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    #: Called with the segment as it begins (the operator looks again before moving on).
+    on_start: Callable[[Segment], None] | None = None
 
 
 class EmulatedOperator:
@@ -292,10 +301,20 @@ class EmulatedOperator:
             placed.append(drop[:2].copy())
             can_gaze = can - np.array([0, 0, 0.02])
             lift = np.array([grasp[0] - 0.03, grasp[1], carry_z])
-            self._add(Segment("approach", self._dur(1.4), pre, wide, can_gaze, side, rot, i))
+            clear = grasp + np.array([0.0, 0.0, min(CAN_LIFT_CLEAR, carry_z - grasp[2])])
+            # As each reach begins, the operator looks again and turns the hand
+            # from where the cans stand now (a can set down stands a centimetre
+            # or two from its slot).
+            self._add(
+                Segment(
+                    "approach", self._dur(1.4), pre, wide, can_gaze, side, rot, i, on_start=self._look_again
+                )
+            )
             self._add(Segment("descend", self._dur(0.8), grasp, wide, can_gaze, side, rot, i))
             self._add(Segment("grasp", self._dur(0.6), grasp, closed, can_gaze, side, rot, i))
-            self._add(Segment("lift", self._dur(0.7), lift, closed, can_gaze, side, rot, i))
+            # straight up out of the row first, then back toward the carry height
+            self._add(Segment("lift", self._dur(0.3), clear, closed, can_gaze, side, rot, i))
+            self._add(Segment("lift", self._dur(0.5), lift, closed, can_gaze, side, rot, i))
             # The two boxes give each hand two transport modes with distinct
             # paths (see the module docstring): to the box on the hand's own
             # side in one diagonal sweep, or across the body along an arc
@@ -358,6 +377,29 @@ class EmulatedOperator:
         q0 = self.env.privileged_state().qpos
         res = self.ik[side].solve(q0, pos, rot, q_rest=self._rest(side), iterations=80)
         return res.pos_error < REACH_TOL and res.rot_error < 0.05
+
+    def _look_again(self, seg: Segment) -> None:
+        """Re-plan the hand's heading for the reach that ``seg`` begins, from where the cans stand now.
+
+        The plan turned the hand from the slots the placed cans were meant
+        for; a can set down stands a centimetre or two from its slot, and a
+        heading planned from the slot can put the thumb on it. Like a person
+        who glances over the boxes before reaching into the row, the operator
+        reads where every other can stands (:meth:`G1TaskEnv.privileged_state`)
+        and turns the hand for this reach, its descent, the grasp and the
+        lift (:meth:`_clear_yaw`).
+        """
+        i = seg.object_index
+        objects = self.env.privileged_state().objects
+        others = [q.position[:2] for j, q in enumerate(objects) if j != i]
+        rot = palm_down_rotation(seg.side, yaw=self._clear_yaw(objects[i].position[:2], 0.0, others))
+        seg.rot = rot
+        for nxt in self.segments:
+            if nxt.extra.get("pause"):
+                continue
+            if nxt.object_index != i or nxt.name not in ("descend", "grasp", "lift"):
+                break
+            nxt.rot = rot
 
     @staticmethod
     def _clear_yaw(at, nominal: float, cans, limit: float = None, reach=None, reachable=None) -> float:
@@ -575,6 +617,8 @@ class EmulatedOperator:
         return out.astype(np.float32)
 
     def _start_segment(self, seg: Segment) -> None:
+        if seg.on_start is not None:
+            seg.on_start(seg)
         if seg.target is not None:
             seg.start = self.site_pos[seg.side].copy()
             seg.rot_start = self.site_rot[seg.side].copy()

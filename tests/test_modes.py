@@ -175,3 +175,52 @@ def test_setting_a_can_down_the_hand_turns_only_as_far_as_the_arm_reaches():
         at, 0.19, [far_can], operator.PLACE_DODGE, reach, reachable=lambda y: False
     )
     assert kept == 0.19
+
+
+def _thumb_clearance(at, yaw, cans, reach):
+    """The smallest gap (m) between the closed hand's reaches at heading ``yaw`` and ``cans``."""
+    return min(
+        np.linalg.norm(np.array(at) + r * np.array([np.cos(yaw + h), np.sin(yaw + h)]) - np.array(c))
+        - scene.CAN_RADIUS
+        - operator.FINGER_RADIUS
+        for h, r in reach
+        for c in cans
+    )
+
+
+def test_setting_a_can_down_across_the_body_keeps_the_thumb_between_the_near_cans():
+    # the left hand sets a can into the green box's far slot with both near slots taken
+    centre = np.array(scene.SORT_BOXES["green"][0])
+    far, *near = sorted(scene.BOX_SLOTS, key=lambda s: -s[0])
+    at, cans = centre + far, [centre + s for s in near]
+    turned = -0.49  # the heading turned toward the far box (about what the plan gives)
+    assert _thumb_clearance(at, turned, cans, operator.PLACE_REACH) >= operator.FINGER_CLEARANCE
+    # ... but the thumb, behind the can, comes down on a near can at that heading
+    assert _thumb_clearance(at, turned, cans, operator.PLACE_REACH_ACROSS) < 0
+    dodged = EmulatedOperator._clear_yaw(
+        at, turned, cans, operator.MAX_DODGE, operator.PLACE_REACH_ACROSS, reachable=lambda y: True
+    )
+    assert _thumb_clearance(at, dodged, cans, operator.PLACE_REACH_ACROSS) >= operator.FINGER_CLEARANCE
+
+
+def test_the_planned_cross_body_placements_keep_every_finger_off_the_placed_cans():
+    # paper scale, seed 0: the left hand's third can goes into the far slot between two placed cans
+    env = uaf_mini.make_env("sort_cans", scale="paper", render_cameras=False)
+    agent = OperatorAgent(env)
+    env.reset(seed=0)
+    agent.reset(0)
+    op = agent.operator
+    drops = [s for s in op.segments if s.name == "lower"]
+    placed, checked = [], 0
+    for seg in drops:
+        at = seg.target[:2]
+        own_side = (at[1] > 0) == (seg.side == "left")
+        box_cans = [c for c in placed if np.linalg.norm(c - at) < 0.15]
+        if box_cans and not own_side:
+            yaw = float(np.arctan2(seg.rot[1, 0], seg.rot[0, 0]))
+            gap = _thumb_clearance(at, yaw, box_cans, operator.PLACE_REACH_ACROSS)
+            assert gap >= operator.FINGER_CLEARANCE - 1e-9, (seg.object_index, gap)
+            checked += 1
+        placed.append(np.array(at))
+    env.close()
+    assert checked >= 2

@@ -120,11 +120,17 @@ MAX_DODGE = 0.8
 #: within this lateral distance (m) of it: the thumb passes there as the hand
 #: closes around that can.
 BLOCK_DY = 0.04
-#: How far (rad) the operator turns the hand, setting a can down on its own
-#: side, so that no finger points at a can already in the box ...
+#: How far (rad) the operator turns the hand, setting a can down, so that no
+#: finger points at a can already in the box ...
 PLACE_DODGE = 0.4
 #: ... with the fingertips of the closed hand where they reach (see HAND_REACH) ...
 PLACE_REACH = ((0.62, 0.065), (-0.62, 0.065))
+#: ... and, across the body, its thumb as well (heading, radius as in HAND_REACH;
+#: measured on the closed hand as it lowers a can, from the corners of the thumb
+#: geoms' bounding boxes). On its own side the hand sets a can down facing
+#: forward and the thumb passes between the cans of the near row; turned toward
+#: the far box, the thumb swings toward one of them.
+PLACE_REACH_ACROSS = PLACE_REACH + ((np.pi, 0.095),)
 #: ... and only where the arm can hold that pose to within this many metres.
 REACH_TOL = 0.004
 GRASP_LIFT = 0.002  # pinch 2 mm above the cube's centre
@@ -283,7 +289,8 @@ class EmulatedOperator:
             # Reaching across the body, a person turns the hand toward the target.
             shoulder_y = s * robot.SHOULDER_OFFSET[1]
             yaw = float(np.clip(np.arctan2(drop[1] - shoulder_y, drop[0]) * 0.8, -0.7, 0.7))
-            if PLACE_DODGE > 0 and (drop[1] > 0) == (side == "left"):
+            own_side = (drop[1] > 0) == (side == "left")
+            if PLACE_DODGE > 0:
                 # Beside a can already in the box, a person turns the hand so
                 # that no finger points at it.
                 box_cans = [c for c in placed if np.linalg.norm(c - drop[:2]) < 0.15]
@@ -291,8 +298,8 @@ class EmulatedOperator:
                     drop[:2],
                     yaw,
                     box_cans,
-                    PLACE_DODGE,
-                    PLACE_REACH,
+                    PLACE_DODGE if own_side else MAX_DODGE,
+                    PLACE_REACH if own_side else PLACE_REACH_ACROSS,
                     reachable=lambda y, side=side, drop=drop: self._reachable(
                         side, drop, palm_down_rotation(side, yaw=y)
                     ),
@@ -320,7 +327,7 @@ class EmulatedOperator:
             # side in one diagonal sweep, or across the body along an arc
             # that first backs out of the row and crests over the boxes'
             # shared wall.
-            if (drop[1] > 0) == (side == "left"):
+            if own_side:
                 self._add(Segment("transport", self._dur(1.3), above, closed, box_gaze, side, rot_box, i))
             else:
                 back = np.array([CROSS_BACK_X, grasp[1], carry_z])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -143,11 +144,46 @@ def test_turning_the_hand_keeps_the_thumb_off_the_cans_in_the_boxes(monkeypatch)
     assert _grasp_contacts(monkeypatch, dodge) == 0
 
 
-def test_looking_again_before_a_reach_keeps_the_thumb_off_a_can_that_stands_off_its_slot(monkeypatch):
-    """At paper scale a can set down stands off its slot, and the heading planned from the slot is wrong."""
-    dodge, block = operator.MAX_DODGE, operator.BLOCK_DY
-    assert _grasp_contacts(monkeypatch, dodge, block, look_again=False, scale="paper") > 0
-    assert _grasp_contacts(monkeypatch, dodge, block, look_again=True, scale="paper") == 0
+def test_looking_again_before_a_reach_keeps_the_thumb_off_a_can_that_stands_off_its_slot():
+    """A can set down off its slot makes the heading planned from the slot wrong.
+
+    The careful operator's cans land close enough to their slots that none of its 20
+    six-can trials needs the second look (``scripts/can_contacts.py``); here a placed can is
+    moved to where the thumb of the next reach comes down, and the operator looks again.
+    """
+    env = uaf_mini.make_env("sort_cans", scale="paper", render_cameras=False)
+    agent = OperatorAgent(env)
+    env.reset(seed=0)
+    agent.reset(0)
+    op, m = agent.operator, env.model
+    reach = next(s for s in op.segments if s.name == "approach" and s.object_index == 1)
+    follow = [s for s in op.segments if s.object_index == 1 and s.name in ("descend", "grasp", "lift")]
+    objects = env.privileged_state().objects
+    target = objects[1].position[:2]
+
+    def thumb_gap(rot, can_xy) -> float:
+        yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
+        heading, radius = operator.HAND_REACH[2]
+        thumb = target + radius * np.array([np.cos(yaw + heading), np.sin(yaw + heading)])
+        return float(np.linalg.norm(thumb - can_xy) - scene.CAN_RADIUS - operator.FINGER_RADIUS)
+
+    # the first can, set down in a box, stands right where the planned heading puts the thumb
+    planned_yaw = float(np.arctan2(reach.rot[1, 0], reach.rot[0, 0]))
+    heading, radius = operator.HAND_REACH[2]
+    off_slot = target + radius * np.array([np.cos(planned_yaw + heading), np.sin(planned_yaw + heading)])
+    off_slot = off_slot + np.array([0.0, 0.01])
+    adr = m.jnt_qposadr[m.body_jntadr[env.task.obj_body[objects[0].name]]]
+    env.data.qpos[adr : adr + 2] = off_slot
+    env.data.qpos[adr + 2] = scene.TABLE_TOP + scene.BOX_FLOOR + scene.CAN_HALF_HEIGHT
+    mujoco.mj_forward(m, env.data)
+    assert thumb_gap(reach.rot, off_slot) < 0  # as planned, the thumb comes down on it
+
+    while op.segments.pop(0) is not reach:  # the plan up to this reach has run
+        pass
+    op._look_again(reach)
+    assert thumb_gap(reach.rot, off_slot) >= operator.FINGER_CLEARANCE
+    assert all(s.rot is reach.rot for s in follow)  # the descent, grasp and lift turn with it
+    env.close()
 
 
 def test_the_far_slot_waits_while_a_row_can_stands_behind_it():
@@ -224,3 +260,57 @@ def test_the_planned_cross_body_placements_keep_every_finger_off_the_placed_cans
         placed.append(np.array(at))
     env.close()
     assert checked >= 2
+
+
+def test_the_operator_closes_the_hand_on_the_axis_of_the_can():
+    env = uaf_mini.make_env("sort_cans", scale="paper", render_cameras=False)
+    agent = OperatorAgent(env)
+    worst = 0.0
+    for seed in (8, 13):
+        env.reset(seed=seed)
+        agent.reset(seed)
+        objects = agent.operator.scene.objects
+        for seg in agent.operator.segments:
+            if seg.name == "grasp":
+                off = seg.target[:2] - objects[seg.object_index].position[:2]
+                worst = max(worst, float(np.linalg.norm(off)))
+    env.close()
+    assert 0.0 < worst <= operator.CAN_CENTRING + 1e-9
+
+
+class _Lifted(Exception):
+    pass
+
+
+def _first_can_rise(centring: float, monkeypatch) -> tuple[float, float]:
+    """How far (m) the first can of paper-scale seed 8 rises in the grip, and how far the hand does."""
+    env = uaf_mini.make_env("sort_cans", scale="paper", render_cameras=False)
+    agent = OperatorAgent(env)
+    z = {}
+    with monkeypatch.context() as mp:
+        mp.setattr(operator, "CAN_CENTRING", centring)
+
+        def watch(obs, action, info):
+            op = agent.operator
+            seg, name = op._current, op.scene.objects[0].name
+            if seg is None or seg.object_index != 0:
+                return
+            can = float(env.data.xpos[env.task.obj_body[name]][2])
+            if seg.name == "grasp":
+                z["can"], z["hand"] = can, float(seg.target[2])
+            elif seg.name == "transport":
+                z["can_up"], z["hand_up"] = can, float(seg.start[2])
+                raise _Lifted
+
+        with pytest.raises(_Lifted):
+            rollout(env, agent, episode_seed(0, 8), callback=watch)
+    env.close()
+    return z["can_up"] - z["can"], z["hand_up"] - z["hand"]
+
+
+def test_a_can_grasped_off_its_axis_slips_and_one_grasped_on_it_does_not(monkeypatch):
+    # seed 8's first can: the approach offsets put the grasp point 1.2 cm off its axis
+    can, hand = _first_can_rise(1.0, monkeypatch)  # no centring
+    assert can < hand - 0.02
+    can, hand = _first_can_rise(operator.CAN_CENTRING, monkeypatch)
+    assert can == pytest.approx(hand, abs=0.01)

@@ -101,6 +101,12 @@ CAN_LIFT_CLEAR = 0.08
 CROSS_BACK_X = 0.31
 #: ... and crests this much (m) above the carry height over the boxes' shared wall.
 CROSS_CREST = 0.04
+#: A careful operator lines the open hand up on a can before closing it: seen
+#: from above, the grasp point stays within this distance (m) of the can's
+#: axis, whatever the approach offsets of the episode and the can. From about
+#: 1.1 cm off, the closing pads push the can outward, and it slips some 4 cm
+#: down in the grip as it is lifted and scrapes the rim of the box behind the row.
+CAN_CENTRING = 0.006
 #: Pause over the slot before opening the hand (s).
 CAN_SETTLE = 0.3
 #: Where the Dex3 hand reaches around the axis of a can it holds, seen from
@@ -269,6 +275,7 @@ class EmulatedOperator:
             standing = placed + [q.position[:2] for q in objects[i + 1 :]]
             rot = palm_down_rotation(side, yaw=self._clear_yaw(can[:2], 0.0, standing))
             off = self.offset + self.rng.normal(0.0, self.style.approach_offset, 3) * np.array([1, 1, 0.3])
+            off[:2] *= min(1.0, CAN_CENTRING / max(float(np.linalg.norm(off[:2])), 1e-9))
             grasp = can + np.array([0.0, 0.0, CAN_GRASP_ABOVE_CENTRE]) + off
             pre = grasp + np.array([-0.01, 0.0, 0.09])
             wide = self.shaper.shape(side, "can", 0.094)

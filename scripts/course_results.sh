@@ -107,7 +107,8 @@ collect() {  # copies every finished result of both tasks into data/; leaves the
     [[ -d $EV ]] || continue
     mkdir -p "$OUT"
     if [[ -f $DS/meta/uaf_episodes.jsonl ]]; then  # the master dataset's own metadata (not its frames)
-      mkdir -p "$OUT/dataset"
+      # (a file an earlier recording had, such as its list of skipped takes, goes with it)
+      rm -rf "${OUT:?}/dataset" && mkdir -p "$OUT/dataset"
       for f in info.json uaf_recording.json uaf_episodes.jsonl uaf_skipped_takes.jsonl; do
         [[ -f $DS/meta/$f ]] && cp "$DS/meta/$f" "$OUT/dataset/"
       done

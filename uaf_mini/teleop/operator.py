@@ -126,8 +126,9 @@ MAX_DODGE = 0.8
 #: within this lateral distance (m) of it: the thumb passes there as the hand
 #: closes around that can.
 BLOCK_DY = 0.04
-#: How far (rad) the operator turns the hand, setting a can down, so that no
-#: finger points at a can already in the box ...
+#: How far (rad) the operator turns the hand, setting a can down on its own
+#: side (across the body, up to MAX_DODGE), so that no finger points at a can
+#: already in the box ...
 PLACE_DODGE = 0.4
 #: ... with the fingertips of the closed hand where they reach (see HAND_REACH) ...
 PLACE_REACH = ((0.62, 0.065), (-0.62, 0.065))

@@ -144,6 +144,22 @@ def test_turning_the_hand_keeps_the_thumb_off_the_cans_in_the_boxes(monkeypatch)
     assert _grasp_contacts(monkeypatch, dodge) == 0
 
 
+def _heading(rot) -> float:
+    """The heading (rad) of the fingers of a hand with rotation ``rot``, seen from above."""
+    return float(np.arctan2(rot[1, 0], rot[0, 0]))
+
+
+def _thumb_clearance(at, yaw, cans, reach):
+    """The smallest gap (m) between the closed hand's reaches at heading ``yaw`` and ``cans``."""
+    return min(
+        np.linalg.norm(np.array(at) + r * np.array([np.cos(yaw + h), np.sin(yaw + h)]) - np.array(c))
+        - scene.CAN_RADIUS
+        - operator.FINGER_RADIUS
+        for h, r in reach
+        for c in cans
+    )
+
+
 def test_looking_again_before_a_reach_keeps_the_thumb_off_a_can_that_stands_off_its_slot():
     """A can set down off its slot makes the heading planned from the slot wrong.
 
@@ -160,16 +176,14 @@ def test_looking_again_before_a_reach_keeps_the_thumb_off_a_can_that_stands_off_
     follow = [s for s in op.segments if s.object_index == 1 and s.name in ("descend", "grasp", "lift")]
     objects = env.privileged_state().objects
     target = objects[1].position[:2]
+    thumb = (operator.HAND_REACH[2],)  # the open hand's thumb, behind the can
 
     def thumb_gap(rot, can_xy) -> float:
-        yaw = float(np.arctan2(rot[1, 0], rot[0, 0]))
-        heading, radius = operator.HAND_REACH[2]
-        thumb = target + radius * np.array([np.cos(yaw + heading), np.sin(yaw + heading)])
-        return float(np.linalg.norm(thumb - can_xy) - scene.CAN_RADIUS - operator.FINGER_RADIUS)
+        return _thumb_clearance(target, _heading(rot), [can_xy], thumb)
 
     # the first can, set down in a box, stands right where the planned heading puts the thumb
-    planned_yaw = float(np.arctan2(reach.rot[1, 0], reach.rot[0, 0]))
-    heading, radius = operator.HAND_REACH[2]
+    planned_yaw = _heading(reach.rot)
+    heading, radius = thumb[0]
     off_slot = target + radius * np.array([np.cos(planned_yaw + heading), np.sin(planned_yaw + heading)])
     off_slot = off_slot + np.array([0.0, 0.01])
     adr = m.jnt_qposadr[m.body_jntadr[env.task.obj_body[objects[0].name]]]
@@ -213,17 +227,6 @@ def test_setting_a_can_down_the_hand_turns_only_as_far_as_the_arm_reaches():
     assert kept == 0.19
 
 
-def _thumb_clearance(at, yaw, cans, reach):
-    """The smallest gap (m) between the closed hand's reaches at heading ``yaw`` and ``cans``."""
-    return min(
-        np.linalg.norm(np.array(at) + r * np.array([np.cos(yaw + h), np.sin(yaw + h)]) - np.array(c))
-        - scene.CAN_RADIUS
-        - operator.FINGER_RADIUS
-        for h, r in reach
-        for c in cans
-    )
-
-
 def test_setting_a_can_down_across_the_body_keeps_the_thumb_between_the_near_cans():
     # the left hand sets a can into the green box's far slot with both near slots taken
     centre = np.array(scene.SORT_BOXES["green"][0])
@@ -253,8 +256,7 @@ def test_the_planned_cross_body_placements_keep_every_finger_off_the_placed_cans
         own_side = (at[1] > 0) == (seg.side == "left")
         box_cans = [c for c in placed if np.linalg.norm(c - at) < 0.15]
         if box_cans and not own_side:
-            yaw = float(np.arctan2(seg.rot[1, 0], seg.rot[0, 0]))
-            gap = _thumb_clearance(at, yaw, box_cans, operator.PLACE_REACH_ACROSS)
+            gap = _thumb_clearance(at, _heading(seg.rot), box_cans, operator.PLACE_REACH_ACROSS)
             assert gap >= operator.FINGER_CLEARANCE - 1e-9, (seg.object_index, gap)
             checked += 1
         placed.append(np.array(at))

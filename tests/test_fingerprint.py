@@ -141,17 +141,6 @@ def test_an_operator_hash_verified_equivalent_is_not_stale(monkeypatch):
     assert "operator differ" in fingerprint.stale_reason(other, task="cube_in_box")
 
 
-def test_an_operator_hash_verified_at_one_scale_is_stale_at_the_others(monkeypatch):
-    now = fingerprint.sim_fingerprint("smoke")["operator_code"]["sort_cans"]
-    verified = {("sort_cans", "course"): {"0123456789abcdef": now}}
-    monkeypatch.setattr(fingerprint, "EQUIVALENT_OPERATOR_CODE_AT_SCALE", verified)
-    for scale in ("course", "paper"):
-        fp = fingerprint.sim_fingerprint(scale)
-        older = dict(fp, operator_code=dict(fp["operator_code"], sort_cans="0123456789abcdef"))
-        reason = fingerprint.stale_reason(older, task="sort_cans")
-        assert (reason is None) == (scale == "course"), (scale, reason)
-
-
 def test_a_can_constant_that_another_can_constant_reads_leaves_the_cube_hash(monkeypatch):
     from uaf_mini.teleop import operator
 

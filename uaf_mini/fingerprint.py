@@ -90,22 +90,6 @@ def former_layout(scale: str) -> dict:
 EQUIVALENT_OPERATOR_CODE: dict[str, dict[str, str]] = {
     "cube_in_box": {"9ffd00cd7304f988": "2a1059085b612a9b", "fed7c837310584c9": "573619b1a0a89bab"},
 }
-#: Operator-code hashes (per task and scale) of code verified to drive the
-#: operator exactly as a later hash does on every seed of the committed results
-#: of that task and scale, though not on every seed of every scale. The can
-#: operator's hash changed when a can set down across the body began to keep
-#: the closed hand's thumb off the cans already in the box
-#: (``PLACE_REACH_ACROSS``). At course scale (4 cans) the plans of all 50
-#: seeds of ``data/expert_success.json`` (whose first 20 and first 10 are
-#: those of ``data/visibility.json``, ``data/pressure_snr.json`` and the master
-#: dataset) and of the 20 evaluation seeds are the same with both hashes, and
-#: ``scripts/operator_actions.py --task sort_cans --seeds 10 --dataset
-#: runs/course/sort_cans`` finds the recorded actions reproduced (largest
-#: difference 0). With 6 cans the plan of seed 0 changes, so the paper-scale
-#: expert results were made again.
-EQUIVALENT_OPERATOR_CODE_AT_SCALE: dict[tuple[str, str], dict[str, str]] = {
-    ("sort_cans", "course"): {"3707aa3634268141": "2d5c817965ec0df0"},
-}
 #: The same for results made before the per-task hashes, which carry only the
 #: hash of all the operator's constants: that hash, and the per-task hashes of
 #: the code verified to drive the operator as it did. The cube's master
@@ -266,11 +250,7 @@ def stale_reason(stored: dict | None, task: str | None = None) -> str | None:
 
         def same_operator(t: str) -> bool:
             was, is_ = stored["operator_code"].get(t), now["operator_code"].get(t)
-            return (
-                was == is_
-                or EQUIVALENT_OPERATOR_CODE.get(t, {}).get(was) == is_
-                or EQUIVALENT_OPERATOR_CODE_AT_SCALE.get((t, scale), {}).get(was) == is_
-            )
+            return was == is_ or EQUIVALENT_OPERATOR_CODE.get(t, {}).get(was) == is_
 
         if not all(same_operator(t) for t in tasks):
             changed.append("operator")

@@ -149,12 +149,15 @@ def _heading(rot) -> float:
     return float(np.arctan2(rot[1, 0], rot[0, 0]))
 
 
+def _reach_point(at, yaw, heading, radius) -> np.ndarray:
+    """Where (x, y) a finger reaching ``radius`` at ``heading`` comes, the hand at ``at`` facing ``yaw``."""
+    return np.array(at) + radius * np.array([np.cos(yaw + heading), np.sin(yaw + heading)])
+
+
 def _thumb_clearance(at, yaw, cans, reach):
     """The smallest gap (m) between the closed hand's reaches at heading ``yaw`` and ``cans``."""
     return min(
-        np.linalg.norm(np.array(at) + r * np.array([np.cos(yaw + h), np.sin(yaw + h)]) - np.array(c))
-        - scene.CAN_RADIUS
-        - operator.FINGER_RADIUS
+        np.linalg.norm(_reach_point(at, yaw, h, r) - np.array(c)) - scene.CAN_RADIUS - operator.FINGER_RADIUS
         for h, r in reach
         for c in cans
     )
@@ -182,10 +185,7 @@ def test_looking_again_before_a_reach_keeps_the_thumb_off_a_can_that_stands_off_
         return _thumb_clearance(target, _heading(rot), [can_xy], thumb)
 
     # the first can, set down in a box, stands right where the planned heading puts the thumb
-    planned_yaw = _heading(reach.rot)
-    heading, radius = thumb[0]
-    off_slot = target + radius * np.array([np.cos(planned_yaw + heading), np.sin(planned_yaw + heading)])
-    off_slot = off_slot + np.array([0.0, 0.01])
+    off_slot = _reach_point(target, _heading(reach.rot), *thumb[0]) + np.array([0.0, 0.01])
     adr = m.jnt_qposadr[m.body_jntadr[env.task.obj_body[objects[0].name]]]
     env.data.qpos[adr : adr + 2] = off_slot
     env.data.qpos[adr + 2] = scene.TABLE_TOP + scene.BOX_FLOOR + scene.CAN_HALF_HEIGHT

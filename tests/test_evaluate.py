@@ -326,3 +326,172 @@ def test_privileged_diagnostic_trains_and_evaluates(tiny_checkpoint, tmp_path):
     )
     assert out["policy"] == "privileged" and out["trials"] == 2
     assert (tmp_path / "priv" / "run.json").is_file() and (tmp_path / "priv" / "log.csv").is_file()
+
+
+# ------------------------------------------------------------------ one evaluation per folder
+def _copy_checkpoint(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_a_second_writer_of_the_folder_fails_at_once(tiny_checkpoint, tmp_path):
+    from uaf_mini.files import BusyError, exclusive_lock
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    with exclusive_lock(out / ev.LOCK_FILE, "held by pid {pid}"):
+        with pytest.raises(BusyError, match=r"another uaf eval \(pid \d+\) is writing"):
+            _eval(tiny_checkpoint, out, videos=False)
+    assert list(out.iterdir()) == []  # nothing was written by the refused run
+
+
+def test_duplicate_trial_lines_are_counted_once(tiny_checkpoint, first_eval, tmp_path):
+    """Two writers that appended the same trials: the rerun de-duplicates, the summary is the truth."""
+    import shutil
+
+    out, s = first_eval
+    dup = tmp_path / "dup"
+    shutil.copytree(out, dup)
+    lines = (dup / ev.TRIALS_FILE).read_text()
+    (dup / ev.TRIALS_FILE).write_text(lines + lines)  # 4 lines for 2 trials
+    assert any("appears twice" in p for p in ev.check_evaluation(dup))
+    (dup / ev.SUMMARY_FILE).unlink()
+    again = _eval(tiny_checkpoint, dup)
+    assert again["trials"] == 2 and again["mean_success"] == s["mean_success"]
+    assert (dup / ev.TRIALS_FILE).read_text() == lines
+    assert ev.check_evaluation(dup) == []
+    assert list(ev.load_trials(dup)["trial"]) == [0, 1]
+
+
+def test_trials_of_two_evaluations_in_one_folder_are_refused(tiny_checkpoint, first_eval, tmp_path):
+    import json
+    import shutil
+
+    out, _ = first_eval
+    mixed = tmp_path / "mixed"
+    shutil.copytree(out, mixed)
+    rec = json.loads((mixed / ev.TRIALS_FILE).read_text().splitlines()[0])
+    rec["success"] = 1.0 - rec["success"]  # the same trial index with another result
+    with open(mixed / ev.TRIALS_FILE, "a") as fh:
+        fh.write(json.dumps(rec) + "\n")
+    assert any("different results" in p for p in ev.check_evaluation(mixed))
+    before = (mixed / ev.TRIALS_FILE).read_text()
+    with pytest.raises(ValueError, match="mixes evaluations"):
+        _eval(tiny_checkpoint, mixed)
+    assert (mixed / ev.TRIALS_FILE).read_text() == before  # nothing saved is lost or rewritten
+
+
+def test_changed_weights_at_the_same_path_are_refused(tiny_checkpoint, tmp_path):
+    """An interrupted evaluation does not continue on other weights (e.g. after train --resume)."""
+    from safetensors.torch import load_file, save_file
+
+    from uaf_mini.files import read_json
+
+    ck = _copy_checkpoint(tiny_checkpoint, tmp_path / "ck")
+    out = tmp_path / "ev"
+    _eval(ck, out, trials=2, batch=1, videos=False)
+    lines = (out / ev.TRIALS_FILE).read_text().splitlines()
+    (out / ev.TRIALS_FILE).write_text(lines[0] + "\n")  # interrupted after the first trial
+    weights = load_file(ck / "model.safetensors")
+    name = next(k for k, v in weights.items() if v.is_floating_point())
+    weights[name] = weights[name] + 1e-3  # new weights at the same path
+    save_file(weights, ck / "model.safetensors")
+    with pytest.raises(ValueError, match=r"checkpoint's files have changed .*model\.safetensors"):
+        _eval(ck, out, trials=2, batch=1, videos=False)
+    assert (out / ev.TRIALS_FILE).read_text() == lines[0] + "\n"
+    assert ev.EVAL_FILE in {p.name for p in out.iterdir()}
+    identity = read_json(out / ev.EVAL_FILE)
+    assert set(identity["weights"]) >= {"model.safetensors", "config.json"}
+
+
+def test_check_evaluation_finds_what_is_wrong(first_eval, tmp_path):
+    import json
+    import shutil
+
+    out, _ = first_eval
+    assert ev.check_evaluation(out) == []
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    s = json.loads((bad / ev.SUMMARY_FILE).read_text())
+    s["mean_success"] = min(1.0, s["mean_success"] + 0.25)
+    (bad / ev.SUMMARY_FILE).write_text(json.dumps(s))
+    assert any("mean_success" in p for p in ev.check_evaluation(bad))
+    lines = (bad / ev.TRIALS_FILE).read_text().splitlines()
+    (bad / ev.TRIALS_FILE).write_text(lines[1] + "\n")
+    assert any("1 of 2 trials are missing" in p for p in ev.check_evaluation(bad))
+    rec = json.loads(lines[0])
+    rec["seed"] += 1
+    (bad / ev.TRIALS_FILE).write_text(json.dumps(rec) + "\n" + lines[1] + "\n")
+    assert any("ran seed" in p for p in ev.check_evaluation(bad))
+    (bad / rec["trajectory"]).unlink()
+    assert any("trajectory" in p and "missing" in p for p in ev.check_evaluation(bad))
+    (bad / ev.EVAL_FILE).write_text("{")
+    problems = ev.check_evaluation(bad)
+    assert len(problems) == 1 and "eval.json is not valid JSON" in problems[0]
+
+
+def test_uaf_check_reads_evaluation_folders(first_eval, tmp_path, capsys):
+    import json
+    import shutil
+
+    from uaf_mini.cli import main
+
+    out, _ = first_eval
+    assert main(["check", str(out)]) == 0
+    assert "complete and consistent" in capsys.readouterr().out
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    s = json.loads((bad / ev.SUMMARY_FILE).read_text())
+    s["completed"] += 1
+    (bad / ev.SUMMARY_FILE).write_text(json.dumps(s))
+    assert main(["check", str(bad)]) == 1
+    assert "summary.json gives completed" in capsys.readouterr().err
+
+
+def test_committed_evaluations_are_complete_and_consistent():
+    """Every evaluation folder committed under data/ passes the same check as uaf check."""
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parent.parent / "data"
+    folders = sorted(p.parent for p in data.rglob(ev.EVAL_FILE))
+    assert folders, "no committed evaluation folders found"
+    bad = {str(f.relative_to(data)): ev.check_evaluation(f) for f in folders}
+    assert not {k: v for k, v in bad.items() if v}
+
+
+# ------------------------------------------------------------------ load errors and messages
+def test_damaged_checkpoint_files_give_one_line_naming_the_file(tiny_checkpoint, tmp_path, capsys):
+    from uaf_mini.cli import main
+
+    ck = _copy_checkpoint(tiny_checkpoint, tmp_path / "ck")
+    data = (ck / "model.safetensors").read_bytes()
+    (ck / "model.safetensors").write_bytes(data[: len(data) // 2])
+    argv = ["eval", "--checkpoint", str(ck), "--task", "cube_in_box", "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "model.safetensors" in err and "Traceback" not in err, err
+    (ck / "model.safetensors").write_bytes(data)
+    (ck / "config.json").write_text('{"type": "act",')
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "config.json is not valid JSON" in err, err
+    assert not (tmp_path / "o").exists()  # refused before anything was written
+
+
+def test_out_of_range_action_steps_are_refused(tiny_checkpoint):
+    from uaf_mini.runner import PolicyRunner
+
+    for k in (0, -1, 6):  # the tiny checkpoint's chunk size is 5
+        with pytest.raises(ValueError, match="between 1 and 5"):
+            PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=k)
+    with pytest.raises(ValueError, match="at least 1"):
+        ev.evaluate(tiny_checkpoint, "cube_in_box", "unused", trials=1, n_action_steps=0, progress=False)
+    with pytest.raises(ValueError, match="--ensemble takes a coefficient"):
+        PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="often")
+
+
+def test_scale_mismatch_names_the_scale_that_fits(tiny_checkpoint, tmp_path):
+    with pytest.raises(ValueError, match=r"pass --scale smoke$"):
+        ev.evaluate(tiny_checkpoint, "cube_in_box", tmp_path / "y", trials=1, scale="course", progress=False)

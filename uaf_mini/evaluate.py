@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uaf_mini.files import read_json
 from uaf_mini.scale import TASKS, check_task, get_scale
 
 #: Evaluation seeds are ``EVAL_SEED_BASE + i``: far from the recorded episodes'
@@ -174,7 +175,7 @@ def describe_target(checkpoint: str | Path) -> EvalTarget:
 
     run_dir = path.parent if path.name == "final" else path.parent.parent
     if is_privileged(path):
-        info = json.loads((path / MARKER_FILE).read_text())
+        info = read_json(path / MARKER_FILE, "retrain or restore the checkpoint")
         return EvalTarget(
             "privileged", path, info, {"dataset": info.get("dataset")}, _read_json(run_dir / "summary.json")
         )
@@ -185,10 +186,8 @@ def describe_target(checkpoint: str | Path) -> EvalTarget:
 
 
 def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text()) if path.is_file() else {}
-    except json.JSONDecodeError:
-        return {}
+    """A training run's ``run.json`` or ``summary.json``: ``{}`` if absent, one-line error if damaged."""
+    return read_json(path, "restore the training run's files or retrain it") if path.is_file() else {}
 
 
 def _check_target(target: EvalTarget, task: str, image_size, fps: int) -> None:
@@ -200,15 +199,27 @@ def _check_target(target: EvalTarget, task: str, image_size, fps: int) -> None:
             "or a checkpoint of the other task"
         )
     ds_size = info.get("dataset_image_size")
-    if ds_size is not None and tuple(ds_size) != tuple(image_size):
-        raise ValueError(
-            f"checkpoint {target.checkpoint} was trained on {ds_size[0]}x{ds_size[1]} images, but the "
-            f"evaluation renders {image_size[0]}x{image_size[1]}; pass --scale {info.get('scale')}"
-        )
     ck_fps = info.get("fps")
-    if ck_fps is not None and int(ck_fps) != int(fps):
+    size_differs = ds_size is not None and tuple(ds_size) != tuple(image_size)
+    fps_differs = ck_fps is not None and int(ck_fps) != int(fps)
+    if size_differs or fps_differs:
+        from uaf_mini.scale import SCALES
+
+        fits = [
+            s.name
+            for s in SCALES.values()
+            if (ds_size is None or tuple(s.image_size) == tuple(ds_size))
+            and (ck_fps is None or int(s.fps) == int(ck_fps))
+        ]
+        fix = (
+            f"pass --scale {' or --scale '.join(fits)}"
+            if fits
+            else "no scale renders these images at this rate: evaluate it with the code it was trained with"
+        )
+        trained = f"{ds_size[0]}x{ds_size[1]} images" if ds_size is not None else "its images"
         raise ValueError(
-            f"checkpoint {target.checkpoint} was trained at {ck_fps} Hz, the evaluation runs at {fps} Hz"
+            f"checkpoint {target.checkpoint} was trained on {trained} at {ck_fps or fps} Hz, but the "
+            f"evaluation renders {image_size[0]}x{image_size[1]} at {fps} Hz; {fix}"
         )
 
 
@@ -248,19 +259,38 @@ def _trial_record(index: int, res, traj_file: str | None) -> dict:
     )
 
 
-def _read_trials(path: Path) -> list[dict]:
+def read_trials(path: str | Path) -> tuple[dict[int, dict], list[str]]:
+    """The trial records of a ``trials.jsonl``, keyed by trial index, and what is wrong with the file.
+
+    A last line cut by a crash is dropped (its trial runs again) and reported;
+    a damaged line before others, a record without a trial index, or two
+    different records of one index are reported too. Of identical repeats one
+    is kept.
+
+    Returns:
+        ``({trial index: record}, problems)``; ``problems`` is empty for a clean file.
+    """
+    path = Path(path)
     if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        line = line.strip()
-        if not line:
-            continue
+        return {}, []
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    out: dict[int, dict] = {}
+    problems = []
+    for k, line in enumerate(lines):
         try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            break  # a line cut by a crash: that trial is run again
-    return out
+            rec = json.loads(line)
+            index = int(rec["trial"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            where = "the last line" if k == len(lines) - 1 else f"line {k + 1}"
+            problems.append(f"{TRIALS_FILE}: {where} is not a whole trial record")
+            continue
+        if index in out and out[index] != rec:
+            problems.append(f"{TRIALS_FILE}: trial {index} appears twice with different results")
+            continue
+        if index in out:
+            problems.append(f"{TRIALS_FILE}: trial {index} appears twice")
+        out[index] = rec
+    return out, problems
 
 
 def _append(path: Path, records: list[dict]) -> None:
@@ -283,6 +313,147 @@ def _write_gif(path: Path, frames: list[np.ndarray], fps: float) -> None:
     tmp.replace(path)
 
 
+# ------------------------------------------------------------------ the parts of an evaluation
+@dataclass
+class _Agents:
+    """Who acts in the trials: the operator, a policy checkpoint or the privileged policy."""
+
+    runner: object | None = None  # a PolicyRunner
+    privileged: object | None = None  # a PrivilegedAgents
+
+    @property
+    def execution(self) -> dict | None:
+        model = self.runner or self.privileged
+        return model.execution if model is not None else None
+
+    def for_group(self, envs) -> dict:
+        """The ``agents`` / ``agent_batch`` argument of :func:`~uaf_mini.rollout.rollout_batch`."""
+        if self.privileged is not None:
+            self.privileged.envs = envs
+            return {"agent_batch": self.privileged}
+        if self.runner is not None:
+            return {"agent_batch": self.runner}
+        from uaf_mini.teleop.operator import OperatorAgent
+
+        return {"agents": [OperatorAgent(e) for e in envs]}
+
+    def batched_ms_per_trial_step(self, group: int) -> float | None:
+        model = self.runner or self.privileged
+        if model is None or not model.inference_calls:
+            return None
+        return 1000 * model.inference_s / model.inference_calls / group
+
+
+def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps) -> _Agents:
+    overrides = temporal_ensemble_coeff is not None or n_action_steps is not None
+    if n_action_steps is not None and int(n_action_steps) < 1:
+        raise ValueError(f"--n-action-steps must be at least 1, got {n_action_steps}")
+    if target.name == "privileged":
+        from uaf_mini.privileged import PrivilegedAgents
+
+        if overrides:
+            raise ValueError(
+                "--ensemble and --n-action-steps do not apply to the privileged diagnostic policy"
+            )
+        return _Agents(privileged=PrivilegedAgents(target.checkpoint, []))
+    if target.checkpoint is not None:
+        from uaf_mini.runner import PolicyRunner
+
+        return _Agents(
+            runner=PolicyRunner(
+                target.checkpoint,
+                device=device,
+                temporal_ensemble_coeff=temporal_ensemble_coeff,
+                n_action_steps=n_action_steps,
+            )
+        )
+    if overrides:
+        raise ValueError("--ensemble and --n-action-steps apply to a policy checkpoint, not to the expert")
+    return _Agents()
+
+
+def _identity(target: EvalTarget, task: str, sc, env_kw: dict, seeds: list[int], batch: int, agents) -> dict:
+    """What makes two runs into one folder the same evaluation (``eval.json``).
+
+    ``weights`` is the content hash of every file of the checkpoint folder
+    (weights, configs, processors, sensor file): changed weights at the same
+    path are another evaluation.
+    """
+    from uaf_mini.files import hash_files
+
+    return {
+        "policy": target.name,
+        "checkpoint": str(target.checkpoint.resolve()) if target.checkpoint else EXPERT,
+        "weights": hash_files(target.checkpoint) if target.checkpoint else None,
+        "task": task,
+        "scale": sc.name,
+        "env": env_kw | {"image_size": list(sc.image_size)},
+        "seeds": seeds,
+        "batch": int(batch),
+        "execution": agents.execution,
+    }
+
+
+def _differences(old: dict, identity: dict) -> str:
+    diff = [k for k in identity if old.get(k) != identity[k]]
+    if not diff:
+        return ""
+    if diff == ["weights"] and old.get("weights") is not None:
+        changed = sorted(
+            set(old["weights"]) ^ set(identity["weights"])
+            | {f for f in identity["weights"] if old["weights"].get(f) not in (None, identity["weights"][f])}
+        )
+        return f"the checkpoint's files have changed since it began ({', '.join(changed[:3])} differ)"
+    if "weights" in diff and "weights" not in old:
+        return "it was begun by an earlier version that did not record the checkpoint's weights"
+    return f"{', '.join(diff)} differ"
+
+
+def _open_folder(out: Path, identity: dict, batch: int) -> dict[int, dict]:
+    """Create or reopen an evaluation folder (the caller holds its lock); the whole groups done so far.
+
+    Raises:
+        ValueError: The folder holds another evaluation, or trials of two evaluations.
+        FileExistsError: The folder is not empty and holds no evaluation.
+    """
+    from uaf_mini.files import read_json, write_json_atomic, write_text_atomic
+
+    eval_json = out / EVAL_FILE
+    if eval_json.is_file():
+        old = read_json(eval_json, f"delete {out} and evaluate again")
+        why = _differences(old, identity)
+        if why:
+            raise ValueError(
+                f"{out} holds an evaluation with other settings ({why}); give another --out, or delete {out} "
+                "to start again"
+            )
+    elif any(p.name != LOCK_FILE for p in out.iterdir()):
+        raise FileExistsError(f"{out} is not empty and holds no evaluation; give another --out")
+    else:
+        write_json_atomic(eval_json, identity)
+
+    seeds = identity["seeds"]
+    done, problems = read_trials(out / TRIALS_FILE)
+    clash = [p for p in problems if "different results" in p]
+    wrong_seed = sorted(i for i, r in done.items() if i >= len(seeds) or r.get("seed") != seeds[i])
+    if clash or wrong_seed:
+        what = clash[0] if clash else f"trial {wrong_seed[0]} does not belong to this evaluation's seeds"
+        raise ValueError(f"{out}: {what}; the folder mixes evaluations: delete it and evaluate again")
+    # Keep only whole groups: a group cut by a crash runs again from its start.
+    n = len(seeds)
+    groups = [list(range(g, min(g + batch, n))) for g in range(0, n, batch)]
+    keep = {i: done[i] for g in groups if all(i in done for i in g) for i in g}
+    clean = "".join(json.dumps(keep[i]) + "\n" for i in sorted(keep))
+    path = out / TRIALS_FILE
+    if path.is_file() and path.read_text() != clean:
+        write_text_atomic(path, clean)
+    return keep
+
+
+#: Held by the process that writes an evaluation folder (removed when it finishes).
+LOCK_FILE = ".uaf-eval.lock"
+
+
 def evaluate(
     checkpoint: str | Path,
     task: str,
@@ -302,6 +473,11 @@ def evaluate(
 ) -> dict:
     """Evaluate a checkpoint (or ``"expert"``) on ``trials`` trials of ``task``.
 
+    One folder holds one evaluation of one set of weights: a second process
+    writing the same folder fails at once, trials are keyed by their index
+    (a duplicate cannot be counted twice), and a rerun continues only with the
+    same settings and the same checkpoint files (their hashes are in ``eval.json``).
+
     Args:
         checkpoint: A training run's ``final`` folder (or a run folder, or a
             ``checkpoints/<step>`` folder), or ``"expert"`` for the operator.
@@ -313,7 +489,7 @@ def evaluate(
         batch: Trials run in lockstep per group (one batched forward pass).
         temporal_ensemble_coeff: Override the checkpoint's chunk execution
             (a coefficient, or ``"off"``); see :class:`uaf_mini.runner.PolicyRunner`.
-        n_action_steps: Actions per query with ensembling off.
+        n_action_steps: Actions per query with ensembling off (1 to the chunk size).
         device: Torch device for the policy (``auto``: GPU if there is one).
         videos: Write ``videos/success.gif`` and ``videos/failure.gif``.
         video_every: Ticks between video frames.
@@ -331,14 +507,11 @@ def evaluate(
 
     Raises:
         ValueError: A checkpoint of another task or image size, bad counts,
-            or an evaluation folder made with other settings.
+            or an evaluation folder made with other settings or other weights.
         FileNotFoundError: No checkpoint at ``checkpoint``.
+        uaf_mini.files.BusyError: Another process is writing ``out_dir``.
     """
-    from tqdm import tqdm
-
-    from uaf_mini.env import make_env
-    from uaf_mini.manifest import make_manifest
-    from uaf_mini.rollout import rollout_batch
+    from uaf_mini.files import exclusive_lock
 
     check_task(task)
     target = describe_target(checkpoint)
@@ -352,10 +525,43 @@ def evaluate(
     overlap = _dataset_seeds(target) & set(seeds)
     if overlap:
         raise ValueError(f"evaluation seeds {sorted(overlap)[:5]} were used to record the training data")
-    n_cans = target.sensor_info.get("n_cans") or sc.n_cans
+    env_kw = _env_settings(target, task, sc, cube_region)
+    _check_target(target, task, sc.image_size, sc.fps)
+    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps)
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out {out} is a file; give a folder for the evaluation")
+    identity = _identity(target, task, sc, env_kw, seeds, batch, agents)
+    out.mkdir(parents=True, exist_ok=True)
+    with exclusive_lock(
+        out / LOCK_FILE, f"another uaf eval (pid {{pid}}) is writing {out}; wait for it or give another --out"
+    ):
+        done = _open_folder(out, identity, batch)
+        wall = _run_trials(
+            out,
+            task,
+            env_kw,
+            seeds,
+            batch,
+            agents,
+            done,
+            sc.fps,
+            videos,
+            video_every,
+            progress,
+            desc=f"eval {target.name} on {task}",
+        )
+        command = command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}"
+        return _write_summary(
+            out, target, task, sc, env_kw, seed_set, n, batch, agents, list(done.values()), wall, command
+        )
+
+
+def _env_settings(target: EvalTarget, task: str, sc, cube_region: str | None) -> dict:
     env_kw = {"scale": sc.name, "image_size": sc.image_size, "fps": sc.fps}
     if task == "sort_cans":
-        env_kw["n_cans"] = int(n_cans)
+        env_kw["n_cans"] = int(target.sensor_info.get("n_cans") or sc.n_cans)
         if cube_region is not None:
             raise ValueError("--cube-region applies to cube_in_box, not to sort_cans")
     else:
@@ -363,183 +569,122 @@ def evaluate(
 
         env_kw["cube_region"] = str(cube_region or sc.cube_region)
         region_rects(env_kw["cube_region"])  # a clear error for an unknown name
-    _check_target(target, task, sc.image_size, sc.fps)
+    return env_kw
 
-    runner = privileged = None
-    if target.name == "privileged":
-        from uaf_mini.privileged import PrivilegedAgents
 
-        if temporal_ensemble_coeff is not None or n_action_steps is not None:
-            raise ValueError(
-                "--ensemble and --n-action-steps do not apply to the privileged diagnostic policy"
-            )
-        privileged = PrivilegedAgents(target.checkpoint, [])
-    elif target.checkpoint is not None:
-        from uaf_mini.runner import PolicyRunner
+def _run_trials(
+    out: Path,
+    task: str,
+    env_kw: dict,
+    seeds: list[int],
+    batch: int,
+    agents: _Agents,
+    done: dict[int, dict],
+    fps: int,
+    videos: bool,
+    video_every: int,
+    progress: bool,
+    desc: str,
+) -> float:
+    """Run the groups not yet in ``done`` (which it extends); the wall time of all sessions, in s."""
+    from tqdm import tqdm
 
-        runner = PolicyRunner(
-            target.checkpoint,
-            device=device,
-            temporal_ensemble_coeff=temporal_ensemble_coeff,
-            n_action_steps=n_action_steps,
-        )
-    elif temporal_ensemble_coeff is not None or n_action_steps is not None:
-        raise ValueError("--ensemble and --n-action-steps apply to a policy checkpoint, not to the expert")
+    from uaf_mini.env import make_env
+    from uaf_mini.files import read_json, write_json_atomic
+    from uaf_mini.rollout import rollout_batch
 
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} is a file; give a folder for the evaluation")
-    identity = {
-        "policy": target.name,
-        "checkpoint": str(target.checkpoint.resolve()) if target.checkpoint else EXPERT,
-        "task": task,
-        "scale": sc.name,
-        "env": env_kw | {"image_size": list(sc.image_size)},
-        "seeds": seeds,
-        "batch": int(batch),
-        "execution": (runner or privileged).execution if (runner or privileged) else None,
-    }
-    eval_json = out / EVAL_FILE
-    if eval_json.is_file():
-        old = _read_json(eval_json)
-        diff = [k for k in identity if old.get(k) != identity[k]]
-        if diff:
-            raise ValueError(
-                f"{out} holds an evaluation with other settings ({', '.join(diff)} differ); "
-                "choose another --out or delete that folder"
-            )
-    elif out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"{out} exists, is not empty and holds no evaluation; choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    if not eval_json.is_file():
-        eval_json.write_text(json.dumps(identity, indent=1))
-
-    trials_path = out / TRIALS_FILE
-    done = _read_trials(trials_path)
-    # Keep only whole groups: a group cut by a crash runs again from its start.
-    n_keep = (len(done) // batch) * batch if len(done) < n else n
-    done = [r for r in done if r["trial"] < n_keep][:n_keep]
-    clean = "".join(json.dumps(r) + "\n" for r in done)
-    if trials_path.is_file() and trials_path.read_text() != clean:
-        tmp = trials_path.with_suffix(".tmp")
-        tmp.write_text(clean)
-        tmp.replace(trials_path)
-    have_video = {k: (out / "videos" / f"{k}.gif").is_file() for k in ("success", "failure")}
-    if not videos:
-        have_video = {"success": True, "failure": True}
-
-    envs = [make_env(task, **env_kw) for _ in range(min(batch, n))]
-    bar = tqdm(
-        total=n, initial=len(done), desc=f"eval {target.name} on {task}", unit="trial", disable=not progress
-    )
-    t0 = time.time()
+    n = len(seeds)
+    have_video = {k: not videos or (out / "videos" / f"{k}.gif").is_file() for k in ("success", "failure")}
     progress_file = out / "progress.json"  # wall time of finished groups, summed over interrupted sessions
-    wall_before = float(_read_json(progress_file).get("wall_time_s", 0.0)) if done else 0.0
+    wall_before = 0.0
+    if done and progress_file.is_file():
+        wall_before = float(read_json(progress_file, f"delete {progress_file}").get("wall_time_s", 0.0))
+    todo = [i for i in range(n) if i not in done]
+    envs = [make_env(task, **env_kw) for _ in range(min(batch, n))] if todo else []
+    bar = tqdm(total=n, initial=len(done), desc=desc, unit="trial", disable=not progress)
+    t0 = time.time()
     try:
-        for g0 in range(len(done), n, batch):
+        for g0 in range(0, n, batch):
             idx = list(range(g0, min(g0 + batch, n)))
+            if all(i in done for i in idx):
+                continue
             group_envs = envs[: len(idx)]
             want_video = not all(have_video.values())
-            if privileged is not None:
-                privileged.envs = group_envs
-                res = rollout_batch(
-                    group_envs,
-                    [seeds[i] for i in idx],
-                    agent_batch=privileged,
-                    trajectory=True,
-                    video_every=video_every if want_video else 0,
-                )
-            elif runner is not None:
-                res = rollout_batch(
-                    group_envs,
-                    [seeds[i] for i in idx],
-                    agent_batch=_GroupRunner(runner, len(idx)),
-                    trajectory=True,
-                    video_every=video_every if want_video else 0,
-                )
-            else:
-                from uaf_mini.teleop.operator import OperatorAgent
-
-                res = rollout_batch(
-                    group_envs,
-                    [seeds[i] for i in idx],
-                    agents=[OperatorAgent(e) for e in group_envs],
-                    trajectory=True,
-                    video_every=video_every if want_video else 0,
-                )
+            res = rollout_batch(
+                group_envs,
+                [seeds[i] for i in idx],
+                trajectory=True,
+                video_every=video_every if want_video else 0,
+                **agents.for_group(group_envs),
+            )
             records = []
+            (out / "trajectories").mkdir(exist_ok=True)
             for i, r in zip(idx, res):
-                traj_dir = out / "trajectories"
-                traj_dir.mkdir(exist_ok=True)
                 fname = f"trajectories/seed_{r.seed}.npz"
                 np.savez_compressed(out / fname, **r.trajectory.arrays())
                 rec = _trial_record(i, r, fname)
                 records.append(rec)
                 kind = "success" if rec["completed"] else "failure"
                 if r.frames and not have_video[kind]:
-                    _write_gif(out / "videos" / f"{kind}.gif", r.frames, fps=sc.fps / video_every)
+                    _write_gif(out / "videos" / f"{kind}.gif", r.frames, fps=fps / video_every)
                     have_video[kind] = True
                     (out / "videos" / f"{kind}.json").write_text(
                         json.dumps({"seed": r.seed, "trial": i, "success": rec["success"]})
                     )
-            _append(trials_path, records)
-            progress_file.write_text(json.dumps({"wall_time_s": wall_before + time.time() - t0}))
-            done.extend(records)
+            _append(out / TRIALS_FILE, records)
+            write_json_atomic(progress_file, {"wall_time_s": wall_before + time.time() - t0}, indent=None)
+            done.update((rec["trial"], rec) for rec in records)
             bar.update(len(records))
-            bar.set_postfix(success=f"{np.mean([d['success'] for d in done]):.2f}")
+            bar.set_postfix(success=f"{np.mean([d['success'] for d in done.values()]):.2f}")
     finally:
         bar.close()
         for e in envs:
             e.close()
-    wall = time.time() - t0
+    return wall_before + time.time() - t0
 
-    latency = _single_latency(runner, task, env_kw) if runner is not None else None
+
+def _write_summary(
+    out: Path,
+    target: EvalTarget,
+    task: str,
+    sc,
+    env_kw: dict,
+    seed_set: str,
+    n: int,
+    batch: int,
+    agents: _Agents,
+    trials: list[dict],
+    wall_total: float,
+    command: str,
+) -> dict:
+    """Write ``trials.csv`` and ``summary.json`` (with the manifest) from the trials, in index order."""
+    from uaf_mini.files import write_json_atomic
+    from uaf_mini.manifest import make_manifest
+
+    trials = sorted(trials, key=lambda r: r["trial"])
+    runner = agents.runner
     summary = {
         "policy": target.name,
         "task": task,
         **({"cube_region": env_kw["cube_region"]} if "cube_region" in env_kw else {}),
         **({"seed_set": seed_set} if seed_set != "evaluation" else {}),
-        **summarize(done),
-        "inference_ms_per_step": latency,
-        "batched_inference_ms_per_trial_step": (
-            1000 * runner.inference_s / max(runner.inference_calls, 1) / min(batch, n)
-        )
-        if runner and runner.inference_calls
-        else None,
-        "execution": (runner or privileged).execution if (runner or privileged) else None,
+        **summarize(trials),
+        "inference_ms_per_step": _single_latency(runner, task, env_kw) if runner is not None else None,
+        "batched_inference_ms_per_trial_step": agents.batched_ms_per_trial_step(min(batch, n)),
+        "execution": agents.execution,
     }
-    if privileged is not None and privileged.inference_calls:
-        summary["batched_inference_ms_per_trial_step"] = (
-            1000 * privileged.inference_s / privileged.inference_calls / min(batch, n)
-        )
-    wall_total = wall_before + wall  # all sessions of this evaluation (groups cut by a crash excluded)
     summary["manifest"] = make_manifest(
-        command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}",
+        command,
         sc.name,
         f"eval_seeds({n}, {seed_set!r}) = {SEED_SETS[seed_set]} + i, i < {n}",
-        wall_total,
+        wall_total,  # all sessions of this evaluation (groups cut by a crash excluded)
         checkpoint=str(target.checkpoint) if target.checkpoint else EXPERT,
         training=_training_manifest(target),
         batch=int(batch),
     )
-    _write_csv(out / "trials.csv", done)
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
+    _write_csv(out / "trials.csv", trials)
+    write_json_atomic(out / SUMMARY_FILE, summary)
     return summary
-
-
-class _GroupRunner:
-    """A :class:`~uaf_mini.runner.PolicyRunner` as the batched agent of one group."""
-
-    def __init__(self, runner, size: int):
-        self.runner = runner
-        self.size = size
-        self.cameras = runner.cameras
-
-    def reset(self, seeds) -> None:
-        self.runner.reset()
-
-    def act_batch(self, observations) -> np.ndarray:
-        return self.runner.act_batch(observations)
 
 
 def _single_latency(runner, task: str, env_kw: dict, calls: int = 10) -> float:
@@ -613,15 +758,74 @@ def load_trials(out_dir: str | Path):
     """The trials of an evaluation folder as a pandas DataFrame."""
     import pandas as pd
 
-    return pd.DataFrame(_read_trials(Path(out_dir) / TRIALS_FILE))
+    trials, _ = read_trials(Path(out_dir) / TRIALS_FILE)
+    return pd.DataFrame([trials[i] for i in sorted(trials)])
 
 
-def load_summary(out_dir: str | Path) -> dict:
-    """``summary.json`` of an evaluation folder."""
-    path = Path(out_dir) / SUMMARY_FILE
+def check_evaluation(out_dir: str | Path) -> list[str]:
+    """What is wrong with an evaluation folder; an empty list for a whole, consistent one.
+
+    Checks that ``eval.json`` can be read; that ``trials.jsonl`` holds exactly
+    one whole record per trial index ``0..n-1``, each on the seed ``eval.json``
+    gives that index, with its trajectory file; and that ``summary.json``
+    exists and agrees with the trials (count, mean success, completed trials).
+    An evaluation still running, or cut short, lists the trials it lacks.
+
+    Args:
+        out_dir: An evaluation folder written by :func:`evaluate`.
+    """
+    from uaf_mini.files import DamagedFileError
+
+    out = Path(out_dir)
+    try:
+        identity = read_json(out / EVAL_FILE, "it is not an evaluation folder uaf eval can continue")
+    except (FileNotFoundError, DamagedFileError) as err:
+        return [str(err)]
+    problems = []
+    seeds = identity.get("seeds")
+    if not isinstance(seeds, list) or not seeds:
+        return [f"{out / EVAL_FILE} lists no evaluation seeds"]
+    trials, file_problems = read_trials(out / TRIALS_FILE)
+    problems += file_problems
+    n = len(seeds)
+    for i, r in sorted(trials.items()):
+        if not 0 <= i < n:
+            problems.append(f"{TRIALS_FILE}: trial {i} is outside this evaluation's {n} trials")
+        elif r.get("seed") != seeds[i]:
+            problems.append(f"{TRIALS_FILE}: trial {i} ran seed {r.get('seed')}, eval.json gives {seeds[i]}")
+        traj = r.get("trajectory")
+        if traj and not (out / traj).is_file():
+            problems.append(f"trial {i}: its trajectory {traj} is missing")
+    missing = [i for i in range(n) if i not in trials]
+    if missing:
+        problems.append(
+            f"{len(missing)} of {n} trials are missing (first: {missing[0]}); rerun the same uaf eval "
+            "command to finish the evaluation"
+        )
+    if (out / LOCK_FILE).is_file():
+        problems.append(f"{LOCK_FILE} is present: a uaf eval is writing this folder, or one was killed")
+    path = out / SUMMARY_FILE
     if not path.is_file():
-        raise FileNotFoundError(f"no evaluation summary at {path}; run uaf eval first")
-    return json.loads(path.read_text())
+        if not missing:
+            problems.append(f"{SUMMARY_FILE} is missing; rerun the same uaf eval command to write it")
+        return problems
+    try:
+        summary = read_json(path, "rerun the same uaf eval command to write it again")
+    except DamagedFileError as err:
+        return [*problems, str(err)]
+    want = summarize([trials[i] for i in sorted(trials) if 0 <= i < n])
+    for key in ("trials", "completed", "mean_success"):
+        have = summary.get(key)
+        if not isinstance(have, int | float) or not math.isclose(
+            have, want[key], rel_tol=1e-9, abs_tol=1e-12
+        ):
+            problems.append(f"{SUMMARY_FILE} gives {key} = {have}, the trials give {want[key]}")
+    for key in ("policy", "task"):
+        if key in identity and summary.get(key) != identity[key]:
+            problems.append(
+                f"{SUMMARY_FILE} is of {key} {summary.get(key)!r}, eval.json of {identity[key]!r}"
+            )
+    return problems
 
 
 # ------------------------------------------------------------------ CLI
@@ -718,7 +922,8 @@ __all__ = [
     "wilson_interval",
     "summarize",
     "load_trials",
-    "load_summary",
+    "read_trials",
+    "check_evaluation",
     "format_summary",
     "EXPERT",
 ]

@@ -289,11 +289,18 @@ class PrivilegedAgents:
         from lerobot.policies import make_pre_post_processors
         from lerobot.policies.act import ACTPolicy
 
+        from uaf_mini.files import read_json, reading
         from uaf_mini.masking import state_indices
 
-        self.policy = ACTPolicy.from_pretrained(checkpoint)
+        fix = "the checkpoint is damaged or incomplete: retrain it or restore the folder"
+        read_json(Path(checkpoint) / "config.json", fix)
+        with reading(Path(checkpoint) / "model.safetensors", fix):
+            self.policy = ACTPolicy.from_pretrained(checkpoint)
+        with reading(checkpoint, f"its processor files cannot be loaded; {fix}"):
+            self.pre, self.post = make_pre_post_processors(
+                self.policy.config, pretrained_path=str(checkpoint)
+            )
         self.policy.eval()
-        self.pre, self.post = make_pre_post_processors(self.policy.config, pretrained_path=str(checkpoint))
         self.envs = list(envs)
         self.index = state_indices(parse(STATE_CONFIG))
         self.inference_s = 0.0

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from uaf_mini import layout
+from uaf_mini.files import BusyError, exclusive_lock
 from uaf_mini.journal import EpisodeJournal, cut_back, recover
 from uaf_mini.scale import TASKS, check_task, get_scale
 
@@ -539,7 +540,7 @@ def hide_map_bars() -> None:
     disable_progress_bars()
 
 
-class DatasetBusyError(OSError):
+class DatasetBusyError(BusyError):
     """Another process is writing the same dataset folder."""
 
 
@@ -548,44 +549,15 @@ def writer_lock(root: Path):
     """Hold an advisory lock on a dataset folder for the whole recording.
 
     The lock is a file beside the folder (``.<name>.uaf-lock``, since lerobot
-    creates the folder itself), locked with ``flock`` and holding the writer's
-    pid; a second writer fails at once with :class:`DatasetBusyError`. The file
-    is removed when the lock is released.
+    creates the folder itself), held with :func:`uaf_mini.files.exclusive_lock`;
+    a second writer fails at once with :class:`DatasetBusyError`.
     """
-    import fcntl
-
-    path = root.parent / f".{root.name}.uaf-lock"
-    while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            try:
-                pid = os.read(fd, 32).decode().strip() or "?"
-            finally:
-                os.close(fd)
-            raise DatasetBusyError(
-                f"another uaf record (pid {pid}) is writing {root}; "
-                "wait for it to finish or choose another --root"
-            ) from None
-        # The file may have been removed by a writer that just finished: lock the one on disk.
-        try:
-            same = os.stat(path).st_ino == os.fstat(fd).st_ino
-        except FileNotFoundError:
-            same = False
-        if same:
-            break
-        os.close(fd)
-    try:
-        os.ftruncate(fd, 0)
-        os.write(fd, str(os.getpid()).encode())
+    with exclusive_lock(
+        root.parent / f".{root.name}.uaf-lock",
+        f"another uaf record (pid {{pid}}) is writing {root}; wait for it to finish or choose another --root",
+        DatasetBusyError,
+    ):
         yield
-    finally:
-        try:
-            path.unlink()
-        except FileNotFoundError:
-            pass
-        os.close(fd)
 
 
 def _remove_empty_dirs(path: Path) -> None:

@@ -12,7 +12,6 @@ implements both agent protocols of :mod:`uaf_mini.rollout`: one trial
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
+from uaf_mini.files import read_json, reading
 from uaf_mini.masking import mask_observation, state_indices
 from uaf_mini.naming import parse
 from uaf_mini.policy import SENSOR_FILE
@@ -42,10 +42,7 @@ def read_sensor_file(checkpoint: str | Path) -> dict:
     path = Path(checkpoint) / SENSOR_FILE
     if not path.is_file():
         return {}
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path} is damaged ({err}); retrain or restore the checkpoint") from None
+    return read_json(path, "retrain or restore the checkpoint")
 
 
 class PolicyRunner:
@@ -98,16 +95,20 @@ class PolicyRunner:
         source_names = info.get("source_state_names")
         self.source_state_names = tuple(source_names) if source_names else tuple(layout.STATE_NAMES)
         self._index = state_indices(self.cfg, self.source_state_names)
-        self.policy = ACTPolicy.from_pretrained(path)
+        fix = "the checkpoint is damaged or incomplete: retrain it or restore the folder"
+        read_json(path / "config.json", fix)
+        with reading(path / "model.safetensors", fix):
+            self.policy = ACTPolicy.from_pretrained(path)
         self.policy.config.device = device
         self.policy.to(device)
         self.policy.eval()
         self.device = device
-        self.pre, self.post = make_pre_post_processors(
-            self.policy.config,
-            pretrained_path=str(path),
-            preprocessor_overrides={"device_processor": {"device": device}},
-        )
+        with reading(path, "the checkpoint's processor files are damaged: retrain it or restore the folder"):
+            self.pre, self.post = make_pre_post_processors(
+                self.policy.config,
+                pretrained_path=str(path),
+                preprocessor_overrides={"device_processor": {"device": device}},
+            )
         want = set(self.cfg.image_keys)
         have = set(self.policy.config.image_features)
         state_feat = self.policy.config.robot_state_feature
@@ -150,22 +151,32 @@ class PolicyRunner:
         c = self.policy.config
         if isinstance(temporal_ensemble_coeff, str):
             if temporal_ensemble_coeff.strip().lower() not in ("off", "none"):
-                temporal_ensemble_coeff = float(temporal_ensemble_coeff)
+                try:
+                    temporal_ensemble_coeff = float(temporal_ensemble_coeff)
+                except ValueError:
+                    raise ValueError(
+                        f"--ensemble takes a coefficient (a number such as 0.01) or 'off', "
+                        f"got {temporal_ensemble_coeff!r}"
+                    ) from None
             else:
                 temporal_ensemble_coeff = "off"
+        if n_action_steps is not None and not 1 <= int(n_action_steps) <= c.chunk_size:
+            raise ValueError(
+                f"--n-action-steps must be between 1 and {c.chunk_size} (the checkpoint's chunk size), "
+                f"got {n_action_steps}"
+            )
         if temporal_ensemble_coeff == "off":
-            k = int(n_action_steps or c.chunk_size)
-            if not 1 <= k <= c.chunk_size:
-                raise ValueError(f"n_action_steps must be 1..{c.chunk_size} (the chunk size), got {k}")
             c.temporal_ensemble_coeff = None
-            c.n_action_steps = k
+            c.n_action_steps = c.chunk_size if n_action_steps is None else int(n_action_steps)
         elif temporal_ensemble_coeff is not None:
             c.temporal_ensemble_coeff = float(temporal_ensemble_coeff)
             c.n_action_steps = 1
             self.policy.temporal_ensembler = ACTTemporalEnsembler(c.temporal_ensemble_coeff, c.chunk_size)
         elif n_action_steps is not None:
             if c.temporal_ensemble_coeff is not None:
-                raise ValueError("n_action_steps applies only with temporal ensembling off")
+                raise ValueError(
+                    "--n-action-steps applies only with temporal ensembling off; add --ensemble off"
+                )
             c.n_action_steps = int(n_action_steps)
         self.policy.reset()
 

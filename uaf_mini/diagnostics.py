@@ -151,7 +151,6 @@ def can_drops(eval_dir: str | Path, scale: str | None = None) -> list[dict]:
         and ``where``: ``correct box``, ``wrong box``, ``between the boxes``
         (the can overlaps their shared wall) or ``elsewhere``.
     """
-    import json
 
     from uaf_mini.env import make_env
     from uaf_mini.sim import scene
@@ -159,8 +158,9 @@ def can_drops(eval_dir: str | Path, scale: str | None = None) -> list[dict]:
 
     eval_dir = Path(eval_dir)
     if scale is None:
-        info = json.loads((eval_dir / "eval.json").read_text())
-        scale = info.get("scale")
+        from uaf_mini.files import read_json
+
+        scale = read_json(eval_dir / "eval.json", "pass scale= or rerun the evaluation").get("scale")
     rim_top = (
         scene.TABLE_TOP + scene.BOX_HEIGHT + scene.CAN_HALF_HEIGHT
     )  # can centre when its bottom is at the rims

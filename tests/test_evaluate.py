@@ -336,7 +336,8 @@ def _copy_checkpoint(src, dst):
     return dst
 
 
-def test_a_second_writer_of_the_folder_fails_at_once(tiny_checkpoint, tmp_path):
+def test_a_second_writer_of_the_folder_fails_at_once(tiny_checkpoint, tmp_path, capsys):
+    from uaf_mini.cli import main
     from uaf_mini.files import BusyError, exclusive_lock
 
     out = tmp_path / "busy"
@@ -344,7 +345,11 @@ def test_a_second_writer_of_the_folder_fails_at_once(tiny_checkpoint, tmp_path):
     with exclusive_lock(out / ev.LOCK_FILE, "held by pid {pid}"):
         with pytest.raises(BusyError, match=r"another uaf eval \(pid \d+\) is writing"):
             _eval(tiny_checkpoint, out, videos=False)
-    assert list(out.iterdir()) == []  # nothing was written by the refused run
+        argv = ["eval", "--checkpoint", str(tiny_checkpoint), "--task", "cube_in_box", "--out", str(out)]
+        assert main([*argv, "--trials", "2", "--no-progress"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "another uaf eval" in err, err
+    assert list(out.iterdir()) == []  # nothing was written by the refused runs
 
 
 def test_duplicate_trial_lines_are_counted_once(tiny_checkpoint, first_eval, tmp_path):

@@ -377,6 +377,7 @@ def _check_stats(root: Path, info: _Info, report: DatasetReport) -> None:
 
 def _check_tasks(root: Path, info: _Info, report: DatasetReport) -> int | None:
     """Check ``meta/tasks.parquet`` as lerobot loads it; return its number of tasks."""
+    import pandas as pd
     from lerobot.datasets.io_utils import load_tasks
 
     try:
@@ -385,12 +386,20 @@ def _check_tasks(root: Path, info: _Info, report: DatasetReport) -> int | None:
         report.add(f"meta/tasks.parquet cannot be read ({_short(err)})")
         return None
     n = len(tasks)
+    twice = _duplicates(list(tasks.columns))
+    if twice:
+        report.add(f"meta/tasks.parquet: column '{twice[0]}' appears more than once")
+        return None
     if n < 1:
         report.add("meta/tasks.parquet lists no task")
     if info.tasks is not None and n != info.tasks:
         report.add(f"info.json counts {info.tasks} task(s), meta/tasks.parquet lists {n}")
     if "task_index" not in tasks.columns:
         report.add("meta/tasks.parquet: column 'task_index' is missing")
+    elif not pd.api.types.is_integer_dtype(tasks["task_index"]):
+        report.add(
+            f"meta/tasks.parquet: column 'task_index' is {tasks['task_index'].dtype}, lerobot writes int64"
+        )
     elif [int(v) for v in tasks["task_index"]] != list(range(n)):
         report.add(f"meta/tasks.parquet: column 'task_index' is not 0..{n - 1} in row order")
     if not all(isinstance(t, str) for t in tasks.index):
@@ -425,7 +434,15 @@ def _check_episodes_metadata(root: Path, info: _Info, report: DatasetReport) -> 
             report.add(f"episodes metadata {rel} cannot be read ({_short(err)})")
             continue
         usable = True
+        for col in _duplicates(schema.names):
+            report.add(
+                f"episodes metadata {rel}: column '{col}' appears {schema.names.count(col)} times; "
+                f"{_FIX_DATA}"
+            )
+            usable = False
         for col, kind in needed.items():
+            if schema.names.count(col) > 1:
+                continue
             if col not in schema.names:
                 report.add(f"episodes metadata {rel}: column '{col}' is missing; {_FIX_DATA}")
                 usable = False
@@ -484,6 +501,11 @@ def _check_episodes_metadata(root: Path, info: _Info, report: DatasetReport) -> 
 
 
 # ------------------------------------------------------------------ data files
+def _duplicates(names: list[str]) -> list[str]:
+    """Names that appear more than once, in order."""
+    return [n for n in dict.fromkeys(names) if names.count(n) > 1]
+
+
 def _type_text(t) -> str:
     """An Arrow type in the words of ``info.json``: ``float32[110]``, ``image (PNG bytes)``, ``int64``."""
     import pyarrow as pa
@@ -501,13 +523,11 @@ def _type_text(t) -> str:
 
 def _schema_difference(actual, expected) -> str:
     """Missing, extra and retyped columns of ``actual`` against ``expected``, in a few words."""
-    missing = [n for n in expected.names if n not in actual.names]
-    extra = [n for n in actual.names if n not in expected.names]
-    retyped = [
-        n
-        for n in expected.names
-        if n in actual.names and not actual.field(n).type.equals(expected.field(n).type)
-    ]
+    have = {f.name: f.type for f in actual}
+    want = {f.name: f.type for f in expected}
+    missing = [n for n in want if n not in have]
+    extra = [n for n in have if n not in want] + _duplicates(actual.names)
+    retyped = [n for n in want if n in have and not have[n].equals(want[n])]
     parts = []
     for what, cols in (("missing", missing), ("extra", extra), ("other type", retyped)):
         if cols:

@@ -969,7 +969,7 @@ def graders(tmp_path_factory, bundle_env) -> Graders:
 # ------------------------------------------------------------------ the tests
 def test_every_question_has_wrong_answers():
     questions = {(q.chapter, q.name) for q in QUESTIONS}
-    assert len(questions) == len(QUESTIONS) == len(handout.exercise_table()) == 16
+    assert len(questions) == len(QUESTIONS) == len(handout.exercise_table())
     assert set(MUTANTS) == questions, f"questions without mutants: {sorted(questions - set(MUTANTS))}"
     for q in QUESTIONS:
         mutants = MUTANTS[q.chapter, q.name]

@@ -22,7 +22,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
 from uaf_mini.integrity import DatasetReport, check_dataset
@@ -133,10 +133,15 @@ def _damage(root: Path, data) -> None:
                 "break json",
                 "edit stats.json number",
                 "copy parquet",
+                "harmless",
+                "harmless",
             ]
         ),
         label="damage",
     )
+    if kind == "harmless":  # changes a consistent dataset may go through: check and loading must agree
+        _harmless(root, data)
+        return
     if kind in ("delete", "truncate", "zero-fill"):
         path = root / data.draw(st.sampled_from(FILES), label="file")
         assume(path.is_file())
@@ -221,6 +226,35 @@ def _damage(root: Path, data) -> None:
         shutil.copy(src, src.parent.parent / dst)
 
 
+def _harmless(root: Path, data) -> None:
+    """A change that leaves what lerobot reads intact (if the files it touches are still readable)."""
+    what = data.draw(st.sampled_from(["rewrite parquet", "stray file", "storage setting"]), label="harmless")
+    if what == "rewrite parquet":  # the same table, other row groups
+        path = root / data.draw(st.sampled_from(PARQUETS), label="file")
+        try:
+            t = pq.read_table(path)
+        except Exception:
+            assume(False)
+        pq.write_table(t, path, row_group_size=data.draw(st.integers(1, 4), label="row group size"))
+    elif what == "stray file":  # files lerobot never reads
+        rel = data.draw(
+            st.sampled_from(["notes.txt", "data/extra.parquet", "meta/episodes/x.parquet"]), label="file"
+        )
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(b"not a parquet file")
+    else:  # settings lerobot only uses while writing
+        try:
+            info = json.loads((root / INFO).read_text())
+        except Exception:
+            assume(False)
+        assume(isinstance(info, dict))
+        key = data.draw(
+            st.sampled_from(["chunks_size", "data_files_size_in_mb", "video_files_size_in_mb"]), label="key"
+        )
+        info[key] = data.draw(st.integers(1, 5000), label="value")
+        (root / INFO).write_text(json.dumps(info))
+
+
 def _get(obj, path):
     for k in path:
         obj = obj[k]
@@ -273,6 +307,7 @@ def test_check_dataset_on_damaged_copies(tiny, data):
         assert isinstance(report, DatasetReport)
         assert all(p and "\n" not in p for p in report.problems), report.problems
         assert not any(p.startswith("the check stopped") for p in report.problems), report.problems
+        event("passes uaf check" if report.ok else "fails uaf check")
         if report.ok:
             _assert_trains(root)
         else:

@@ -187,7 +187,7 @@ def _check(root: Path, report: DatasetReport) -> None:
             "an episode save was interrupted (.uaf_journal is present); uaf record --resume rolls it back"
         )
     log = root / "meta" / "uaf_episodes.jsonl"
-    if log.is_file():
+    if log.is_file() and report.episodes is not None:
         try:
             n_log = sum(1 for line in log.read_text().splitlines() if line.strip())
         except (OSError, ValueError) as err:

@@ -89,6 +89,7 @@ class _Info:
     """What the later checks need from ``info.json`` (``None`` where it is unusable)."""
 
     features: dict = field(default_factory=dict)  # the well-formed features, shapes as tuples
+    malformed: set = field(default_factory=set)  # features info.json lists in a form lerobot cannot use
     schema: object = None  # the Arrow schema lerobot expects of a data file
     fps: int | None = None
     episodes: int | None = None
@@ -238,6 +239,9 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
     info.episodes = _whole(raw, "total_episodes", report, 1)
     info.frames = _whole(raw, "total_frames", report, 1)
     info.tasks = _whole(raw, "total_tasks", report, 1)
+    for key in ("chunks_size", "data_files_size_in_mb", "video_files_size_in_mb"):  # lerobot has defaults
+        if key in raw:
+            _whole(raw, key, report, 1)
 
     data_path = raw.get("data_path", DEFAULT_DATA_PATH)
     try:
@@ -255,6 +259,7 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
     if not isinstance(feats, dict) or not feats:
         report.add(f"meta/info.json lists no features; {_FIX_INFO}")
         return info
+    info.malformed = set(feats)
     for key, ft in feats.items():
         if not isinstance(ft, dict):
             report.add(f"meta/info.json: feature '{key}' is not an object with dtype and shape; {_FIX_INFO}")
@@ -292,6 +297,7 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
             )
             continue
         info.features[key] = ft
+        info.malformed.discard(key)
     for key, want in DEFAULT_FEATURES.items():
         ft = info.features.get(key)
         if key not in feats:
@@ -561,7 +567,7 @@ def _check_columns(rel: str, schema, info: _Info, report: DatasetReport) -> set[
         else:
             good.add(f.name)
     for name in dict.fromkeys(schema.names):
-        if name in expected.names:
+        if name in expected.names or name in info.malformed:  # a malformed feature is named once, above
             continue
         if info.features.get(name, {}).get("dtype") == "video":
             why = "a video stream, which lives in the mp4 files and not in the parquet"

@@ -262,12 +262,9 @@ def _get(obj, path):
 
 
 # ---------------------------------------------------------------- what "consistent" promises
-def _no_download(*args, **kwargs):
-    raise AssertionError("lerobot went to the Hub: a local file it needs is missing")
-
-
 def _assert_trains(root: Path) -> None:
     """The dataset opens with lerobot and the loader and yields the frames info.json counts."""
+    import datasets
     import lerobot.datasets.dataset_metadata as dataset_metadata
     import lerobot.datasets.lerobot_dataset as lerobot_dataset
     from lerobot.datasets import LeRobotDataset
@@ -277,22 +274,27 @@ def _assert_trains(root: Path) -> None:
     info = json.loads((root / INFO).read_text())
     n_frames, n_episodes, fps = info["total_frames"], info["total_episodes"], info["fps"]
     delta = {"action": [i / fps for i in range(3)]}
+    hub = "lerobot went to the Hub: a local file it needs is missing"
     with (
-        mock.patch.object(dataset_metadata, "get_safe_version", _no_download),
-        mock.patch.object(lerobot_dataset, "get_safe_version", _no_download),
+        mock.patch.object(dataset_metadata, "get_safe_version", side_effect=AssertionError(hub)),
+        mock.patch.object(lerobot_dataset, "get_safe_version", side_effect=AssertionError(hub)),
+        mock.patch.object(
+            datasets.config, "HF_DATASETS_CACHE", root.parent / "hf-cache"
+        ),  # goes with the copy
     ):
         ds = LeRobotDataset("local/tiny", root=root, delta_timestamps=delta, video_backend="pyav")
-    assert ds.num_episodes == n_episodes and len(ds) == len(ds.hf_dataset) == n_frames
-    seen = set()
-    for i in range(n_frames):
-        item = ds[i]
-        assert int(item["index"]) == i and item["action"].shape == (3, 30)
-        seen.add(int(item["episode_index"]))
-    assert seen == set(range(n_episodes))
-    view = MaskedDataset(root, "SWA-PVT", delta_timestamps=delta, verbose=False)
-    assert len(view) == n_frames and view.episodes == tuple(range(n_episodes))
-    batch = view.get_batch(list(range(n_frames)))
-    assert batch["observation.state"].shape == (n_frames, 110) and batch["action"].shape == (n_frames, 3, 30)
+        assert ds.num_episodes == n_episodes and len(ds) == len(ds.hf_dataset) == n_frames
+        seen = set()
+        for i in range(n_frames):
+            item = ds[i]
+            assert int(item["index"]) == i and item["action"].shape == (3, 30)
+            seen.add(int(item["episode_index"]))
+        assert seen == set(range(n_episodes))
+        view = MaskedDataset(root, "SWA-PVT", delta_timestamps=delta, verbose=False)
+        assert len(view) == n_frames and view.episodes == tuple(range(n_episodes))
+        batch = view.get_batch(list(range(n_frames)))
+        assert batch["observation.state"].shape == (n_frames, 110)
+        assert batch["action"].shape == (n_frames, 3, 30)
 
 
 @settings(max_examples=60, deadline=None)

@@ -837,15 +837,29 @@ def add_cli(subparsers) -> None:
     """Register ``uaf check``."""
     p = subparsers.add_parser(
         "check",
-        help="check that a master dataset is complete and consistent",
-        description="Check that a LeRobotDataset's info.json, episodes metadata, data files and episode log "
-        "agree. Exit code 0: consistent; 1: problems found (listed).",
+        help="check that a master dataset, or an evaluation folder, is complete and consistent",
+        description="Check that a LeRobotDataset's info.json, episodes metadata, data files (every "
+        "column's name, dtype and shape) and episode log agree; or, for a folder written by uaf eval, "
+        "that its trials are complete, unique and agree with eval.json and summary.json. "
+        "Exit code 0: consistent; 1: problems found (listed).",
     )
-    p.add_argument("dataset", type=Path, help="dataset folder")
+    p.add_argument("dataset", type=Path, help="dataset folder, or an evaluation folder (holds eval.json)")
     p.set_defaults(func=_cli_check)
 
 
 def _cli_check(args: argparse.Namespace) -> int:
+    if (args.dataset / "eval.json").is_file():
+        from uaf_mini.evaluate import check_evaluation
+
+        problems = check_evaluation(args.dataset)
+        if not problems:
+            print(f"{args.dataset}: evaluation -- complete and consistent")
+            return 0
+        print(
+            "\n".join([f"{args.dataset}: evaluation", *(f"  problem: {p}" for p in problems)]),
+            file=sys.stderr,
+        )
+        return 1
     report = check_dataset(args.dataset)
     print(report.format(), file=sys.stdout if report.ok else sys.stderr)
     return 0 if report.ok else 1

@@ -271,12 +271,12 @@ case "$MODE" in
     ;;
   test)
     export UAF_SCALE="${UAF_SCALE:-smoke}"
-    say "Lint and format check (ruff)"
-    "$VENV/bin/ruff" check uaf_mini tests scripts
-    "$VENV/bin/ruff" format --check uaf_mini tests scripts
+    say "Lint and format check (ruff): the library, tests, scripts and the book's notebooks"
+    "$VENV/bin/ruff" check uaf_mini tests scripts book
+    "$VENV/bin/ruff" format --check uaf_mini tests scripts book
     say "Unit tests (UAF_SCALE=$UAF_SCALE)"
     # shellcheck disable=SC2086
-    "$VENV/bin/python" -m pytest tests ${UAF_PYTEST_ARGS:-}
+    "$VENV/bin/python" -m pytest tests --durations=20 ${UAF_PYTEST_ARGS:-}
     build_book
     say "All tests passed (unit tests, notebooks, strict book build)."
     ;;

@@ -500,3 +500,63 @@ def test_out_of_range_action_steps_are_refused(tiny_checkpoint):
 def test_scale_mismatch_names_the_scale_that_fits(tiny_checkpoint, tmp_path):
     with pytest.raises(ValueError, match=r"pass --scale smoke$"):
         ev.evaluate(tiny_checkpoint, "cube_in_box", tmp_path / "y", trials=1, scale="course", progress=False)
+
+
+# ------------------------------------------------------------------ colour-correct sorting
+def test_sorting_is_recorded_and_can_be_added_to_an_older_folder(tmp_path):
+    """sort_cans trials carry where each lifted can came down; add_sorting re-derives the same records."""
+    import json
+
+    out = tmp_path / "cans"
+    s = ev.evaluate(
+        "expert", "sort_cans", out, trials=2, batch=2, scale="smoke", progress=False, videos=False
+    )
+    trials = ev.load_trials(out)
+    for t in trials.itertuples():
+        so = t.sorting
+        assert so["cans"] == len(t.subtasks) == len(t.colours) == 2
+        assert so["in_correct_box"] == sum(o["in_box"] >= 1.0 for o in t.subtasks)
+        assert sum(so["lifted"].values()) >= so["in_correct_box"]  # a can in its box was lifted there
+    summ = s["sorting"]
+    assert summ["cans"] == 4 and summ["in_correct_box"] == sum(
+        t.sorting["in_correct_box"] for t in trials.itertuples()
+    )
+    assert summ["lifted_cans"] == sum(summ["lifted"].values())
+    assert ev.check_evaluation(out) == []
+    # The same folder as an earlier uaf eval wrote it, without the sorting records.
+    lines = (out / ev.TRIALS_FILE).read_text()
+    stripped = [json.loads(line) for line in lines.splitlines()]
+    for r in stripped:
+        del r["sorting"], r["colours"]
+    (out / ev.TRIALS_FILE).write_text("".join(json.dumps(r) + "\n" for r in stripped))
+    summary = json.loads((out / ev.SUMMARY_FILE).read_text())
+    del summary["sorting"]
+    (out / ev.SUMMARY_FILE).write_text(json.dumps(summary))
+    added = ev.add_sorting(out, command="test")
+    assert added == summ
+    assert (out / ev.TRIALS_FILE).read_text() == lines
+    assert json.loads((out / ev.SUMMARY_FILE).read_text())["manifest"]["sorting_added"]["trials"] == 2
+    assert ev.check_evaluation(out) == []
+
+
+def test_sorting_summary_counts_cans_and_resamples_whole_trials():
+    from uaf_mini.diagnostics import DROP_PLACES
+
+    def trial(correct, wrong, between, cans=4):
+        lifted = dict.fromkeys(DROP_PLACES, 0) | {"correct box": correct, "wrong box": wrong}
+        lifted["between the boxes"] = between
+        return {"sorting": {"cans": cans, "in_correct_box": correct, "lifted": lifted}}
+
+    # A colour-blind policy: every can it lifts goes into the wrong box.
+    blind = ev.sorting_summary([trial(0, 4, 0)] * 10)
+    assert blind["in_correct_box_fraction"] == 0.0 and blind["lifted_fraction"]["wrong box"] == 1.0
+    assert blind["in_correct_box_ci95"] == [0.0, 0.0]
+    mixed = [trial(4, 0, 0)] * 5 + [trial(0, 2, 2)] * 5
+    s = ev.sorting_summary(mixed)
+    assert s["in_correct_box"] == 20 and s["cans"] == 40 and s["trials_all_in_correct_box"] == 5
+    assert s["lifted_fraction"]["correct box"] == pytest.approx(20 / 40)
+    lo, hi = s["lifted_fraction_ci95"]["correct box"]
+    assert lo < 0.5 < hi
+    # Whole trials are resampled: the interval is wider than one that treats the 40 cans as independent.
+    p, n = 0.5, 40
+    assert hi - lo > 2 * 1.96 * (p * (1 - p) / n) ** 0.5

@@ -130,6 +130,59 @@ def hand_choice(eval_dir: str | Path) -> list[dict]:
     return out
 
 
+#: Where a lifted can came down, in the order of the tables.
+DROP_PLACES = ("correct box", "wrong box", "between the boxes", "elsewhere")
+
+
+def classify_drops(trajectory, colours: Sequence[str]) -> list[dict]:
+    """Where each lifted can of one ``sort_cans`` trial came down.
+
+    For every can that rose at least :data:`~uaf_mini.sim.tasks.LIFT_HEIGHT`
+    above its start, the place is taken where the can first came down below
+    the boxes' rims after its highest point (or where it ended, if it never
+    came down): in its own box, in the other box, between the boxes (the can
+    overlaps their shared wall), or elsewhere.
+
+    Args:
+        trajectory: A trial's logged trajectory (``np.load`` of
+            ``trajectories/seed_<s>.npz``, or its dict of arrays), with
+            ``object_can_<k>`` of shape ``(T, 3)``.
+        colours: The colour of each can in the trial (``env.episode_meta["colours"]``).
+
+    Returns:
+        One dict per lifted can: ``can``, ``colour``, ``drop_xy`` and ``where``
+        (one of :data:`DROP_PLACES`).
+    """
+    from uaf_mini.sim import scene
+    from uaf_mini.sim.tasks import LIFT_HEIGHT
+
+    rim_top = scene.TABLE_TOP + scene.BOX_HEIGHT + scene.CAN_HALF_HEIGHT  # can centre, bottom at the rims
+    shared = scene.BOX_WALL + scene.CAN_RADIUS  # a can centred this close to y = 0 stands on the shared wall
+    boxes = _sort_boxes(scene)
+    cans = sorted((k for k in trajectory.keys() if k.startswith("object_can_")), key=lambda k: int(k[11:]))
+    if len(cans) != len(colours):
+        raise ValueError(f"the trajectory holds {len(cans)} cans, but {len(colours)} colours were given")
+    out = []
+    for k, key in enumerate(cans):
+        p = np.asarray(trajectory[key])
+        if p[:, 2].max() - p[0, 2] < LIFT_HEIGHT:
+            continue  # never lifted
+        top = int(p[:, 2].argmax())
+        below = np.flatnonzero(p[top:, 2] < rim_top)
+        xy = p[top + below[0], :2] if below.size else p[-1, :2]
+        inside = {b: bool(np.all(np.abs(xy - c) <= h)) for b, (c, h) in boxes.items()}
+        if abs(xy[1]) < shared and scene.TABLE_X[0] < xy[0] < scene.TABLE_X[0] + 0.2:
+            where = "between the boxes"
+        elif inside[f"box_{colours[k]}"]:
+            where = "correct box"
+        elif any(inside.values()):
+            where = "wrong box"
+        else:
+            where = "elsewhere"
+        out.append({"can": k, "colour": colours[k], "drop_xy": [float(v) for v in xy], "where": where})
+    return out
+
+
 def can_drops(eval_dir: str | Path, scale: str | None = None) -> list[dict]:
     """Where each carried can came down in the trials of a ``sort_cans`` evaluation.
 
@@ -138,9 +191,8 @@ def can_drops(eval_dir: str | Path, scale: str | None = None) -> list[dict]:
     side, or across the body to the other) brings the can down between the
     boxes, onto their shared wall, or into the wrong box. This reads the
     trajectories (``trajectories/seed_<seed>.npz``), replays each trial's
-    reset to learn the cans' colours, and reports for every can that was
-    lifted where it first came down below the boxes' rims after its highest
-    point (or where it ended, if it never came down).
+    reset to learn the cans' colours, and classifies every lifted can with
+    :func:`classify_drops`.
 
     Args:
         eval_dir: An evaluation folder written by ``uaf eval`` with trajectories.
@@ -151,64 +203,33 @@ def can_drops(eval_dir: str | Path, scale: str | None = None) -> list[dict]:
         and ``where``: ``correct box``, ``wrong box``, ``between the boxes``
         (the can overlaps their shared wall) or ``elsewhere``.
     """
-
-    from uaf_mini.env import make_env
-    from uaf_mini.sim import scene
-    from uaf_mini.sim.tasks import LIFT_HEIGHT
-
     eval_dir = Path(eval_dir)
     if scale is None:
         from uaf_mini.files import read_json
 
         scale = read_json(eval_dir / "eval.json", "pass scale= or rerun the evaluation").get("scale")
-    rim_top = (
-        scene.TABLE_TOP + scene.BOX_HEIGHT + scene.CAN_HALF_HEIGHT
-    )  # can centre when its bottom is at the rims
-    shared = scene.BOX_WALL + scene.CAN_RADIUS  # a can centred this close to y = 0 stands on the shared wall
-    out = []
     paths = sorted(eval_dir.glob("trajectories/seed_*.npz"))
     if not paths:
         raise ValueError(f"{eval_dir} has no trajectories/seed_*.npz; evaluate with `uaf eval` to write them")
-    env = None
+    trajectories = {int(p.stem.split("_")[1]): np.load(p) for p in paths}
+    n_cans = sum(k.startswith("object_can_") for k in next(iter(trajectories.values())).files)
+    colours = trial_colours(list(trajectories), scale, n_cans)
+    return [{"seed": s, **d} for s, z in trajectories.items() for d in classify_drops(z, colours[s])]
+
+
+def trial_colours(seeds: Sequence[int], scale: str, n_cans: int) -> dict[int, list[str]]:
+    """The cans' colours of the ``sort_cans`` trials on ``seeds`` (their resets, replayed)."""
+    from uaf_mini.env import make_env
+
+    env = make_env("sort_cans", scale=scale, render_cameras=False, n_cans=n_cans)
     try:
-        for path in paths:
-            z = np.load(path)
-            cans = sorted(k for k in z.files if k.startswith("object_can_"))
-            if env is None:
-                env = make_env("sort_cans", scale=scale, render_cameras=False, n_cans=len(cans))
-            seed = int(path.stem.split("_")[1])
-            env.reset(seed=seed)
-            colours = env.episode_meta["colours"]
-            for k, key in enumerate(cans):
-                p = z[key]
-                if p[:, 2].max() - p[0, 2] < LIFT_HEIGHT:
-                    continue  # never lifted
-                top = int(p[:, 2].argmax())
-                below = np.flatnonzero(p[top:, 2] < rim_top)
-                xy = p[top + below[0], :2] if below.size else p[-1, :2]
-                own = f"box_{colours[k]}"
-                inside = {b: bool(np.all(np.abs(xy - c) <= h)) for b, (c, h) in _sort_boxes(scene).items()}
-                if abs(xy[1]) < shared and scene.TABLE_X[0] < xy[0] < scene.TABLE_X[0] + 0.2:
-                    where = "between the boxes"
-                elif inside[own]:
-                    where = "correct box"
-                elif any(inside.values()):
-                    where = "wrong box"
-                else:
-                    where = "elsewhere"
-                out.append(
-                    {
-                        "seed": seed,
-                        "can": k,
-                        "colour": colours[k],
-                        "drop_xy": [float(v) for v in xy],
-                        "where": where,
-                    }
-                )
+        out = {}
+        for seed in seeds:
+            env.reset(seed=int(seed))
+            out[int(seed)] = list(env.episode_meta["colours"])
+        return out
     finally:
-        if env is not None:
-            env.close()
-    return out
+        env.close()
 
 
 def _sort_boxes(scene) -> dict:

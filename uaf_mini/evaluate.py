@@ -133,7 +133,84 @@ def summarize(trials: list[dict]) -> dict:
         "truncations": int(sum(bool(t["truncated"]) for t in trials)),
         "events_per_trial": {k: v / max(len(trials), 1) for k, v in events.items()},
         "subtask_means": _subtask_means(trials),
+        **({"sorting": sorting_summary(trials)} if trials and all("sorting" in t for t in trials) else {}),
     }
+
+
+def trial_sorting(subtasks: list[dict], drops: list[dict]) -> dict:
+    """The sorting record of one ``sort_cans`` trial.
+
+    Args:
+        subtasks: The trial's per-can subtask scores (``in_box`` is 1 for a can
+            resting in its own box).
+        drops: Where each lifted can came down (:func:`uaf_mini.diagnostics.classify_drops`).
+
+    Returns:
+        ``{"cans": n, "in_correct_box": k, "lifted": {place: count}}`` over
+        :data:`~uaf_mini.diagnostics.DROP_PLACES`.
+    """
+    from uaf_mini.diagnostics import DROP_PLACES
+
+    lifted = {place: 0 for place in DROP_PLACES}
+    for d in drops:
+        lifted[d["where"]] += 1
+    return {
+        "cans": len(subtasks),
+        "in_correct_box": int(sum(o["in_box"] >= 1.0 for o in subtasks)),
+        "lifted": lifted,
+    }
+
+
+def sorting_summary(trials: list[dict], level: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES) -> dict:
+    """Colour-correct sorting over the trials of a ``sort_cans`` evaluation.
+
+    The paper's partial-credit mean can hide a policy that lifts every can and
+    puts it in the wrong box. These figures count cans instead: the fraction
+    resting in their own box at the end, and, of the cans that were lifted,
+    the fractions that came down in the correct box, the wrong box, between the
+    boxes or elsewhere. The cans of one trial are not independent (one
+    policy, one scene), so the intervals resample whole trials (a percentile
+    bootstrap of the ratio of sums), not cans.
+
+    Args:
+        trials: Trial records that carry ``sorting`` (:func:`trial_sorting`).
+        level: Coverage of the intervals.
+        resamples: Bootstrap resamples.
+    """
+    from uaf_mini.diagnostics import DROP_PLACES
+
+    rec = [t["sorting"] for t in trials]
+    cans = np.array([r["cans"] for r in rec], float)
+    correct = np.array([r["in_correct_box"] for r in rec], float)
+    lifted = {p: np.array([r["lifted"].get(p, 0) for r in rec], float) for p in DROP_PLACES}
+    n_lifted = sum(lifted.values())
+    return {
+        "cans": int(cans.sum()),
+        "in_correct_box": int(correct.sum()),
+        "in_correct_box_fraction": _ratio(correct, cans),
+        "in_correct_box_ci95": _ratio_ci(correct, cans, level, resamples),
+        "trials_all_in_correct_box": int(np.sum(correct == cans)),
+        "lifted_cans": int(n_lifted.sum()),
+        "lifted": {p: int(v.sum()) for p, v in lifted.items()},
+        "lifted_fraction": {p: _ratio(v, n_lifted) for p, v in lifted.items()},
+        "lifted_fraction_ci95": {p: _ratio_ci(v, n_lifted, level, resamples) for p, v in lifted.items()},
+        "interval": "trial-level percentile bootstrap of the ratio of sums",
+    }
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> float | None:
+    return float(num.sum() / den.sum()) if den.sum() > 0 else None
+
+
+def _ratio_ci(num: np.ndarray, den: np.ndarray, level: float, resamples: int, seed: int = 0) -> list:
+    """Percentile bootstrap of ``sum(num) / sum(den)``, resampling trials (rows) together."""
+    if den.sum() <= 0:
+        return [None, None]
+    idx = np.random.default_rng(seed).integers(0, num.size, (resamples, num.size))
+    d = den[idx].sum(axis=1)
+    r = np.divide(num[idx].sum(axis=1), d, out=np.full(resamples, np.nan), where=d > 0)
+    a = (1.0 - level) / 2.0
+    return [float(np.nanquantile(r, a)), float(np.nanquantile(r, 1.0 - a))]
 
 
 def _subtask_means(trials: list[dict]) -> dict[str, float]:
@@ -236,10 +313,16 @@ def _dataset_seeds(target: EvalTarget) -> set[int]:
 
 
 # ------------------------------------------------------------------ evaluation
-def _trial_record(index: int, res, traj_file: str | None) -> dict:
+def _trial_record(index: int, res, traj_file: str | None, colours: list[str] | None = None) -> dict:
     from uaf_mini.record import _to_jsonable
 
     info = res.info
+    sorting = {}
+    if colours is not None:  # sort_cans: where every lifted can came down, and which box it is in
+        from uaf_mini.diagnostics import classify_drops
+
+        drops = classify_drops(res.trajectory.arrays(), colours)
+        sorting = {"colours": list(colours), "sorting": trial_sorting(info["subtasks"], drops)}
     return _to_jsonable(
         {
             "trial": index,
@@ -255,6 +338,7 @@ def _trial_record(index: int, res, traj_file: str | None) -> dict:
             "truncated": res.truncated,
             "event_counts": info["event_counts"],
             "trajectory": traj_file,
+            **sorting,
         }
     )
 
@@ -619,10 +703,11 @@ def _run_trials(
             )
             records = []
             (out / "trajectories").mkdir(exist_ok=True)
-            for i, r in zip(idx, res):
+            for i, r, env in zip(idx, res, group_envs):
                 fname = f"trajectories/seed_{r.seed}.npz"
                 np.savez_compressed(out / fname, **r.trajectory.arrays())
-                rec = _trial_record(i, r, fname)
+                colours = env.episode_meta["colours"] if task == "sort_cans" else None
+                rec = _trial_record(i, r, fname, colours)
                 records.append(rec)
                 kind = "success" if rec["completed"] else "failure"
                 if r.frames and not have_video[kind]:
@@ -820,12 +905,74 @@ def check_evaluation(out_dir: str | Path) -> list[str]:
             have, want[key], rel_tol=1e-9, abs_tol=1e-12
         ):
             problems.append(f"{SUMMARY_FILE} gives {key} = {have}, the trials give {want[key]}")
+    if "sorting" in want:
+        have = summary.get("sorting") or {}
+        for key in ("cans", "in_correct_box", "lifted"):
+            if have.get(key) != want["sorting"][key]:
+                problems.append(
+                    f"{SUMMARY_FILE} gives sorting {key} = {have.get(key)}, the trials give "
+                    f"{want['sorting'][key]}"
+                )
     for key in ("policy", "task"):
         if key in identity and summary.get(key) != identity[key]:
             problems.append(
                 f"{SUMMARY_FILE} is of {key} {summary.get(key)!r}, eval.json of {identity[key]!r}"
             )
     return problems
+
+
+def add_sorting(out_dir: str | Path, command: str | None = None) -> dict:
+    """Add the sorting records to a ``sort_cans`` evaluation made before ``uaf eval`` wrote them.
+
+    Each trial without ``sorting`` gets it from its logged trajectory and its
+    replayed reset (the cans' colours), exactly as ``uaf eval`` computes it
+    now; ``trials.jsonl`` is rewritten in index order and ``summary.json``
+    gains the ``sorting`` block, with the command and code version that added
+    it in its manifest (``sorting_added``). Nothing else changes.
+
+    Args:
+        out_dir: A complete, consistent ``sort_cans`` evaluation folder.
+        command: The command line, for the manifest.
+
+    Returns:
+        The ``sorting`` block of the summary.
+
+    Raises:
+        ValueError: The folder is not a complete ``sort_cans`` evaluation.
+    """
+    from uaf_mini.diagnostics import classify_drops, trial_colours
+    from uaf_mini.files import write_json_atomic, write_text_atomic
+    from uaf_mini.manifest import code_version
+
+    out = Path(out_dir)
+    problems = check_evaluation(out)
+    if problems:
+        raise ValueError(f"{out} is not a complete, consistent evaluation ({problems[0]}); finish it first")
+    identity = read_json(out / EVAL_FILE)
+    if identity.get("task") != "sort_cans":
+        raise ValueError(f"{out} evaluates {identity.get('task')}; sorting applies to sort_cans")
+    trials, _ = read_trials(out / TRIALS_FILE)
+    todo = [i for i in sorted(trials) if "sorting" not in trials[i]]
+    if todo:
+        colours = trial_colours(
+            [trials[i]["seed"] for i in todo], identity["scale"], identity["env"]["n_cans"]
+        )
+        for i in todo:
+            t = trials[i]
+            drops = classify_drops(np.load(out / t["trajectory"]), colours[t["seed"]])
+            t["colours"] = colours[t["seed"]]
+            t["sorting"] = trial_sorting(t["subtasks"], drops)
+        write_text_atomic(out / TRIALS_FILE, "".join(json.dumps(trials[i]) + "\n" for i in sorted(trials)))
+    summary = read_json(out / SUMMARY_FILE)
+    summary["sorting"] = sorting_summary([trials[i] for i in sorted(trials)])
+    if todo:
+        summary["manifest"]["sorting_added"] = {
+            "command": command or f"add_sorting({str(out)!r})",
+            "code_version": code_version(),
+            "trials": len(todo),
+        }
+    write_json_atomic(out / SUMMARY_FILE, summary)
+    return summary["sorting"]
 
 
 # ------------------------------------------------------------------ CLI
@@ -884,6 +1031,15 @@ def format_summary(s: dict) -> str:
         f"  execution time  {'-' if t is None else f'{t:.1f} s'} (completed trials)",
         f"  truncations     {s['truncations']}",
     ]
+    if s.get("sorting"):
+        so = s["sorting"]
+        lo, hi = so["in_correct_box_ci95"]
+        lifted = ", ".join(f"{v} {k}" for k, v in so["lifted"].items())
+        lines.append(
+            f"  sorting         {so['in_correct_box']}/{so['cans']} cans in their own box "
+            f"({100 * so['in_correct_box_fraction']:.0f} %, trial bootstrap "
+            f"{100 * lo:.0f}-{100 * hi:.0f} %); lifted {so['lifted_cans']}: {lifted}"
+        )
     if s.get("inference_ms_per_step") is not None:
         lines.append(f"  inference       {s['inference_ms_per_step']:.1f} ms per control step (batch 1)")
     return "\n".join(lines)
@@ -924,6 +1080,9 @@ __all__ = [
     "load_trials",
     "read_trials",
     "check_evaluation",
+    "add_sorting",
+    "sorting_summary",
+    "trial_sorting",
     "format_summary",
     "EXPERT",
 ]

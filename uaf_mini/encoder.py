@@ -42,7 +42,6 @@ An encoder folder::
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import math
 import time
@@ -55,6 +54,7 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
+from uaf_mini.files import read_json, reading
 from uaf_mini.scale import Scale, get_scale
 
 logger = logging.getLogger(__name__)
@@ -64,6 +64,16 @@ BACKBONE_FILE = "backbone.safetensors"
 STATE_FILE = "train_state.pt"
 LOG_FILE = "log.csv"  # step, mean loss of the last 25 steps, wall time (s); appended as training runs
 FEATURES_DIR = "features"
+#: What an encoder folder may hold (its files, and theirs while they are being written).
+ENCODER_FILES = (
+    INFO_FILE,
+    BACKBONE_FILE,
+    BACKBONE_FILE + ".tmp",
+    STATE_FILE,
+    "train_state.tmp",
+    LOG_FILE,
+    FEATURES_DIR,
+)
 #: Every dataset camera: the encoder is shared by all configurations of a task.
 ALL_CAMERAS_POLICY = "SWA"
 
@@ -239,7 +249,54 @@ def read_info(encoder_dir: str | Path) -> dict:
             f"{encoder_dir} holds no trained encoder ({INFO_FILE} and {BACKBONE_FILE}); make one with "
             f"uaf encoder --dataset DATASET --out {encoder_dir}"
         )
-    return json.loads(path.read_text())
+    return read_json(path, f"train the encoder again with uaf encoder --dataset DATASET --out {encoder_dir}")
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """The keys (``preset.steps``...) in which two identities differ."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a!r} there, {b!r} asked")
+    return out
+
+
+def _check_arguments(root: Path, out: Path, resume: bool) -> None:
+    """Refuse, before anything is loaded or written, what :func:`train_encoder` cannot work with.
+
+    Raises:
+        FileNotFoundError: ``root`` is no dataset of ``uaf record`` (one line naming it).
+        ValueError: The dataset is inconsistent (``uaf check`` lists why).
+        NotADirectoryError: ``out`` is a file or lies below one.
+        FileExistsError: ``out`` holds files that are not an encoder's, or (without ``resume``) any.
+    """
+    from uaf_mini.cli import check_folder_arg
+    from uaf_mini.integrity import require_consistent
+    from uaf_mini.record import EPISODE_META_FILE
+
+    if not (root / "meta" / "info.json").is_file():
+        what = (
+            "does not exist" if not root.exists() else "is not a LeRobotDataset (meta/info.json is missing)"
+        )
+        raise FileNotFoundError(f"--dataset {root} {what}; record one with uaf record")
+    if not (root / EPISODE_META_FILE).is_file():
+        raise FileNotFoundError(
+            f"--dataset {root} has no {EPISODE_META_FILE}: the encoder learns the objects' start positions "
+            "that uaf record writes there; use a dataset recorded with uaf record"
+        )
+    require_consistent(root)
+    check_folder_arg(out, "--out", "the encoder")
+    foreign = sorted(q.name for q in out.iterdir() if q.name not in ENCODER_FILES) if out.is_dir() else []
+    if foreign:
+        raise FileExistsError(
+            f"--out {out} holds files that are not an encoder's ({', '.join(foreign[:3])}); "
+            "give a new or empty folder"
+        )
+    if not resume and out.is_dir() and any(out.iterdir()) and not (out / INFO_FILE).is_file():
+        raise FileExistsError(f"{out} is not empty; pass --resume to continue it, or another --out")
 
 
 # ---------------------------------------------------------------- train
@@ -275,26 +332,41 @@ def train_encoder(
     from uaf_mini.loader import MaskedDataset
     from uaf_mini.manifest import command_line, make_manifest
     from uaf_mini.masking import policy_image_size, split_episodes
-    from uaf_mini.record import load_episode_metadata, recording_info
+    from uaf_mini.record import EPISODE_META_FILE, load_episode_metadata, recording_info
 
     sc = get_scale(scale)
     p = preset or get_encoder_preset(sc)
     root, out = Path(dataset_root), Path(out_dir)
+    if int(seed) < 0:
+        raise ValueError(f"--seed must be 0 or more, got {seed}")
+    _check_arguments(root, out, resume)
     identity = {"dataset": str(root.resolve()), "scale": sc.name, "seed": int(seed), "preset": asdict(p)}
     if (out / INFO_FILE).is_file():
-        info = json.loads((out / INFO_FILE).read_text())
+        info = read_json(out / INFO_FILE, f"delete {out} and train the encoder again")
         if info.get("identity") == identity:
             if verbose:
                 logger.info(f"[encoder] {out} is already trained with these settings")
             if build_cache:
                 build_feature_cache(out, root, progress=progress, verbose=verbose)
             return info
-        raise FileExistsError(f"{out} holds an encoder trained with other settings; pass another --out")
-    if out.exists() and any(out.iterdir()) and not resume:
-        raise FileExistsError(f"{out} is not empty; pass --resume to continue it, or another --out")
+        why = "; ".join(_differences(info.get("identity") or {}, identity)[:3])
+        raise FileExistsError(
+            f"{out} holds an encoder trained with other settings ({why}); pass another --out"
+        )
+    state_path = out / STATE_FILE
+    if resume and state_path.is_file():  # the settings of an interrupted run, before any data is loaded
+        with reading(state_path, f"delete it to train {out} from the start, or pass another --out"):
+            st = torch.load(state_path, weights_only=False)
+            old = st["identity"]
+        if old != identity:
+            why = "; ".join(_differences(old, identity)[:3])
+            raise ValueError(
+                f"{out} was started with other settings ({why}); use them, or pass another --out"
+            )
     out.mkdir(parents=True, exist_ok=True)
 
-    episodes = load_episode_metadata(root)
+    with reading(root / EPISODE_META_FILE, "record the dataset again with uaf record"):
+        episodes = load_episode_metadata(root)
     targets, names = pretext_targets(episodes)
     split = split_episodes(len(episodes), p.val_fraction, seed)
     data = MaskedDataset(root, ALL_CAMERAS_POLICY, verbose=verbose)
@@ -314,14 +386,11 @@ def train_encoder(
     net = PretextNet(cams, len(names), map_size(image_size))
     opt = torch.optim.AdamW(net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
     start, wall_before = 0, 0.0
-    state_path = out / STATE_FILE
     if resume and state_path.is_file():
-        st = torch.load(state_path, weights_only=False)
-        if st["identity"] != identity:
-            raise ValueError(f"{out} was started with other settings: {st['identity']}")
-        net.load_state_dict(st["net"])
-        opt.load_state_dict(st["opt"])
-        start, wall_before = int(st["step"]), float(st["wall_time_s"])
+        with reading(state_path, f"delete it to train {out} from the start, or pass another --out"):
+            net.load_state_dict(st["net"])
+            opt.load_state_dict(st["opt"])
+            start, wall_before = int(st["step"]), float(st["wall_time_s"])
     log = out / LOG_FILE
     if log.is_file():  # rows past the state being continued are written again
         keep = [r for r in log.read_text().splitlines() if r and int(r.split(",")[0]) <= start]
@@ -656,6 +725,8 @@ def _run_cli(args) -> int:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf encoder`` on an ``argparse`` sub-parser collection."""
+    from uaf_mini.cli import int_at_least, non_negative_int, positive_int
+
     p = subparsers.add_parser(
         "encoder",
         help="train a task's frozen image encoder on a pretext target and cache its feature maps",
@@ -669,9 +740,16 @@ def add_cli(subparsers) -> None:
     p.add_argument("--dataset", required=True, help="root folder of the master LeRobotDataset")
     p.add_argument("--out", required=True, help="encoder folder (must be absent or empty unless --resume)")
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the scale's preset)")
-    p.add_argument("--batch-size", type=int, default=None, help="frames per step (default: the preset's)")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument(
+        "--steps", type=positive_int, default=None, help="gradient steps (default: the scale's preset)"
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int_at_least(2),
+        default=None,
+        help="frames per step, at least 2 for BatchNorm (default: the preset's)",
+    )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_cli)

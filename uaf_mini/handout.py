@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uaf_mini.course import BUNDLE_ENV, build_bundle, read_bundle, tree_bytes
+from uaf_mini.files import read_json, reading
 from uaf_mini.scale import get_scale
 
 log = logging.getLogger(__name__)
@@ -188,16 +189,26 @@ def build_handout(
     Returns:
         The manifest written to ``handout.json``.
     """
+    from uaf_mini.cli import check_folder_arg
     from uaf_mini.manifest import command_line, make_manifest
 
     sc = get_scale(scale).name
     out = Path(out).expanduser()
+    check_folder_arg(out, "--out", "the handout")
     ours = (out / HANDOUT_MANIFEST).is_file() or (out / HANDOUT_MARKER).is_file()
     if out.exists() and any(out.iterdir()) and not ours:
         raise ValueError(
             f"{out} exists and is not a handout folder (no {HANDOUT_MANIFEST}); choose a new or empty one"
         )
+    if chapters is not None and not chapters:
+        raise ValueError(f"--chapters names no chapter; choose from {', '.join(CHAPTERS)}")
+    if chapters is not None and len(set(chapters)) != len(chapters):
+        twice = sorted({c for c in chapters if chapters.count(c) > 1})
+        raise ValueError(f"--chapters lists {', '.join(twice)} more than once; list each chapter once")
+    if int(seed) < 0:
+        raise ValueError(f"--seed must be 0 or more, got {seed}")
     notebooks = exercise_notebooks(chapters)
+    _check_sources(dataset, checkpoint, bundle)  # all before anything in out is replaced
     t0 = time.time()
     out.mkdir(parents=True, exist_ok=True)
     (out / HANDOUT_MARKER).write_text("a uaf handout folder (uaf handout may replace its contents)\n")
@@ -207,7 +218,7 @@ def build_handout(
 
     target = out / "bundle"
     if bundle is not None:
-        src = read_bundle(bundle)
+        src = _read_bundle(bundle)
         if src.root.resolve() != target.resolve():
             shutil.rmtree(target, ignore_errors=True)
             shutil.copytree(src.root, target)
@@ -255,6 +266,68 @@ def build_handout(
     return manifest
 
 
+def _read_bundle(folder: str | Path):
+    """:func:`uaf_mini.course.read_bundle`, with a damaged ``bundle.json`` reported in one line."""
+    from uaf_mini.course import MANIFEST
+
+    manifest = Path(folder).expanduser() / MANIFEST
+    if not manifest.is_file():
+        return read_bundle(folder)  # its own message: no bundle there, and how to build one
+    with reading(manifest, "build the bundle again with uaf handout"):
+        return read_bundle(folder)
+
+
+def _check_sources(dataset, checkpoint, bundle) -> None:
+    """Refuse a ``--dataset``, ``--checkpoint`` or ``--bundle`` that cannot be bundled (one line each).
+
+    Raises:
+        ValueError: ``--bundle`` together with ``--dataset`` or ``--checkpoint``, a dataset of
+            another task or an inconsistent one, a checkpoint of another policy or task.
+        FileNotFoundError: A folder that does not exist or is not a dataset, checkpoint or bundle.
+    """
+    if bundle is not None:
+        given = [f for f, v in (("--dataset", dataset), ("--checkpoint", checkpoint)) if v is not None]
+        if given:
+            raise ValueError(
+                f"--bundle copies an existing bundle as it is, so {' and '.join(given)} would be ignored; "
+                f"drop {'it' if len(given) == 1 else 'them'} or drop --bundle"
+            )
+        _read_bundle(bundle)
+    if dataset is not None:
+        from uaf_mini.integrity import require_consistent
+        from uaf_mini.train import dataset_task
+
+        root = Path(dataset).expanduser()
+        if not (root / "meta" / "info.json").is_file():
+            what = (
+                "does not exist"
+                if not root.exists()
+                else "is not a LeRobotDataset (meta/info.json is missing)"
+            )
+            raise FileNotFoundError(f"--dataset {root} {what}; give a cube_in_box master dataset")
+        task = dataset_task(root)
+        if task not in (None, "cube_in_box"):
+            raise ValueError(f"--dataset {root} holds {task}; the bundle needs a cube_in_box dataset")
+        require_consistent(root)
+    if checkpoint is not None:
+        from uaf_mini.policy import SENSOR_FILE
+
+        ck = Path(checkpoint).expanduser()
+        if not (ck / "config.json").is_file():
+            what = "does not exist" if not ck.exists() else "is not a policy checkpoint (no config.json)"
+            raise FileNotFoundError(f"--checkpoint {ck} {what}; give the final/ folder of an A training run")
+        sensors = (
+            read_json(ck / SENSOR_FILE, "retrain or restore the checkpoint")
+            if (ck / SENSOR_FILE).is_file()
+            else {}
+        )
+        if sensors.get("policy", "A") != "A" or sensors.get("task") not in (None, "cube_in_box"):
+            raise ValueError(
+                f"--checkpoint {ck} is {sensors.get('policy')} on {sensors.get('task')}; the bundle needs "
+                "an A checkpoint of cube_in_box"
+            )
+
+
 def format_handout(out: Path, manifest: dict) -> str:
     """What ``uaf handout`` prints: every file with its size, and how to use them."""
     from uaf_mini.loader import human_bytes
@@ -273,6 +346,9 @@ def format_handout(out: Path, manifest: dict) -> str:
 
 
 def add_cli(subparsers) -> None:
+    """Register ``uaf handout``."""
+    from uaf_mini.cli import non_negative_int
+
     p = subparsers.add_parser(
         "handout",
         help="build the assignment bundle of a term (student notebooks, autograders, solutions, data)",
@@ -291,13 +367,15 @@ def add_cli(subparsers) -> None:
     p.add_argument("--bundle", default=None, help="copy this existing data bundle instead of building one")
     p.add_argument("--chapters", default=None, help=f"comma-separated subset of: {','.join(CHAPTERS)}")
     p.add_argument("--no-run-tests", action="store_true", help="do not run the tests against the solutions")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cli_handout)
 
 
 def _cli_handout(args: argparse.Namespace) -> int:
-    chapters = tuple(c.strip() for c in args.chapters.split(",") if c.strip()) if args.chapters else None
+    chapters = (
+        tuple(c.strip() for c in args.chapters.split(",") if c.strip()) if args.chapters is not None else None
+    )
     out = Path(args.out)
     manifest = build_handout(
         out,

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from uaf_mini import layout
-from uaf_mini.files import BusyError, exclusive_lock
+from uaf_mini.files import BusyError, exclusive_lock, read_json, reading
 from uaf_mini.journal import EpisodeJournal, cut_back, recover
 from uaf_mini.scale import TASKS, check_task, get_scale
 
@@ -138,10 +138,11 @@ def _read_episode_meta(root: Path) -> list[dict]:
     if not path.is_file():
         return []
     out = []
-    for line in path.read_text().splitlines():
-        line = line.strip()
-        if line:
-            out.append(json.loads(line))
+    with reading(path, "restore it, or record the dataset again"):
+        for line in path.read_text().splitlines():
+            line = line.strip()
+            if line:
+                out.append(json.loads(line))
     return out
 
 
@@ -204,9 +205,27 @@ def _saved_episodes(root: Path) -> int | None:
         return None
 
 
+def _episodes_kept(root: Path) -> int | None:
+    """The episodes a ``--resume`` keeps: those before an interrupted save, else ``total_episodes``."""
+    from uaf_mini.journal import JOURNAL
+
+    journal = root / JOURNAL / "journal.json"
+    if journal.is_file():
+        try:
+            return int(json.loads(journal.read_text())["episode"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+    return _saved_episodes(root)
+
+
 def _check_root(root: Path, resume: bool) -> None:
     if resume:
         if not _is_dataset(root):
+            if root.is_dir() and any(root.iterdir()):
+                raise FileNotFoundError(
+                    f"--resume was given but {root} holds no dataset (no meta/info.json) and is not empty. "
+                    "Choose another --root (nothing was changed)."
+                )
             raise FileNotFoundError(
                 f"--resume was given but {root} holds no dataset (no meta/info.json). "
                 "Drop --resume to start a new recording there."
@@ -273,13 +292,21 @@ def record_dataset(
     check_task(task)
     sc = get_scale(scale)
     root = Path(root)
-    if root.exists() and not root.is_dir():
-        raise NotADirectoryError(f"--root {root} is a file, not a folder; choose a folder for the dataset")
+    from uaf_mini.cli import check_folder_arg
+
+    check_folder_arg(root, "--root", "the dataset")
     n_episodes = int(episodes if episodes is not None else sc.episodes[task])
     if n_episodes < 1:
-        raise ValueError(f"episodes must be at least 1, got {n_episodes}")
+        raise ValueError(f"--episodes must be at least 1, got {n_episodes}")
     if int(seed) < 0:
-        raise ValueError(f"seed must be non-negative, got {seed}")
+        raise ValueError(f"--seed must be 0 or more, got {seed}")
+    if resume and episodes is not None and _is_dataset(root):
+        saved = _episodes_kept(root)
+        if saved is not None and saved > n_episodes:
+            raise ValueError(
+                f"{root} already holds {saved} episodes; --episodes {n_episodes} is fewer. Pass --episodes "
+                f"{saved} or more to add episodes, or choose another --root (nothing was changed)."
+            )
     root.parent.mkdir(parents=True, exist_ok=True)
     with writer_lock(root), quiet_datasets():
         return _record(
@@ -389,7 +416,11 @@ def _record(
         "sim_fingerprint": _fingerprint(sc.name),
     }
     if resume:
-        info = json.loads((root / RECORDING_FILE).read_text()) if (root / RECORDING_FILE).is_file() else {}
+        info = (
+            read_json(root / RECORDING_FILE, "restore it, or record the dataset again in another --root")
+            if (root / RECORDING_FILE).is_file()
+            else {}
+        )
         for key, want in identity.items():
             if key in info and info[key] != want:
                 raise ValueError(
@@ -645,6 +676,8 @@ def _libraries() -> dict[str, str]:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf record``."""
+    from uaf_mini.cli import non_negative_int, positive_int
+
     p = subparsers.add_parser(
         "record",
         help="record a master dataset with the emulated VR operator",
@@ -653,13 +686,15 @@ def add_cli(subparsers) -> None:
     )
     p.add_argument("--task", required=True, choices=TASKS)
     p.add_argument("--root", required=True, type=Path, help="dataset folder (new or empty)")
-    p.add_argument("--episodes", type=int, default=None, help="number of episodes (default: from --scale)")
+    p.add_argument(
+        "--episodes", type=positive_int, default=None, help="number of episodes (default: from --scale)"
+    )
     p.add_argument("--scale", default=None, help="smoke, course or paper (default: UAF_SCALE or course)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--resume", action="store_true", help="continue an interrupted recording in --root")
     p.add_argument("--video", action="store_true", help="store cameras as AV1 video instead of PNG")
-    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), default=None)
-    p.add_argument("--fps", type=int, default=None)
+    p.add_argument("--image-size", type=positive_int, nargs=2, metavar=("H", "W"), default=None)
+    p.add_argument("--fps", type=positive_int, default=None)
     p.add_argument(
         "--keep-failed",
         action="store_true",

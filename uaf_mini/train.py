@@ -41,6 +41,7 @@ import torch
 
 from uaf_mini import layout
 from uaf_mini.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, load_into_trainable
+from uaf_mini.files import DamagedFileError, read_json, reading
 from uaf_mini.loader import MaskedDataset
 from uaf_mini.masking import as_config, policy_image_size, split_episodes
 from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS
@@ -344,7 +345,7 @@ def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
             if run_dir.exists() and any(run_dir.iterdir()):
                 raise FileExistsError(f"{run_dir} is not a uaf training run (no run.json); cannot resume")
             return None
-        info = json.loads(run_json.read_text())
+        info = read_json(run_json, f"restore it, or start the run again in another --out than {run_dir}")
         if "preset_fixed" not in info and "preset" in info:  # runs written before preset_fixed existed
             info["preset_fixed"] = {k: v for k, v in info["preset"].items() if k not in RESUMABLE_FIELDS}
         diff = {k: (info.get(k), v) for k, v in identity.items() if info.get(k) != v}
@@ -359,6 +360,11 @@ def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
             raise ValueError(f"cannot resume {run_dir}: it was started with different settings ({desc})")
         return info
     if run_dir.exists() and any(run_dir.iterdir()):
+        if not run_json.is_file():
+            raise FileExistsError(
+                f"{run_dir} already exists, is not empty and holds no training run (no run.json); "
+                "choose another --out"
+            )
         raise FileExistsError(
             f"{run_dir} already exists and is not empty; pass --resume (resume=True) to continue "
             "that run, or choose another --out"
@@ -520,6 +526,9 @@ def _prepare(
         enc_id = {"dir": str(Path(encoder).resolve()), "backbone_sha256": enc_info["backbone_sha256"]}
     identity = run_identity(str(cfg), dataset_root, sc.name, seed, p, enc_id)
     prev = _check_run_dir(run_dir, resume, identity)
+    last = latest_checkpoint(run_dir) if resume else None
+    if last is not None and p.steps < int(last.name):  # before any data or model is loaded
+        raise _fewer_steps(run_dir, int(last.name), p.steps)
     if threads is None and prev is not None and prev.get("threads"):
         threads = int(prev["threads"])  # same thread count as before: same floating-point reductions
     n_threads = set_torch_threads(threads)
@@ -537,6 +546,13 @@ def _prepare(
 
     check_streams(cfg, meta.features, where=f"the dataset at {dataset_root}")
     split = split_episodes(meta.total_episodes, p.val_fraction, seed)
+    lengths = dict(zip(meta.episodes["episode_index"], meta.episodes["length"]))
+    train_frames = sum(int(lengths.get(e, 0)) for e in split.train)
+    if train_frames < p.batch_size:  # before the frames are loaded
+        raise ValueError(
+            f"the {len(split.train)} training episode(s) of {dataset_root} hold {train_frames} frames, fewer "
+            f"than one batch of {p.batch_size}; pass a --batch-size of at most {train_frames}"
+        )
     image_size = policy_image_size(meta.features, p.image_downsample)
 
     torch.manual_seed(seed)
@@ -626,22 +642,33 @@ def _resume(t: _Session, resume: bool, verbose: bool) -> None:
     if t.ckpt is not None:
         from lerobot.policies.act import ACTPolicy
 
-        loaded = ACTPolicy.from_pretrained(t.ckpt)
-        load_into_trainable(t.policy, loaded.state_dict())
+        fix = (
+            f"the checkpoint is damaged: delete {t.ckpt} to resume from the checkpoint before it, "
+            "or train into another --out"
+        )
+        read_json(t.ckpt / "config.json", fix)
+        with reading(t.ckpt / "model.safetensors", fix):
+            loaded = ACTPolicy.from_pretrained(t.ckpt)
+            load_into_trainable(t.policy, loaded.state_dict())
         del loaded
-        state = torch.load(t.ckpt / STATE_FILE, weights_only=False, map_location=t.device)
-        t.optimizer.load_state_dict(state["optimizer"])
-        _set_rng_state(state["rng"])
-        t.start_step, t.wall_before = int(state["step"]), float(state["wall_time_s"])
+        with reading(t.ckpt / STATE_FILE, fix):
+            state = torch.load(t.ckpt / STATE_FILE, weights_only=False, map_location=t.device)
+            t.optimizer.load_state_dict(state["optimizer"])
+            _set_rng_state(state["rng"])
+            t.start_step, t.wall_before = int(state["step"]), float(state["wall_time_s"])
         if t.p.steps < t.start_step:
-            raise ValueError(
-                f"{t.run_dir} has already trained {t.start_step} steps; --steps {t.p.steps} is fewer. "
-                f"Pass --steps {t.start_step} or more to continue it, or another --out for a new run"
-            )
+            raise _fewer_steps(t.run_dir, t.start_step, t.p.steps)
         if verbose:
             logger.info(f"[train] resuming {t.cfg} from {t.ckpt} (step {t.start_step})")
     elif resume and verbose:
         logger.info(f"[train] no checkpoint in {t.run_dir}; starting {t.cfg} from scratch")
+
+
+def _fewer_steps(run_dir: Path, done: int, steps: int) -> ValueError:
+    return ValueError(
+        f"{run_dir} has already trained {done} steps; --steps {steps} is fewer. "
+        f"Pass --steps {done} or more to continue it, or another --out for a new run"
+    )
 
 
 def _write_run_info(t: _Session, verbose: bool) -> None:
@@ -845,46 +872,113 @@ def policy_list(text: str, dataset_root: str | Path | None = None) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
-def _run_cli(args) -> int:
-    if args.policy.strip() == "privileged":  # the vision-free diagnostic (uaf_mini.privileged)
-        from uaf_mini.privileged import train_privileged
-
-        if args.resume:
-            raise ValueError("the privileged diagnostic trains in minutes and does not resume; drop --resume")
-        from uaf_mini.manifest import command_line
-
-        s = train_privileged(
-            args.dataset,
-            args.out,
-            seed=args.seed,
-            steps=args.steps,
-            progress=not args.no_progress,
-            command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
-        )
-        print(
-            f"privileged: {s['steps']} steps in {s['wall_time_s'] / 60:.1f} min, L1 {s['first_l1']:.3f} -> "
-            f"{s['final_l1']:.3f}, val L1 {s['final_val_l1']}; saved {Path(args.out) / 'final'}"
-        )
-        return 0
-    names = policy_list(args.policy, args.dataset)
+def _policy_names(text: str, dataset_root: str | Path) -> list[str]:
+    """``--policy`` expanded and checked: every name parses, none is listed twice (one line if not)."""
+    names = policy_list(text, dataset_root)
     if not names:
-        raise ValueError("--policy is empty")
-    for n in names:  # fail on a bad name before training anything
-        as_config(n)
-    info = Path(args.dataset) / "meta" / "info.json"
-    if info.is_file():  # every policy's streams are checked before the first one trains
-        from uaf_mini.masking import check_streams
+        raise ValueError("--policy is empty; give a policy name such as A or WA-P, a comma list, or table-i")
+    canonical = []
+    for n in names:
+        try:
+            canonical.append(as_config(n).name)
+        except ValueError as err:  # the grammar it appends is in uaf train --help
+            first = str(err).splitlines()[0]
+            raise ValueError(f"{first} (the policy-name grammar: uaf train --help)") from None
+    twice = sorted({c for c in canonical if canonical.count(c) > 1})
+    if twice:
+        raise ValueError(f"--policy lists {', '.join(twice)} more than once; list each policy once")
+    return names
 
-        features = json.loads(info.read_text())["features"]
-        for n in names:
-            check_streams(as_config(n), features, where=f"the dataset at {args.dataset}")
+
+def _check_dataset_arg(dataset: Path) -> dict:
+    """``meta/info.json`` of ``--dataset``; one line naming the folder or the file if it is not a dataset."""
+    info = dataset / "meta" / "info.json"
+    if not info.is_file():
+        what = (
+            "does not exist"
+            if not dataset.exists()
+            else "is not a LeRobotDataset (meta/info.json is missing)"
+        )
+        raise FileNotFoundError(f"--dataset {dataset} {what}; record one with uaf record")
+    doc = read_json(info, "restore the dataset or record it again")
+    if not isinstance(doc.get("features"), dict):
+        raise DamagedFileError(f"{info} lists no features; restore the dataset or record it again")
+    return doc
+
+
+def _privileged_cli(args) -> int:
+    """``uaf train --policy privileged``: the vision-free diagnostic (:mod:`uaf_mini.privileged`)."""
+    from uaf_mini.cli import check_folder_arg
+    from uaf_mini.privileged import train_privileged
+
+    given = [f for f, v in (("--encoder", args.encoder), ("--threads", args.threads)) if v is not None]
+    given += [f for f, v in (("--device", args.device), ("--scale", args.scale)) if v is not None]
+    given += ["--" + n.replace("_", "-") for n in _PRESET_FLAGS if getattr(args, n, None) is not None]
+    if given:
+        raise ValueError(
+            f"{', '.join(given)}: not a setting of the privileged diagnostic (it trains a fixed small ACT on "
+            f"the CPU, see uaf_mini.privileged); drop {'it' if len(given) == 1 else 'them'}"
+        )
+    if args.resume:
+        raise ValueError("the privileged diagnostic trains in minutes and does not resume; drop --resume")
+    dataset, out = Path(args.dataset), Path(args.out)
+    _check_dataset_arg(dataset)
+    task = dataset_task(dataset)
+    if task not in (None, "cube_in_box"):
+        raise ValueError(f"the privileged diagnostic exists for cube_in_box only; {dataset} holds {task}")
+    from uaf_mini.record import EPISODE_META_FILE, load_episode_metadata
+
+    with reading(dataset / EPISODE_META_FILE, "record the dataset again with uaf record"):
+        episodes = load_episode_metadata(dataset)
+    if not episodes or any("object_positions" not in m or "cube_yaw" not in m for m in episodes):
+        raise ValueError(
+            f"{dataset} has no cube poses in {EPISODE_META_FILE} (the privileged policy is given the cube's "
+            "start pose); use a cube_in_box dataset recorded with uaf record"
+        )
+    check_folder_arg(out, "--out", "the training run")
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"--out {out} exists and is not empty; give a new or empty folder")
+    from uaf_mini.manifest import command_line
+
+    s = train_privileged(
+        dataset,
+        out,
+        seed=args.seed,
+        steps=args.steps,
+        progress=not args.no_progress,
+        command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
+    )
+    print(
+        f"privileged: {s['steps']} steps in {s['wall_time_s'] / 60:.1f} min, L1 {s['first_l1']:.3f} -> "
+        f"{s['final_l1']:.3f}, val L1 {s['final_val_l1']}; saved {out / 'final'}"
+    )
+    return 0
+
+
+def _run_cli(args) -> int:
+    from uaf_mini.cli import check_folder_arg
+
+    if args.policy.strip() == "privileged":
+        return _privileged_cli(args)
+    dataset, out = Path(args.dataset), Path(args.out)
+    names = _policy_names(args.policy, dataset)  # every check here comes before the first run trains
+    get_scale(args.scale)
+    info = _check_dataset_arg(dataset)
+    from uaf_mini.masking import check_streams
+
+    for n in names:
+        check_streams(as_config(n), info["features"], where=f"the dataset at {dataset}")
+    check_folder_arg(out, "--out", "the training run")
+    if args.encoder is not None:
+        from uaf_mini.encoder import read_info
+
+        read_info(args.encoder)
     overrides = {name: getattr(args, name) for name in _PRESET_FLAGS if getattr(args, name, None) is not None}
-    out = Path(args.out)
     for name in names:
         run_dir = out if len(names) == 1 else out / as_config(name).name
         train_policy(
             name,
-            args.dataset,
+            dataset,
             run_dir,
             scale=args.scale,
             seed=args.seed,
@@ -893,7 +987,7 @@ def _run_cli(args) -> int:
             overrides=overrides,
             threads=args.threads,
             progress=not args.no_progress,
-            device=args.device,
+            device=args.device or "cpu",
             encoder=args.encoder,
         )
     return 0
@@ -913,25 +1007,44 @@ def _parse_bool(text: str) -> bool:
 
 
 def _parse_optional_float(text: str) -> float | str:
+    """A temporal-ensembling coefficient (a finite number >= 0) or ``off``."""
     t = str(text).strip().lower()
     if t in ("none", "off"):
         return "off"
     try:
-        return float(t)
+        value = float(t)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number or 'off', got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 or 'off', got {text!r}")
+    return value
 
 
-def _flag_type(annotation):
+def _flag_type(name: str, annotation):
+    """The ``argparse`` type of a preset flag: its kind, and the range it must lie in."""
+    from uaf_mini.cli import float_in, non_negative_int, positive_int
+
+    ranges = {
+        "lr": float_in(0.0, low_open=True),
+        "lr_backbone": float_in(0.0),
+        "weight_decay": float_in(0.0),
+        "kl_weight": float_in(0.0),
+        "dropout": float_in(0.0, 1.0),
+        "grad_clip": float_in(0.0, low_open=True),
+        "val_fraction": float_in(0.0, 1.0),
+        "val_batches": non_negative_int,  # 0: no validation loss
+    }
+    if name in ranges:
+        return ranges[name]
     a = str(annotation)
     if a == "bool":
         return _parse_bool
     if "None" in a and "float" in a:
         return _parse_optional_float
     if a == "int":
-        return int
+        return positive_int
     if a == "float":
-        return float
+        return float_in(0.0)
     return str
 
 
@@ -940,17 +1053,54 @@ def _flag_metavar(annotation) -> str:
     return {"bool": "BOOL", "int": "N", "float": "X", "str": "TEXT"}.get(a, "X|off")
 
 
+def _device(text: str) -> str:
+    """``--device``: ``auto`` or a torch device this machine has (checked before any data is loaded)."""
+    t = str(text).strip()
+    if t == "auto":
+        return t
+    try:
+        dev = torch.device(t)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a torch device; use cpu, cuda, cuda:N, mps or auto"
+        ) from None
+    if dev.type == "cpu":
+        return t
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: no CUDA GPU is available here; use --device cpu, or auto (a GPU if there is one)"
+            )
+        if dev.index is not None and dev.index >= n:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: this machine has {n} CUDA GPU(s), cuda:0 to cuda:{n - 1}"
+            )
+        return t
+    if dev.type == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        if mps is None or not mps.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: MPS is not available here; use --device cpu or auto")
+        return t
+    raise argparse.ArgumentTypeError(f"{text!r}: uaf trains on cpu, cuda or mps; use one of those or auto")
+
+
 def add_cli(subparsers) -> None:
     """Register ``uaf train`` on an ``argparse`` sub-parser collection."""
+    from uaf_mini.cli import non_negative_int, positive_int
+    from uaf_mini.naming import GRAMMAR
+
     p = subparsers.add_parser(
         "train",
         help="train one augmented-ACT policy (or several) on a master dataset",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
         description=(
-            "Train augmented-ACT policies of the sensor ablation on one master LeRobotDataset. "
-            "--policy takes a policy name of the grammar (A, WA-P, S_LWA-PV_AT_A, ...), a comma "
-            "separated list, or 'table-i' for the Table I policies of the dataset's task (8 for "
+            "Train augmented-ACT policies of the sensor ablation on one master LeRobotDataset.\n"
+            "--policy takes a policy name of the grammar below (A, WA-P, S_LWA-PV_AT_A, ...), a comma\n"
+            "separated list, or 'table-i' for the Table I policies of the dataset's task (8 for\n"
             "sort_cans, 7 for cube_in_box; each run goes to OUT/<policy>)."
         ),
+        epilog=GRAMMAR,
     )
     p.add_argument(
         "--policy",
@@ -960,10 +1110,14 @@ def add_cli(subparsers) -> None:
     p.add_argument("--dataset", required=True, help="root folder of the master LeRobotDataset")
     p.add_argument("--out", required=True, help="run folder (must not exist unless --resume)")
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores, max 8)")
-    p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, mps or auto (default: cpu)")
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--steps", type=positive_int, default=None, help="gradient steps (default: the preset's)")
+    p.add_argument(
+        "--threads", type=positive_int, default=None, help="torch threads (default: all cores, max 8)"
+    )
+    p.add_argument(
+        "--device", type=_device, default=None, help="torch device: cpu, cuda, mps or auto (default: cpu)"
+    )
     p.add_argument(
         "--encoder",
         default=None,
@@ -977,9 +1131,10 @@ def add_cli(subparsers) -> None:
         g.add_argument(
             "--" + name.replace("_", "-"),
             dest=name,
-            type=_flag_type(f.type),
+            type=_flag_type(name, f.type),
             default=None,
             metavar=_flag_metavar(f.type),
+            choices=("batchnorm", "frozen") if name == "backbone_norm" else None,
         )
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -644,6 +644,8 @@ EVAL_NOT_YET_REFUSED = {
     "empty scale": (["--scale", ""], "scale"),
     "out below a file": (["--out", "{afile}/below"], "below"),
 }
+if not torch.cuda.is_available():
+    EVAL_NOT_YET_REFUSED["cuda without a GPU"] = (["--device", "cuda"], "--device")
 
 
 @pytest.mark.parametrize("kind", _kinds(eval_cases))

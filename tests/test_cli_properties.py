@@ -630,9 +630,9 @@ def eval_cases(w: World) -> dict[str, st.SearchStrategy]:
     }
 
 
-#: Bad arguments that ``uaf eval`` does not refuse yet (argv, what the error must name): they
-#: reach uaf_mini/evaluate.py or uaf_mini/runner.py, where they are to be refused.
-EVAL_NOT_YET_REFUSED = {
+#: Bad execution settings of ``uaf eval`` (argv, what the error must name), refused before the
+#: policy is loaded.
+EVAL_BAD_EXECUTION = {
     "negative ensembling coefficient": (["--ensemble", "-1"], "--ensemble"),
     "ensembling coefficient nan": (["--ensemble", "nan"], "--ensemble"),
     "ensembling coefficient inf": (["--ensemble", "inf"], "--ensemble"),
@@ -645,7 +645,7 @@ EVAL_NOT_YET_REFUSED = {
     "out below a file": (["--out", "{afile}/below"], "below"),
 }
 if not torch.cuda.is_available():
-    EVAL_NOT_YET_REFUSED["cuda without a GPU"] = (["--device", "cuda"], "--device")
+    EVAL_BAD_EXECUTION["cuda without a GPU"] = (["--device", "cuda"], "--device")
 
 
 @pytest.mark.parametrize("kind", _kinds(eval_cases))
@@ -658,15 +658,7 @@ def test_eval_refuses_bad_arguments(world, kind, data):
     assert_refused(world, "eval", _draw_argv(data, "eval", base, bad), bad.hint)
 
 
-@pytest.mark.parametrize(
-    ("extra", "hint"),
-    [
-        pytest.param(
-            *v, id=k, marks=pytest.mark.xfail(strict=True, reason="to be refused in uaf_mini/evaluate.py")
-        )
-        for k, v in EVAL_NOT_YET_REFUSED.items()
-    ],
-)
+@pytest.mark.parametrize(("extra", "hint"), [pytest.param(*v, id=k) for k, v in EVAL_BAD_EXECUTION.items()])
 def test_eval_refuses_bad_execution_settings(world, extra, hint):
     argv = ["eval", "--checkpoint", str(world.ckpt), "--task", "cube_in_box", "--out", str(world.fresh())]
     extra = [e.format(afile=world.afile) for e in extra]

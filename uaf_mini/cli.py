@@ -83,6 +83,40 @@ def float_in(low: float, high: float = math.inf, *, low_open: bool = False, high
     return parse
 
 
+def torch_device(text: str) -> str:
+    """An ``argparse`` type: ``auto`` or a torch device this machine has (checked before any work)."""
+    import torch
+
+    t = str(text).strip()
+    if t == "auto":
+        return t
+    try:
+        dev = torch.device(t)
+    except (RuntimeError, ValueError):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a torch device; use cpu, cuda, cuda:N, mps or auto"
+        ) from None
+    if dev.type == "cpu":
+        return t
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: no CUDA GPU is available here; use --device cpu, or auto (a GPU if there is one)"
+            )
+        if dev.index is not None and dev.index >= n:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: this machine has {n} CUDA GPU(s), cuda:0 to cuda:{n - 1}"
+            )
+        return t
+    if dev.type == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        if mps is None or not mps.is_available():
+            raise argparse.ArgumentTypeError(f"{text!r}: MPS is not available here; use --device cpu or auto")
+        return t
+    raise argparse.ArgumentTypeError(f"{text!r}: uaf runs on cpu, cuda or mps; use one of those or auto")
+
+
 def check_folder_arg(path: str | Path, flag: str, purpose: str) -> Path:
     """Refuse a folder argument that is a file or lies below a file, before anything is written.
 

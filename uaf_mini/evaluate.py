@@ -428,10 +428,34 @@ class _Agents:
         return 1000 * model.inference_s / model.inference_calls / group
 
 
+def ensemble_setting(text) -> float | str | None:
+    """``--ensemble``: ``off``, or a finite temporal-ensembling coefficient of at least 0.
+
+    ``None`` (the checkpoint's setting) passes through. Raises ``ValueError`` otherwise.
+    """
+    if text is None or (isinstance(text, str) and text.strip().lower() in ("off", "none")):
+        return None if text is None else "off"
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(
+            f"--ensemble takes 'off' or a finite coefficient of at least 0 (0 weighs every prediction "
+            f"of a step equally, lerobot's default 0.01 the older ones a little more), got {text!r}"
+        )
+    return value
+
+
 def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps) -> _Agents:
+    temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
     overrides = temporal_ensemble_coeff is not None or n_action_steps is not None
     if n_action_steps is not None and int(n_action_steps) < 1:
         raise ValueError(f"--n-action-steps must be at least 1, got {n_action_steps}")
+    if n_action_steps is not None and temporal_ensemble_coeff not in (None, "off"):
+        raise ValueError(
+            "--n-action-steps applies only with --ensemble off (ensembling executes one action per query)"
+        )
     if target.name == "privileged":
         from uaf_mini.privileged import PrivilegedAgents
 
@@ -599,7 +623,7 @@ def evaluate(
 
     check_task(task)
     target = describe_target(checkpoint)
-    sc = get_scale(scale or target.sensor_info.get("scale"))
+    sc = get_scale(scale if scale is not None else target.sensor_info.get("scale"))
     n = int(trials if trials is not None else sc.eval_trials[task])
     if batch < 1:
         raise ValueError(f"--batch must be at least 1, got {batch}")
@@ -611,11 +635,10 @@ def evaluate(
         raise ValueError(f"evaluation seeds {sorted(overlap)[:5]} were used to record the training data")
     env_kw = _env_settings(target, task, sc, cube_region)
     _check_target(target, task, sc.image_size, sc.fps)
-    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps)
+    from uaf_mini.cli import check_folder_arg
 
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} is a file; give a folder for the evaluation")
+    out = check_folder_arg(out_dir, "--out", "the evaluation")
+    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps)
     identity = _identity(target, task, sc, env_kw, seeds, batch, agents)
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_lock(
@@ -978,6 +1001,8 @@ def add_sorting(out_dir: str | Path, command: str | None = None) -> dict:
 # ------------------------------------------------------------------ CLI
 def add_cli(subparsers) -> None:
     """Register ``uaf eval``."""
+    from uaf_mini.cli import positive_int, torch_device
+
     p = subparsers.add_parser(
         "eval",
         help="evaluate a trained policy (or the expert) in the simulator",
@@ -988,16 +1013,27 @@ def add_cli(subparsers) -> None:
     p.add_argument("--checkpoint", required=True, help="a run's final/ folder, a run folder, or 'expert'")
     p.add_argument("--task", required=True, choices=TASKS)
     p.add_argument("--out", required=True, type=Path, help="evaluation folder")
-    p.add_argument("--trials", type=int, default=None, help="number of trials (default: the scale's)")
+    p.add_argument(
+        "--trials", type=positive_int, default=None, help="number of trials (default: the scale's)"
+    )
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: the checkpoint's)")
-    p.add_argument("--batch", type=int, default=10, help="trials run in lockstep (one batched forward pass)")
+    p.add_argument(
+        "--batch", type=positive_int, default=10, help="trials run in lockstep (one batched forward pass)"
+    )
     p.add_argument(
         "--ensemble",
         default=None,
         help="temporal ensembling: a coefficient, or 'off' (default: the checkpoint's setting)",
     )
-    p.add_argument("--n-action-steps", type=int, default=None, help="actions per query with --ensemble off")
-    p.add_argument("--device", default="auto", help="torch device (auto: a GPU if there is one)")
+    p.add_argument(
+        "--n-action-steps",
+        type=positive_int,
+        default=None,
+        help="actions per query with --ensemble off (1 to the chunk size)",
+    )
+    p.add_argument(
+        "--device", type=torch_device, default="auto", help="torch device (auto: a GPU if there is one)"
+    )
     p.add_argument(
         "--cube-region",
         default=None,
@@ -1048,8 +1084,6 @@ def format_summary(s: dict) -> str:
 def _cli_eval(args: argparse.Namespace) -> int:
     from uaf_mini.manifest import command_line
 
-    if args.trials is not None and args.trials < 1:
-        raise ValueError(f"--trials must be at least 1, got {args.trials}")
     s = evaluate(
         args.checkpoint,
         args.task,

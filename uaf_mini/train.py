@@ -1053,41 +1053,9 @@ def _flag_metavar(annotation) -> str:
     return {"bool": "BOOL", "int": "N", "float": "X", "str": "TEXT"}.get(a, "X|off")
 
 
-def _device(text: str) -> str:
-    """``--device``: ``auto`` or a torch device this machine has (checked before any data is loaded)."""
-    t = str(text).strip()
-    if t == "auto":
-        return t
-    try:
-        dev = torch.device(t)
-    except (RuntimeError, ValueError):
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a torch device; use cpu, cuda, cuda:N, mps or auto"
-        ) from None
-    if dev.type == "cpu":
-        return t
-    if dev.type == "cuda":
-        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
-        if n == 0:
-            raise argparse.ArgumentTypeError(
-                f"{text!r}: no CUDA GPU is available here; use --device cpu, or auto (a GPU if there is one)"
-            )
-        if dev.index is not None and dev.index >= n:
-            raise argparse.ArgumentTypeError(
-                f"{text!r}: this machine has {n} CUDA GPU(s), cuda:0 to cuda:{n - 1}"
-            )
-        return t
-    if dev.type == "mps":
-        mps = getattr(torch.backends, "mps", None)
-        if mps is None or not mps.is_available():
-            raise argparse.ArgumentTypeError(f"{text!r}: MPS is not available here; use --device cpu or auto")
-        return t
-    raise argparse.ArgumentTypeError(f"{text!r}: uaf trains on cpu, cuda or mps; use one of those or auto")
-
-
 def add_cli(subparsers) -> None:
     """Register ``uaf train`` on an ``argparse`` sub-parser collection."""
-    from uaf_mini.cli import non_negative_int, positive_int
+    from uaf_mini.cli import non_negative_int, positive_int, torch_device
     from uaf_mini.naming import GRAMMAR
 
     p = subparsers.add_parser(
@@ -1116,7 +1084,10 @@ def add_cli(subparsers) -> None:
         "--threads", type=positive_int, default=None, help="torch threads (default: all cores, max 8)"
     )
     p.add_argument(
-        "--device", type=_device, default=None, help="torch device: cpu, cuda, mps or auto (default: cpu)"
+        "--device",
+        type=torch_device,
+        default=None,
+        help="torch device: cpu, cuda, mps or auto (default: cpu)",
     )
     p.add_argument(
         "--encoder",

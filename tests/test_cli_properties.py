@@ -753,14 +753,14 @@ def test_unknown_commands_are_refused(name):
 @pytest.mark.parametrize("command", COMMANDS)
 def test_interrupt_says_how_to_go_on(command, monkeypatch):
     """After Ctrl-C each command says how to continue, naming only flags it has."""
-    from uaf_mini import encoder, evaluate, handout, integrity, record, train
+    from uaf_mini import check, encoder, evaluate, handout, record, train
 
     funcs = {
         "record": (record, "_cli_record"),
         "train": (train, "_run_cli"),
         "encoder": (encoder, "_run_cli"),
         "eval": (evaluate, "_cli_eval"),
-        "check": (integrity, "_cli_check"),
+        "check": (check, "_cli_check"),
         "handout": (handout, "_cli_handout"),
     }
 

@@ -273,7 +273,7 @@ def _check_arguments(root: Path, out: Path, resume: bool) -> None:
         NotADirectoryError: ``out`` is a file or lies below one.
         FileExistsError: ``out`` holds files that are not an encoder's, or (without ``resume``) any.
     """
-    from uaf_mini.cli import check_folder_arg
+    from uaf_mini.arguments import check_folder_arg
     from uaf_mini.integrity import require_consistent
     from uaf_mini.record import EPISODE_META_FILE
 
@@ -725,7 +725,7 @@ def _run_cli(args) -> int:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf encoder`` on an ``argparse`` sub-parser collection."""
-    from uaf_mini.cli import int_at_least, non_negative_int, positive_int
+    from uaf_mini.arguments import int_at_least, non_negative_int, positive_int
 
     p = subparsers.add_parser(
         "encoder",

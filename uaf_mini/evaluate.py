@@ -635,7 +635,7 @@ def evaluate(
         raise ValueError(f"evaluation seeds {sorted(overlap)[:5]} were used to record the training data")
     env_kw = _env_settings(target, task, sc, cube_region)
     _check_target(target, task, sc.image_size, sc.fps)
-    from uaf_mini.cli import check_folder_arg
+    from uaf_mini.arguments import check_folder_arg
 
     out = check_folder_arg(out_dir, "--out", "the evaluation")
     agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps)
@@ -1001,7 +1001,7 @@ def add_sorting(out_dir: str | Path, command: str | None = None) -> dict:
 # ------------------------------------------------------------------ CLI
 def add_cli(subparsers) -> None:
     """Register ``uaf eval``."""
-    from uaf_mini.cli import positive_int, torch_device
+    from uaf_mini.arguments import positive_int, torch_device
 
     p = subparsers.add_parser(
         "eval",

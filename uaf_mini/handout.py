@@ -189,7 +189,7 @@ def build_handout(
     Returns:
         The manifest written to ``handout.json``.
     """
-    from uaf_mini.cli import check_folder_arg
+    from uaf_mini.arguments import check_folder_arg
     from uaf_mini.manifest import command_line, make_manifest
 
     sc = get_scale(scale).name
@@ -347,7 +347,7 @@ def format_handout(out: Path, manifest: dict) -> str:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf handout``."""
-    from uaf_mini.cli import non_negative_int
+    from uaf_mini.arguments import non_negative_int
 
     p = subparsers.add_parser(
         "handout",

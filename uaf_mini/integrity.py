@@ -21,11 +21,9 @@ dataset with one.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import io
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -831,35 +829,3 @@ def require_consistent(root: str | Path) -> DatasetReport:
         )
         raise ValueError(f"the dataset at {root} is incomplete: {report.problems[0]}{more}")
     return report
-
-
-def add_cli(subparsers) -> None:
-    """Register ``uaf check``."""
-    p = subparsers.add_parser(
-        "check",
-        help="check that a master dataset, or an evaluation folder, is complete and consistent",
-        description="Check that a LeRobotDataset's info.json, episodes metadata, data files (every "
-        "column's name, dtype and shape) and episode log agree; or, for a folder written by uaf eval, "
-        "that its trials are complete, unique and agree with eval.json and summary.json. "
-        "Exit code 0: consistent; 1: problems found (listed).",
-    )
-    p.add_argument("dataset", type=Path, help="dataset folder, or an evaluation folder (holds eval.json)")
-    p.set_defaults(func=_cli_check)
-
-
-def _cli_check(args: argparse.Namespace) -> int:
-    if (args.dataset / "eval.json").is_file():
-        from uaf_mini.evaluate import check_evaluation
-
-        problems = check_evaluation(args.dataset)
-        if not problems:
-            print(f"{args.dataset}: evaluation -- complete and consistent")
-            return 0
-        print(
-            "\n".join([f"{args.dataset}: evaluation", *(f"  problem: {p}" for p in problems)]),
-            file=sys.stderr,
-        )
-        return 1
-    report = check_dataset(args.dataset)
-    print(report.format(), file=sys.stdout if report.ok else sys.stderr)
-    return 0 if report.ok else 1

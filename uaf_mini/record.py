@@ -292,7 +292,7 @@ def record_dataset(
     check_task(task)
     sc = get_scale(scale)
     root = Path(root)
-    from uaf_mini.cli import check_folder_arg
+    from uaf_mini.arguments import check_folder_arg
 
     check_folder_arg(root, "--root", "the dataset")
     n_episodes = int(episodes if episodes is not None else sc.episodes[task])
@@ -676,7 +676,7 @@ def _libraries() -> dict[str, str]:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf record``."""
-    from uaf_mini.cli import non_negative_int, positive_int
+    from uaf_mini.arguments import non_negative_int, positive_int
 
     p = subparsers.add_parser(
         "record",

@@ -908,7 +908,7 @@ def _check_dataset_arg(dataset: Path) -> dict:
 
 def _privileged_cli(args) -> int:
     """``uaf train --policy privileged``: the vision-free diagnostic (:mod:`uaf_mini.privileged`)."""
-    from uaf_mini.cli import check_folder_arg
+    from uaf_mini.arguments import check_folder_arg
     from uaf_mini.privileged import train_privileged
 
     given = [f for f, v in (("--encoder", args.encoder), ("--threads", args.threads)) if v is not None]
@@ -956,7 +956,7 @@ def _privileged_cli(args) -> int:
 
 
 def _run_cli(args) -> int:
-    from uaf_mini.cli import check_folder_arg
+    from uaf_mini.arguments import check_folder_arg
 
     if args.policy.strip() == "privileged":
         return _privileged_cli(args)
@@ -1022,7 +1022,7 @@ def _parse_optional_float(text: str) -> float | str:
 
 def _flag_type(name: str, annotation):
     """The ``argparse`` type of a preset flag: its kind, and the range it must lie in."""
-    from uaf_mini.cli import float_in, non_negative_int, positive_int
+    from uaf_mini.arguments import float_in, non_negative_int, positive_int
 
     ranges = {
         "lr": float_in(0.0, low_open=True),
@@ -1055,7 +1055,7 @@ def _flag_metavar(annotation) -> str:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf train`` on an ``argparse`` sub-parser collection."""
-    from uaf_mini.cli import non_negative_int, positive_int, torch_device
+    from uaf_mini.arguments import non_negative_int, positive_int, torch_device
     from uaf_mini.naming import GRAMMAR
 
     p = subparsers.add_parser(

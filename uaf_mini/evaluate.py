@@ -343,6 +343,11 @@ def _trial_record(index: int, res, traj_file: str | None, colours: list[str] | N
     )
 
 
+#: How :func:`read_trials` words two different records of one trial index (a folder written by two
+#: evaluations), which an evaluation refuses to continue.
+_CLASH = "appears twice with different results"
+
+
 def read_trials(path: str | Path) -> tuple[dict[int, dict], list[str]]:
     """The trial records of a ``trials.jsonl``, keyed by trial index, and what is wrong with the file.
 
@@ -369,7 +374,7 @@ def read_trials(path: str | Path) -> tuple[dict[int, dict], list[str]]:
             problems.append(f"{TRIALS_FILE}: {where} is not a whole trial record")
             continue
         if index in out and out[index] != rec:
-            problems.append(f"{TRIALS_FILE}: trial {index} appears twice with different results")
+            problems.append(f"{TRIALS_FILE}: trial {index} {_CLASH}")
             continue
         if index in out:
             problems.append(f"{TRIALS_FILE}: trial {index} appears twice")
@@ -542,7 +547,7 @@ def _open_folder(out: Path, identity: dict, batch: int) -> dict[int, dict]:
 
     seeds = identity["seeds"]
     done, problems = read_trials(out / TRIALS_FILE)
-    clash = [p for p in problems if "different results" in p]
+    clash = [p for p in problems if _CLASH in p]
     wrong_seed = sorted(i for i, r in done.items() if i >= len(seeds) or r.get("seed") != seeds[i])
     if clash or wrong_seed:
         what = clash[0] if clash else f"trial {wrong_seed[0]} does not belong to this evaluation's seeds"

@@ -173,6 +173,30 @@ def test_complete_grading_run_of_one_submission(built, tmp_path):
     assert all(score == 0 for name, (score, _) in scores.items() if name != "wilson"), scores
 
 
+def test_the_readmes_grading_command_works_as_written(built, tmp_path):
+    """The README's command for grading one submission runs as it is printed, in a fresh folder."""
+    import re
+    import shutil
+
+    out, _ = built
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    m = re.search(r"Grade one submission with\s+`([^`]+)`", readme)
+    assert m, "the README no longer gives the grading command"
+    command = m.group(1).replace("<chapter>", "evaluation")
+    work = tmp_path / "instructor"
+    (work / "dist").mkdir(parents=True)
+    (work / "dist" / "term").symlink_to(out)
+    shutil.copy(out / "student" / "evaluation.ipynb", work / "submission.ipynb")
+    env = os.environ.copy()
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"  # otter of this Python
+    proc = subprocess.run(
+        ["bash", "-c", command], cwd=work, capture_output=True, text=True, timeout=600, env=env
+    )
+    assert proc.returncode == 0, f"{command}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+    scores = _scores(work / "results" / "results.json")
+    assert scores and all(score == 0 for score, _ in scores.values()), scores
+
+
 def test_exercise_table_reads_every_question():
     rows = handout.exercise_table()
     assert {r["chapter"] for r in rows} == set(handout.CHAPTERS)

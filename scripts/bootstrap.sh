@@ -17,7 +17,8 @@
 #   UAF_PYTHON        a Python 3.12 interpreter to use instead of searching for one.
 #   UAF_VENV          where the virtual environment lives (default: <repo>/.venv).
 #   UAF_CELL_TIMEOUT  seconds per notebook cell (default: 900 smoke, 3600 course, none paper).
-#   UAF_PYTEST_ARGS   extra arguments for the unit-test run (e.g. "-n 2" or "-x").
+#   UAF_TEST_WORKERS  pytest-xdist workers for the unit tests (default: 2; 0 runs them in this process).
+#   UAF_PYTEST_ARGS   extra arguments for the unit-test run (e.g. "-x").
 #   MUJOCO_GL         egl or osmesa; a preset value is tried first.
 set -euo pipefail
 
@@ -274,9 +275,12 @@ case "$MODE" in
     say "Lint and format check (ruff): the library, tests, scripts and the book's notebooks"
     "$VENV/bin/ruff" check uaf_mini tests scripts book
     "$VENV/bin/ruff" format --check uaf_mini tests scripts book
-    say "Unit tests (UAF_SCALE=$UAF_SCALE)"
+    # Two pytest-xdist workers, one test file each at a time (module fixtures are built once):
+    # the tests run on one torch thread each (tests/conftest.py), so two share 2 cores well.
+    workers="${UAF_TEST_WORKERS:-2}"
+    say "Unit tests (UAF_SCALE=$UAF_SCALE, $workers workers)"
     # shellcheck disable=SC2086
-    "$VENV/bin/python" -m pytest tests --durations=20 ${UAF_PYTEST_ARGS:-}
+    "$VENV/bin/python" -m pytest tests -n "$workers" --dist loadfile --durations=20 ${UAF_PYTEST_ARGS:-}
     build_book
     say "All tests passed (unit tests, notebooks, strict book build)."
     ;;

@@ -76,7 +76,12 @@ class DatasetReport:
         self.problems.append(" ".join(str(problem).split()))
 
     def format(self) -> str:
-        head = f"{self.root}: {self.episodes} episodes, {self.frames} frames, {self.data_files} data file(s)"
+        if self.episodes is None and self.frames is None:
+            head = f"{self.root}: not a readable dataset"
+        else:
+            head = (
+                f"{self.root}: {self.episodes} episodes, {self.frames} frames, {self.data_files} data file(s)"
+            )
         if self.ok:
             return head + " -- consistent"
         return "\n".join([head, *(f"  problem: {p}" for p in self.problems)])

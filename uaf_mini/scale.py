@@ -91,7 +91,7 @@ def get_scale(name: str | None = None) -> Scale:
     key = name.strip().lower()
     if key not in SCALES:
         raise ValueError(
-            f"unknown scale '{name}'. Use one of {', '.join(SCALES)} (set {SCALE_ENV} or pass --scale)."
+            f"unknown scale {name!r}. Use one of {', '.join(SCALES)} (set {SCALE_ENV} or pass --scale)."
         )
     return SCALES[key]
 
@@ -99,5 +99,5 @@ def get_scale(name: str | None = None) -> Scale:
 def check_task(task: str) -> str:
     """Return ``task`` if it names a task, else raise a ``ValueError`` listing them."""
     if task not in TASKS:
-        raise ValueError(f"unknown task '{task}'. Available tasks: {', '.join(TASKS)}.")
+        raise ValueError(f"unknown task {task!r}. Available tasks: {', '.join(TASKS)}.")
     return task

@@ -572,3 +572,21 @@ def test_a_rewritten_folder_replaces_the_old_one_and_leaves_nothing_else(tmp_pat
     train._write_atomically(target, "checkpoint 4", 1000, write)
     assert sorted(p.name for p in target.parent.iterdir()) == ["000004"]
     assert (target / "model.safetensors").read_text() == "new"
+
+
+def test_a_damaged_recording_record_is_one_line_naming_it(master_dataset, tmp_path):
+    """A damaged meta/uaf_recording.json is not read as 'no task' (which would train all 11 policies)."""
+    import shutil
+
+    from uaf_mini.files import DamagedFileError
+    from uaf_mini.record import RECORDING_FILE
+    from uaf_mini.train import dataset_task
+
+    root = tmp_path / "ds"
+    shutil.copytree(master_dataset, root)
+    (root / RECORDING_FILE).write_text('{"task": "cube_in_box", ')
+    with pytest.raises(DamagedFileError, match=r"uaf_recording\.json is not valid JSON") as err:
+        dataset_task(root)
+    assert "\n" not in str(err.value)
+    (root / RECORDING_FILE).unlink()
+    assert dataset_task(root) is None

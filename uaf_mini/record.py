@@ -155,12 +155,16 @@ def _append_episode_meta(root: Path, record: dict) -> None:
 
 
 def recording_info(root: str | Path) -> dict:
-    """``meta/uaf_recording.json`` of a dataset (task, scale, sizes...); ``{}`` if absent or unreadable."""
+    """``meta/uaf_recording.json`` of a dataset (task, scale, sizes...); ``{}`` if absent.
+
+    Raises:
+        uaf_mini.files.DamagedFileError: The file exists but cannot be read (one line naming it).
+    """
+    from uaf_mini.files import read_json
+
     path = Path(root) / RECORDING_FILE
-    try:
-        return json.loads(path.read_text()) if path.is_file() else {}
-    except (OSError, json.JSONDecodeError):
-        return {}
+    fix = "restore it, or record the dataset again"
+    return read_json(path, fix) if path.is_file() else {}
 
 
 def load_episode_metadata(root: str | Path) -> list[dict]:

@@ -848,16 +848,14 @@ def _finish(t: _Session, verbose: bool) -> TrainResult:
 
 # -------------------------------------------------------------------- CLI
 def dataset_task(dataset_root: str | Path) -> str | None:
-    """The task a master dataset was recorded for (from ``meta/uaf_recording.json``), if known."""
-    from uaf_mini.record import RECORDING_FILE
+    """The task a master dataset was recorded for (from ``meta/uaf_recording.json``), if known.
 
-    path = Path(dataset_root) / RECORDING_FILE
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text()).get("task")
-    except (OSError, json.JSONDecodeError):
-        return None
+    Raises:
+        uaf_mini.files.DamagedFileError: That file exists but cannot be read.
+    """
+    from uaf_mini.record import recording_info
+
+    return recording_info(dataset_root).get("task")
 
 
 def policy_list(text: str, dataset_root: str | Path | None = None) -> list[str]:

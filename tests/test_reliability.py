@@ -172,7 +172,7 @@ def test_train_batch_size_out_of_range_leaves_nothing(dataset, tmp_path, value):
     out = tmp_path / "run"
     args = ["--dataset", dataset, "--scale", "smoke", "--out", out, "--batch-size", value]
     proc = _uaf("train", "--policy", "A", *args)
-    _one_line_error(proc, "batch_size must be at least 1")
+    _one_line_error(proc, "--batch-size: must be at least 1")
     assert not out.exists()
 
 

@@ -80,6 +80,20 @@ def test_every_preset_is_valid_and_bad_fields_are_refused():
         get_preset("course", dim_model=130)
     with pytest.raises(ValueError, match="unknown preset field"):
         get_preset("course", chunks=3)
+    # Out-of-range training settings are refused by the preset itself, not only by the CLI.
+    for field, value, words in [
+        ("lr", -1e-4, "lr must be a finite number > 0"),
+        ("lr", 0.0, "lr must be a finite number > 0"),
+        ("kl_weight", -1.0, "kl_weight must be a finite number >= 0"),
+        ("grad_clip", 0.0, "grad_clip must be a finite number > 0"),
+        ("weight_decay", float("nan"), "weight_decay must be a finite number >= 0"),
+        ("dropout", 1.0, r"dropout must be in \[0, 1\)"),
+        ("n_vae_encoder_layers", 0, "n_vae_encoder_layers must be at least 1"),
+    ]:
+        with pytest.raises(ValueError, match=words):
+            get_preset("smoke", **{field: value})
+    with pytest.raises(ValueError, match="temporal_ensemble_coeff must be None or a finite number >= 0"):
+        get_preset("smoke", temporal_ensemble_coeff=float("inf"), n_action_steps=1)
 
 
 def test_weights_resolution_offline(monkeypatch, tmp_path):

@@ -9,6 +9,7 @@ values are described in :mod:`uaf_mini.policy`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -92,6 +93,7 @@ class ActPreset:
             "dim_feedforward",
             "n_encoder_layers",
             "n_decoder_layers",
+            "n_vae_encoder_layers",
             "latent_dim",
             "batch_size",
             "steps",
@@ -113,6 +115,27 @@ class ActPreset:
             )
         if self.dim_model % max(int(self.n_heads), 1):
             problems.append(f"dim_model ({self.dim_model}) must be a multiple of n_heads ({self.n_heads})")
+        for name, low, open_low in (
+            ("lr", 0.0, True),
+            ("lr_backbone", 0.0, False),
+            ("weight_decay", 0.0, False),
+            ("kl_weight", 0.0, False),
+            ("grad_clip", 0.0, True),
+        ):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v < low or (open_low and v == low):
+                problems.append(
+                    f"{name} must be a finite number {'>' if open_low else '>='} {low:g}, got {v}"
+                )
+        if not 0.0 <= float(self.dropout) < 1.0:
+            problems.append(f"dropout must be in [0, 1), got {self.dropout}")
+        if self.temporal_ensemble_coeff is not None and not (
+            math.isfinite(float(self.temporal_ensemble_coeff)) and self.temporal_ensemble_coeff >= 0.0
+        ):
+            problems.append(
+                "temporal_ensemble_coeff must be None or a finite number >= 0, "
+                f"got {self.temporal_ensemble_coeff}"
+            )
         if not 0.0 <= self.val_fraction < 1.0:
             problems.append(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if self.backbone_norm not in ("batchnorm", "frozen"):

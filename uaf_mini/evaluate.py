@@ -433,26 +433,9 @@ class _Agents:
         return 1000 * model.inference_s / model.inference_calls / group
 
 
-def ensemble_setting(text) -> float | str | None:
-    """``--ensemble``: ``off``, or a finite temporal-ensembling coefficient of at least 0.
-
-    ``None`` (the checkpoint's setting) passes through. Raises ``ValueError`` otherwise.
-    """
-    if text is None or (isinstance(text, str) and text.strip().lower() in ("off", "none")):
-        return None if text is None else "off"
-    try:
-        value = float(text)
-    except (TypeError, ValueError):
-        value = math.nan
-    if not (math.isfinite(value) and value >= 0.0):
-        raise ValueError(
-            f"--ensemble takes 'off' or a finite coefficient of at least 0 (0 weighs every prediction "
-            f"of a step equally, lerobot's default 0.01 the older ones a little more), got {text!r}"
-        )
-    return value
-
-
 def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps) -> _Agents:
+    from uaf_mini.runner import ensemble_setting
+
     temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
     overrides = temporal_ensemble_coeff is not None or n_action_steps is not None
     if n_action_steps is not None and int(n_action_steps) < 1:

@@ -314,6 +314,36 @@ def gradient_step(policy, optimizer, batch: dict, grad_clip: float | None) -> tu
     return loss, info
 
 
+def load_checkpoint(checkpoint: str | Path, preprocessor_overrides: Mapping | None = None):
+    """Reload a trained checkpoint folder with plain lerobot: the policy and its processors.
+
+    Every way the folder's files can be damaged (``config.json``, ``model.safetensors``,
+    the processor files) is one line naming the file (:mod:`uaf_mini.files`).
+
+    Args:
+        checkpoint: A folder written by training (``final`` or ``checkpoints/<step>``).
+        preprocessor_overrides: Passed to lerobot's ``make_pre_post_processors``
+            (e.g. the device of the device processor).
+
+    Returns:
+        ``(policy, preprocessor, postprocessor)``; the policy is not yet moved or put in eval mode.
+    """
+    from lerobot.policies import make_pre_post_processors
+    from lerobot.policies.act import ACTPolicy
+
+    from uaf_mini.files import read_json, reading
+
+    path = Path(checkpoint)
+    fix = "the checkpoint is damaged or incomplete: retrain it or restore the folder"
+    read_json(path / "config.json", fix)
+    with reading(path / "model.safetensors", fix):
+        policy = ACTPolicy.from_pretrained(path)
+    extra = {} if preprocessor_overrides is None else {"preprocessor_overrides": dict(preprocessor_overrides)}
+    with reading(path, f"its processor files cannot be loaded; {fix}"):
+        pre, post = make_pre_post_processors(policy.config, pretrained_path=str(path), **extra)
+    return policy, pre, post
+
+
 def write_sensor_file(directory: str | Path, cfg: SensorConfig, extra: Mapping | None = None) -> None:
     """Write :data:`SENSOR_FILE` (policy name, cameras, state names) into a folder."""
     data = {

@@ -286,20 +286,11 @@ class PrivilegedAgents:
     cameras: tuple[str, ...] = ()
 
     def __init__(self, checkpoint: str | Path, envs) -> None:
-        from lerobot.policies import make_pre_post_processors
-        from lerobot.policies.act import ACTPolicy
 
-        from uaf_mini.files import read_json, reading
         from uaf_mini.masking import state_indices
+        from uaf_mini.policy import load_checkpoint
 
-        fix = "the checkpoint is damaged or incomplete: retrain it or restore the folder"
-        read_json(Path(checkpoint) / "config.json", fix)
-        with reading(Path(checkpoint) / "model.safetensors", fix):
-            self.policy = ACTPolicy.from_pretrained(checkpoint)
-        with reading(checkpoint, f"its processor files cannot be loaded; {fix}"):
-            self.pre, self.post = make_pre_post_processors(
-                self.policy.config, pretrained_path=str(checkpoint)
-            )
+        self.policy, self.pre, self.post = load_checkpoint(checkpoint)
         self.policy.eval()
         self.envs = list(envs)
         self.index = state_indices(parse(STATE_CONFIG))

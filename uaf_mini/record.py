@@ -160,11 +160,8 @@ def recording_info(root: str | Path) -> dict:
     Raises:
         uaf_mini.files.DamagedFileError: The file exists but cannot be read (one line naming it).
     """
-    from uaf_mini.files import read_json
-
     path = Path(root) / RECORDING_FILE
-    fix = "restore it, or record the dataset again"
-    return read_json(path, fix) if path.is_file() else {}
+    return read_json(path, "restore it, or record the dataset again") if path.is_file() else {}
 
 
 def load_episode_metadata(root: str | Path) -> list[dict]:
@@ -420,11 +417,7 @@ def _record(
         "sim_fingerprint": _fingerprint(sc.name),
     }
     if resume:
-        info = (
-            read_json(root / RECORDING_FILE, "restore it, or record the dataset again in another --root")
-            if (root / RECORDING_FILE).is_file()
-            else {}
-        )
+        info = recording_info(root)
         for key, want in identity.items():
             if key in info and info[key] != want:
                 raise ValueError(

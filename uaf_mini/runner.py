@@ -12,6 +12,7 @@ implements both agent protocols of :mod:`uaf_mini.rollout`: one trial
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -20,10 +21,10 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.files import read_json, reading
+from uaf_mini.files import read_json
 from uaf_mini.masking import mask_observation, state_indices
 from uaf_mini.naming import parse
-from uaf_mini.policy import SENSOR_FILE
+from uaf_mini.policy import SENSOR_FILE, load_checkpoint
 
 
 def resolve_device(device: str | None = "auto") -> str:
@@ -43,6 +44,33 @@ def read_sensor_file(checkpoint: str | Path) -> dict:
     if not path.is_file():
         return {}
     return read_json(path, "retrain or restore the checkpoint")
+
+
+def ensemble_setting(value) -> float | str | None:
+    """Check a temporal-ensembling setting: ``None`` (the checkpoint's), ``"off"``, or a coefficient.
+
+    Args:
+        value: ``None``; ``"off"`` (or ``"none"``); or a finite number of at least 0, as a
+            number or text (``--ensemble``).
+
+    Returns:
+        ``None``, ``"off"`` or the coefficient as a float.
+
+    Raises:
+        ValueError: Anything else (text that is no number, a negative, nan or inf coefficient).
+    """
+    if value is None or (isinstance(value, str) and value.strip().lower() in ("off", "none")):
+        return None if value is None else "off"
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not (math.isfinite(number) and number >= 0.0):
+        raise ValueError(
+            "--ensemble takes a coefficient (a finite number of at least 0: 0 weighs every prediction "
+            f"of a step equally, lerobot's default 0.01 the older ones a little more) or 'off', got {value!r}"
+        )
+    return number
 
 
 class PolicyRunner:
@@ -74,8 +102,6 @@ class PolicyRunner:
         temporal_ensemble_coeff: float | str | None = None,
         n_action_steps: int | None = None,
     ) -> None:
-        from lerobot.policies import make_pre_post_processors
-        from lerobot.policies.act import ACTPolicy
 
         path = Path(checkpoint)
         if not (path / "config.json").is_file():
@@ -95,20 +121,13 @@ class PolicyRunner:
         source_names = info.get("source_state_names")
         self.source_state_names = tuple(source_names) if source_names else tuple(layout.STATE_NAMES)
         self._index = state_indices(self.cfg, self.source_state_names)
-        fix = "the checkpoint is damaged or incomplete: retrain it or restore the folder"
-        read_json(path / "config.json", fix)
-        with reading(path / "model.safetensors", fix):
-            self.policy = ACTPolicy.from_pretrained(path)
+        self.policy, self.pre, self.post = load_checkpoint(
+            path, preprocessor_overrides={"device_processor": {"device": device}}
+        )
         self.policy.config.device = device
         self.policy.to(device)
         self.policy.eval()
         self.device = device
-        with reading(path, "the checkpoint's processor files are damaged: retrain it or restore the folder"):
-            self.pre, self.post = make_pre_post_processors(
-                self.policy.config,
-                pretrained_path=str(path),
-                preprocessor_overrides={"device_processor": {"device": device}},
-            )
         want = set(self.cfg.image_keys)
         have = set(self.policy.config.image_features)
         state_feat = self.policy.config.robot_state_feature
@@ -149,17 +168,7 @@ class PolicyRunner:
         from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
 
         c = self.policy.config
-        if isinstance(temporal_ensemble_coeff, str):
-            if temporal_ensemble_coeff.strip().lower() not in ("off", "none"):
-                try:
-                    temporal_ensemble_coeff = float(temporal_ensemble_coeff)
-                except ValueError:
-                    raise ValueError(
-                        f"--ensemble takes a coefficient (a number such as 0.01) or 'off', "
-                        f"got {temporal_ensemble_coeff!r}"
-                    ) from None
-            else:
-                temporal_ensemble_coeff = "off"
+        temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
         if n_action_steps is not None and not 1 <= int(n_action_steps) <= c.chunk_size:
             raise ValueError(
                 f"--n-action-steps must be between 1 and {c.chunk_size} (the checkpoint's chunk size), "

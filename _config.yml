@@ -41,8 +41,8 @@ bibtex_bibfiles:
 
 sphinx:
   # MathJax from the local install (jupyter-server-mathjax), so that math renders offline
-  extra_extensions:
-    - uaf_mini.sphinx_mathjax
+  local_extensions:
+    sphinx_mathjax: book/_ext
   config:
     nb_execution_raise_on_error: true   # a failing cell fails the build (not just a warning)
     nb_execution_show_tb: true

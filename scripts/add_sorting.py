@@ -4,7 +4,7 @@
 
 Every folder given that holds a ``sort_cans`` evaluation gets, per trial, the
 cans' colours and where each lifted can came down, and its ``summary.json`` the
-``sorting`` block (:func:`uaf_mini.evaluate.add_sorting`), from the logged
+``sorting`` block (:func:`uaf_mini.evaluation.evaluate.add_sorting`), from the logged
 trajectories and the replayed resets; the trials' results are unchanged.
 Folders of another task, or that hold no evaluation, are skipped with a line
 saying so.
@@ -16,9 +16,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from uaf_mini.evaluate import EVAL_FILE, add_sorting, format_summary
-from uaf_mini.files import read_json
-from uaf_mini.manifest import command_line
+from uaf_mini.evaluation.evaluate import EVAL_FILE, add_sorting, format_summary
+from uaf_mini.utils.files import read_json
+from uaf_mini.utils.manifest import command_line
 
 
 def main(argv: list[str] | None = None) -> int:

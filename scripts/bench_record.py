@@ -32,7 +32,8 @@ def main(argv=None) -> int:
 
     import uaf_mini
     from uaf_mini import layout
-    from uaf_mini.record import TASK_STRINGS, episode_seed, hide_map_bars, open_master_dataset, quiet_datasets
+    from uaf_mini.dataset.metadata import TASK_STRINGS, episode_seed
+    from uaf_mini.recording.record import hide_map_bars, open_master_dataset, quiet_datasets
     from uaf_mini.rollout import rollout
     from uaf_mini.teleop.operator import OperatorAgent
 

@@ -43,10 +43,11 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.loader import MaskedDataset
-from uaf_mini.masking import VIDEO_BACKEND, policy_image_size
-from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS, parse
-from uaf_mini.policy import (
+from uaf_mini.ablation.masking import VIDEO_BACKEND, policy_image_size
+from uaf_mini.ablation.naming import TABLE_I_POLICIES, TABLE_I_RUNS, parse
+from uaf_mini.dataset.synthetic import make_synthetic_master_dataset
+from uaf_mini.learn.loader import MaskedDataset
+from uaf_mini.learn.policy import (
     act_config,
     build_policy,
     count_parameters,
@@ -55,10 +56,9 @@ from uaf_mini.policy import (
     set_torch_threads,
     token_count,
 )
-from uaf_mini.presets import get_preset
+from uaf_mini.learn.presets import get_preset
+from uaf_mini.learn.timing import control_latencies
 from uaf_mini.scale import get_scale
-from uaf_mini.synthetic import make_synthetic_master_dataset
-from uaf_mini.timing import control_latencies
 
 
 def _load() -> str:
@@ -121,7 +121,7 @@ def bench_policy(
 
     from lerobot.datasets import LeRobotDatasetMetadata
 
-    from uaf_mini.encoder import FeatureCache, cached_backbone, use_encoder
+    from uaf_mini.learn.encoder import FeatureCache, cached_backbone, use_encoder
 
     preset = get_preset(scale, cached_maps=encoder is not None, **overrides)
     meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)

@@ -250,7 +250,7 @@ EOF
   say "Building the book with warnings as errors"
   rm -rf "$ROOT/_build/html"
   "$VENV/bin/jupyter-book" build "$stage" --path-output "$ROOT" -W -n --keep-going
-  # Math must render offline: MathJax comes from the local install (uaf_mini.sphinx_mathjax).
+  # Math must render offline: MathJax comes from the local install (sphinx_mathjax).
   [[ -f "$ROOT/_build/html/_static/mathjax/MathJax.js" ]] || die "the book has no local MathJax copy"
   if grep -rlq --include=*.html "cdn.jsdelivr.net/npm/mathjax" "$ROOT/_build/html"; then
     die "a page of the book loads MathJax from a CDN"

@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import uaf_mini
-    from uaf_mini.record import episode_seed
+    from uaf_mini.dataset.metadata import episode_seed
     from uaf_mini.rollout import rollout
     from uaf_mini.sim import scene
     from uaf_mini.teleop.operator import OperatorAgent

@@ -161,7 +161,7 @@ if needed expert expert@held_out; then  # the operator: the ceiling, and the hel
   evaluate expert@held_out expert 50 --cube-region held_out
   collect
 fi
-# rung 2 of the diagnostic ladder: no camera, the cube's initial pose given (uaf_mini.privileged)
+# rung 2 of the diagnostic ladder: no camera, the cube's initial pose given (uaf_mini.learn.privileged)
 # (it trains in minutes and does not resume: an unfinished run folder is removed first)
 if needed privileged privileged@held_out; then
   record
@@ -172,8 +172,8 @@ if needed privileged privileged@held_out; then
   collect
 fi
 # lever (a) of the recipe: a frozen encoder trained once on this dataset's frames (pretext target: the
-# cube's start position; uaf_mini.encoder), then A on its cached maps, batch 32. The step count of the
-# recipe (ON_CACHED_MAPS in uaf_mini/presets.py) was chosen on the selection seeds, from checkpoints of
+# cube's start position; uaf_mini.learn.encoder), then A on its cached maps, batch 32. The step count of the
+# recipe (ON_CACHED_MAPS in uaf_mini/learn/presets.py) was chosen on the selection seeds, from checkpoints of
 # one 10 000-step run; the chosen checkpoint is then evaluated on the evaluation seeds. (With a constant
 # learning rate and a batch order that depends on (seed, step) only, the k-step checkpoint of this run
 # is the final policy of a k-step run.)
@@ -186,7 +186,7 @@ if needed "${sel_names[@]}" A_enc A_enc@held_out A_enc@2000 A_enc@5000 A_enc@100
   for k in "${SELECTION[@]}"; do
     evaluate "A_enc@${k}_selection" "$(ckpt A_enc "$k")" 20 --seed-set selection --no-video
   done
-  K=$(python -c "from uaf_mini.presets import get_preset; print(get_preset('course', cached_maps=True).steps)")
+  K=$(python -c "from uaf_mini.learn.presets import get_preset; print(get_preset('course', cached_maps=True).steps)")
   evaluate A_enc "$(ckpt A_enc "$K")" 50
   evaluate A_enc@held_out "$(ckpt A_enc "$K")" 50 --cube-region held_out
   evaluate A_enc@2000 "$TR/A_enc/checkpoints/002000" 20    # the learning curve on the evaluation seeds

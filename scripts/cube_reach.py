@@ -34,8 +34,9 @@ def main(argv=None) -> int:
     from tqdm import tqdm
 
     import uaf_mini
-    from uaf_mini.manifest import command_line, make_manifest, write_result
+    from uaf_mini.fingerprint import safe_fingerprint
     from uaf_mini.teleop.operator import run_demonstration
+    from uaf_mini.utils.manifest import command_line, make_manifest, write_result
 
     scale = uaf_mini.get_scale(args.scale)
     xs = np.round(np.arange(args.x[0], args.x[1] + 1e-9, args.step), 4)
@@ -61,6 +62,7 @@ def main(argv=None) -> int:
             scale.name,
             f"800000000 + s, s < {args.seeds}, at every grid point",
             time.time() - t0,
+            sim_fingerprint=safe_fingerprint(scale.name),
             task="cube_in_box",  # the map is about the cube alone: a change to the can task leaves it current
         ),
     }

@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     from tqdm import tqdm
 
     import uaf_mini
-    from uaf_mini.record import episode_seed
+    from uaf_mini.dataset.metadata import episode_seed
     from uaf_mini.teleop.operator import run_demonstration
 
     scale = uaf_mini.get_scale(args.scale)
@@ -80,13 +80,15 @@ def main(argv=None) -> int:
             f"mean execution time {r['mean_execution_time_s'] or float('nan'):.1f} s)"
         )
     if args.out:
-        from uaf_mini.manifest import make_manifest, write_result
+        from uaf_mini.fingerprint import safe_fingerprint
+        from uaf_mini.utils.manifest import make_manifest, write_result
 
         manifest = make_manifest(
             "python scripts/expert_success.py " + " ".join(argv if argv is not None else sys.argv[1:]),
             scale.name,
             f"episode_seed(0, k) for k in range({args.seeds})",
             time.time() - t_all,
+            sim_fingerprint=safe_fingerprint(scale.name),
         )
         write_result(args.out, {"manifest": manifest, "results": results})
         print(f"wrote {args.out}")

@@ -9,7 +9,7 @@ delay so that some kills land in the middle of lerobot's parquet writes
 (which no Python hook sees). After each kill the script checks that
 
 1. the folder, once ``uaf record --resume`` has repaired it
-   (:func:`uaf_mini.journal.recover`), is consistent (``uaf check``) and
+   (:func:`uaf_mini.recording.journal.recover`), is consistent (``uaf check``) and
    opens with lerobot, holding every episode finished before the kill;
 2. ``uaf record --resume`` then finishes it with the same content as an
    uninterrupted recording: every file, parquet tables and JSON compared by
@@ -153,8 +153,8 @@ def one_point(work: Path, ref: Path, kill_at: int, delay: float) -> tuple[bool, 
     """
     from lerobot.datasets import LeRobotDataset
 
-    from uaf_mini.integrity import check_dataset
-    from uaf_mini.journal import cut_back, recover
+    from uaf_mini.dataset.integrity import check_dataset
+    from uaf_mini.recording.journal import cut_back, recover
 
     root = work / f"kill_{kill_at}_{int(delay * 1000)}"
     shutil.rmtree(root, ignore_errors=True)

@@ -25,8 +25,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
 
-    from uaf_mini.diagnostics import open_loop_errors
-    from uaf_mini.manifest import command_line, make_manifest
+    from uaf_mini.evaluation.diagnostics import open_loop_errors
+    from uaf_mini.fingerprint import safe_fingerprint
+    from uaf_mini.utils.manifest import command_line, make_manifest
 
     run = json.loads((args.checkpoint.parent / "run.json").read_text())
     t0 = time.time()
@@ -44,6 +45,7 @@ def main(argv=None) -> int:
             run["scale"],
             "first max-frames of a fixed random subset (seed 0)",
             time.time() - t0,
+            sim_fingerprint=safe_fingerprint(run["scale"]),
             checkpoint=str(args.checkpoint),
             dataset=str(args.dataset),
         )

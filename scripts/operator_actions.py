@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     import uaf_mini
-    from uaf_mini.record import episode_seed
+    from uaf_mini.dataset.metadata import episode_seed
     from uaf_mini.rollout import rollout
     from uaf_mini.teleop.operator import OperatorAgent
 
@@ -62,7 +62,7 @@ def _compare(env, args) -> int:
     import numpy as np
     import pandas as pd
 
-    from uaf_mini.record import load_episode_metadata
+    from uaf_mini.dataset.metadata import load_episode_metadata
     from uaf_mini.rollout import rollout
     from uaf_mini.teleop.operator import OperatorAgent
 

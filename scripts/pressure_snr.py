@@ -1,7 +1,7 @@
 """Task-relevant SNR of the fingertip pressure readings across the noise knob.
 
 For each task the emulated operator demonstrates ``--seeds`` trials at every
-level of ``PressureConfig.scaled`` (``--levels``); :mod:`uaf_mini.pressure_snr`
+level of ``PressureConfig.scaled`` (``--levels``); :mod:`uaf_mini.analysis.pressure_snr`
 measures how clearly the working hand's 12 readings separate "holding the
 object" from "reaching for it". The results are written with a manifest; the
 "Simulated G1" chapter reads them.
@@ -35,9 +35,10 @@ def main(argv=None) -> int:
         ap.error("--seeds must be at least 1 and --levels non-negative")
 
     import uaf_mini
-    from uaf_mini.manifest import command_line, make_manifest, write_result
-    from uaf_mini.pressure_snr import snr_sweep
-    from uaf_mini.record import episode_seed
+    from uaf_mini.analysis.pressure_snr import snr_sweep
+    from uaf_mini.dataset.metadata import episode_seed
+    from uaf_mini.fingerprint import safe_fingerprint
+    from uaf_mini.utils.manifest import command_line, make_manifest, write_result
 
     scale = uaf_mini.get_scale(args.scale)
     t0 = time.time()
@@ -54,6 +55,7 @@ def main(argv=None) -> int:
         scale.name,
         f"episode_seed(0, k), k < {args.seeds[0]} (cube_in_box) and < {args.seeds[1]} (sort_cans)",
         time.time() - t0,
+        sim_fingerprint=safe_fingerprint(scale.name),
     )
     if args.out:
         write_result(args.out, out, indent=1)

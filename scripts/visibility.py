@@ -2,7 +2,7 @@
 
 For each task, the emulated operator demonstrates ``--seeds`` trials; at
 every ``--every``-th tick each dataset camera is rendered as a segmentation
-image with and without the robot (:func:`uaf_mini.visibility.phase_visibility`).
+image with and without the robot (:func:`uaf_mini.analysis.visibility.phase_visibility`).
 The means per phase and camera -- visible pixels, distance from the image
 centre, fraction hidden by the robot -- and the per-seed means are written
 with a manifest; the "Simulated G1" chapter reads them.
@@ -32,9 +32,10 @@ def main(argv=None) -> int:
     from tqdm import tqdm
 
     import uaf_mini
-    from uaf_mini.manifest import command_line, make_manifest, write_result
-    from uaf_mini.record import episode_seed
-    from uaf_mini.visibility import phase_visibility, summarize
+    from uaf_mini.analysis.visibility import phase_visibility, summarize
+    from uaf_mini.dataset.metadata import episode_seed
+    from uaf_mini.fingerprint import safe_fingerprint
+    from uaf_mini.utils.manifest import command_line, make_manifest, write_result
 
     scale = uaf_mini.get_scale(args.scale)
     t0 = time.time()
@@ -59,6 +60,7 @@ def main(argv=None) -> int:
         scale.name,
         f"episode_seed(0, k) for k in range({args.seeds}), per task",
         time.time() - t0,
+        sim_fingerprint=safe_fingerprint(scale.name),
     )
     print(f"{args.seeds} demonstrations per task in {time.time() - t0:.0f} s")
     if args.out:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from uaf_mini.synthetic import make_synthetic_master_dataset
+from uaf_mini.dataset.synthetic import make_synthetic_master_dataset
 
 TINY_IMAGE = (24, 32)
 FPS = 10

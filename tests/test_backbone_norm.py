@@ -9,10 +9,11 @@ import pytest
 import torch
 from torchvision.ops.misc import FrozenBatchNorm2d
 
-from uaf_mini import layout, train
-from uaf_mini.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, use_trainable_batchnorm
-from uaf_mini.policy import act_config, build_policy
-from uaf_mini.runner import PolicyRunner
+from uaf_mini import layout
+from uaf_mini.evaluation.runner import PolicyRunner
+from uaf_mini.learn import train
+from uaf_mini.learn.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, use_trainable_batchnorm
+from uaf_mini.learn.policy import act_config, build_policy
 
 QUICK = dict(batch_size=4, log_every=2, val_every=4, val_batches=1, checkpoint_every=4)
 
@@ -100,8 +101,8 @@ def test_plain_lerobot_reload_gives_the_trained_policys_actions(master_dataset, 
     from lerobot.policies import make_pre_post_processors
     from lerobot.policies.act import ACTPolicy
 
-    from uaf_mini.backbone_norm import load_into_trainable
-    from uaf_mini.masking import mask_observation
+    from uaf_mini.ablation.masking import mask_observation
+    from uaf_mini.learn.backbone_norm import load_into_trainable
 
     loaded = ACTPolicy.from_pretrained(res.final_dir)
     trained, _, _ = build_policy(loaded.config, None, backbone_norm="batchnorm")
@@ -135,7 +136,7 @@ def test_frozen_preset_keeps_lerobots_layers(master_dataset, tmp_path):
 
 
 def test_bad_backbone_norm_is_refused():
-    from uaf_mini.presets import get_preset
+    from uaf_mini.learn.presets import get_preset
 
     with pytest.raises(ValueError, match="backbone_norm"):
         get_preset("smoke", backbone_norm="group")

@@ -15,7 +15,7 @@ a damaged file...) among valid arguments given in any order. The property:
   are replaced by stand-ins that raise :class:`HeavyWork`, which :func:`main` does not catch.
 
 The files compared are those of a small world built once per module: a master-layout dataset
-(:func:`uaf_mini.synthetic.make_synthetic_master_dataset`, with the metadata ``uaf record``
+(:func:`uaf_mini.dataset.synthetic.make_synthetic_master_dataset`, with the metadata ``uaf record``
 writes beside lerobot's files), an ``A`` run trained for two steps on it, an earlier evaluation
 and handout, a damaged encoder folder, an empty folder, a file and a folder of notes. Files up
 to 2 MB are compared by their SHA-256; the larger weights by size, modification time and inode
@@ -43,8 +43,9 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from uaf_mini import cli, naming
-from uaf_mini.presets import ActPreset
+from uaf_mini import cli
+from uaf_mini.ablation import naming
+from uaf_mini.learn.presets import ActPreset
 from uaf_mini.scale import SCALES, TASKS
 
 SMOKE = SCALES["smoke"]
@@ -91,9 +92,9 @@ class World:
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory) -> World:
-    from uaf_mini import train
-    from uaf_mini.record import EPISODE_META_FILE, RECORDING_FILE, episode_seed
-    from uaf_mini.synthetic import make_synthetic_master_dataset
+    from uaf_mini.dataset.metadata import EPISODE_META_FILE, RECORDING_FILE, episode_seed
+    from uaf_mini.dataset.synthetic import make_synthetic_master_dataset
+    from uaf_mini.learn import train
 
     base = tmp_path_factory.mktemp("cli")
     h, w = SMOKE.image_size
@@ -180,7 +181,10 @@ def _snapshot(root: Path) -> dict[str, tuple]:
 @contextlib.contextmanager
 def _no_heavy_work():
     """Replace every step that records, loads frames, builds a model, trains or evaluates."""
-    from uaf_mini import encoder, evaluate, handout, loader, privileged, record, train
+    from uaf_mini.course import handout
+    from uaf_mini.evaluation import evaluate
+    from uaf_mini.learn import encoder, loader, privileged, train
+    from uaf_mini.recording import record
     from uaf_mini.teleop import operator
 
     def stop(what: str):
@@ -312,7 +316,7 @@ def bad_float(low: float, high: float = math.inf, low_open: bool = False):
 
 
 def _policy_is_bad(text: str) -> bool:
-    """Whether ``uaf train --policy text`` must be refused (by the grammar of uaf_mini.naming)."""
+    """Whether ``uaf train --policy text`` must be refused (by the grammar of uaf_mini.ablation.naming)."""
     t = text.strip()
     if t == "privileged" or t.lower() in ("table-i", "table1", "all"):
         return False
@@ -686,7 +690,7 @@ def test_check_refuses_bad_arguments(world, argv):
 
 # --------------------------------------------------------------- uaf handout
 def handout_cases(w: World) -> dict[str, st.SearchStrategy]:
-    from uaf_mini.handout import CHAPTERS
+    from uaf_mini.course.handout import CHAPTERS
 
     old = {"--out": [str(w.old_handout)]}
     chapter_lists = st.one_of(
@@ -753,7 +757,11 @@ def test_unknown_commands_are_refused(name):
 @pytest.mark.parametrize("command", COMMANDS)
 def test_interrupt_says_how_to_go_on(command, monkeypatch):
     """After Ctrl-C each command says how to continue, naming only flags it has."""
-    from uaf_mini import check, encoder, evaluate, handout, record, train
+    from uaf_mini import check
+    from uaf_mini.course import handout
+    from uaf_mini.evaluation import evaluate
+    from uaf_mini.learn import encoder, train
+    from uaf_mini.recording import record
 
     funcs = {
         "record": (record, "_cli_record"),
@@ -787,7 +795,7 @@ def test_interrupt_says_how_to_go_on(command, monkeypatch):
 
 
 def test_a_fault_of_uaf_is_one_line_and_debug_shows_it(monkeypatch):
-    from uaf_mini import train
+    from uaf_mini.learn import train
 
     def broken(args):
         return {}["missing"]
@@ -840,7 +848,7 @@ def test_resume_names_the_damaged_file(world, tmp_path, damage):
 
 
 def test_record_resume_names_a_damaged_recording_file(world, tmp_path):
-    from uaf_mini.record import RECORDING_FILE
+    from uaf_mini.dataset.metadata import RECORDING_FILE
 
     root = tmp_path / "dataset"
     shutil.copytree(world.dataset, root)
@@ -852,7 +860,7 @@ def test_record_resume_names_a_damaged_recording_file(world, tmp_path):
 
 
 def test_encoder_names_a_damaged_episode_log(world, tmp_path):
-    from uaf_mini.record import EPISODE_META_FILE
+    from uaf_mini.dataset.metadata import EPISODE_META_FILE
 
     root = tmp_path / "dataset"
     shutil.copytree(world.dataset, root)

@@ -23,7 +23,8 @@ from pathlib import Path
 import nbformat
 import pytest
 
-from uaf_mini import course, handout
+from uaf_mini import course
+from uaf_mini.course import handout
 
 ROOT = Path(__file__).resolve().parents[1]
 

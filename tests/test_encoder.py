@@ -9,11 +9,12 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from uaf_mini import encoder, layout
-from uaf_mini.encoder import EncoderPreset, FeatureCache, pretext_targets, train_encoder
-from uaf_mini.loader import MaskedDataset
-from uaf_mini.record import record_dataset
-from uaf_mini.train import train_policy
+from uaf_mini import layout
+from uaf_mini.learn import encoder
+from uaf_mini.learn.encoder import EncoderPreset, FeatureCache, pretext_targets, train_encoder
+from uaf_mini.learn.loader import MaskedDataset
+from uaf_mini.learn.train import train_policy
+from uaf_mini.recording.record import record_dataset
 
 TINY = EncoderPreset(steps=4, batch_size=4, image_downsample=1, checkpoint_every=2, val_frames=8)
 QUICK = dict(batch_size=4, log_every=2, val_every=4, val_batches=1, checkpoint_every=4)

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 import uaf_mini
-from uaf_mini import evaluate as ev
 from uaf_mini import layout
-from uaf_mini.record import episode_seed, record_dataset
+from uaf_mini.dataset.metadata import episode_seed
+from uaf_mini.evaluation import evaluate as ev
+from uaf_mini.recording.record import record_dataset
 from uaf_mini.rollout import rollout, rollout_batch
 from uaf_mini.teleop.operator import OperatorAgent, run_demonstration
 
@@ -93,7 +94,7 @@ def test_rollout_renders_only_the_agents_cameras():
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
     """A smoke-scale cube_in_box dataset and an A policy trained on it for a few steps."""
-    from uaf_mini import train
+    from uaf_mini.learn import train
 
     root = tmp_path_factory.mktemp("evalds")
     ds = record_dataset("cube_in_box", root / "ds", episodes=2, scale="smoke", progress=False)
@@ -248,7 +249,7 @@ def test_expert_on_the_same_seeds(tmp_path):
 
 
 def test_ensembling_override(tiny_checkpoint):
-    from uaf_mini.runner import PolicyRunner
+    from uaf_mini.evaluation.runner import PolicyRunner
 
     r = PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=3)
     assert r.execution["temporal_ensemble_coeff"] is None and r.execution["n_action_steps"] == 3
@@ -286,7 +287,7 @@ def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
 
 
 def test_open_loop_errors_per_body_part(tiny_checkpoint):
-    from uaf_mini.diagnostics import open_loop_errors
+    from uaf_mini.evaluation.diagnostics import open_loop_errors
 
     ds = tiny_checkpoint.parent.parent / "ds"
     r = open_loop_errors(tiny_checkpoint, ds, max_frames=40, batch_size=16)
@@ -303,7 +304,7 @@ def test_privileged_diagnostic_trains_and_evaluates(tiny_checkpoint, tmp_path):
     """Rung 2 of the ladder: no cameras, the cube's pose from the simulator; a plain lerobot checkpoint."""
     from lerobot.policies.act import ACTPolicy
 
-    from uaf_mini.privileged import ENV_STATE_KEY, is_privileged, train_privileged
+    from uaf_mini.learn.privileged import ENV_STATE_KEY, is_privileged, train_privileged
 
     ds = tiny_checkpoint.parent.parent / "ds"
     s = train_privileged(ds, tmp_path / "priv", steps=20, progress=False)
@@ -338,7 +339,7 @@ def _copy_checkpoint(src, dst):
 
 def test_a_second_writer_of_the_folder_fails_at_once(tiny_checkpoint, tmp_path, capsys):
     from uaf_mini.cli import main
-    from uaf_mini.files import BusyError, exclusive_lock
+    from uaf_mini.utils.files import BusyError, exclusive_lock
 
     out = tmp_path / "busy"
     out.mkdir()
@@ -392,7 +393,7 @@ def test_changed_weights_at_the_same_path_are_refused(tiny_checkpoint, tmp_path)
     """An interrupted evaluation does not continue on other weights (e.g. after train --resume)."""
     from safetensors.torch import load_file, save_file
 
-    from uaf_mini.files import read_json
+    from uaf_mini.utils.files import read_json
 
     ck = _copy_checkpoint(tiny_checkpoint, tmp_path / "ck")
     out = tmp_path / "ev"
@@ -486,7 +487,7 @@ def test_damaged_checkpoint_files_give_one_line_naming_the_file(tiny_checkpoint,
 
 
 def test_out_of_range_action_steps_are_refused(tiny_checkpoint):
-    from uaf_mini.runner import PolicyRunner
+    from uaf_mini.evaluation.runner import PolicyRunner
 
     for k in (0, -1, 6):  # the tiny checkpoint's chunk size is 5
         with pytest.raises(ValueError, match="between 1 and 5"):
@@ -540,7 +541,7 @@ def test_sorting_is_recorded_and_can_be_added_to_an_older_folder(tmp_path):
 
 
 def test_sorting_summary_counts_cans_and_resamples_whole_trials():
-    from uaf_mini.diagnostics import DROP_PLACES
+    from uaf_mini.evaluation.diagnostics import DROP_PLACES
 
     def trial(correct, wrong, between, cans=4):
         lifted = dict.fromkeys(DROP_PLACES, 0) | {"correct box": correct, "wrong box": wrong}

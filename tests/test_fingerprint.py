@@ -7,7 +7,8 @@ import inspect
 import pytest
 
 from uaf_mini import fingerprint
-from uaf_mini.manifest import make_manifest, staleness_note
+from uaf_mini.fingerprint import safe_fingerprint, staleness_note
+from uaf_mini.utils.manifest import make_manifest
 
 
 @pytest.fixture(autouse=True)
@@ -24,12 +25,14 @@ def test_fingerprint_is_stable_and_matches_itself():
     assert a == b
     assert set(a["model"]) == {"sort_cans", "cube_in_box"}
     assert fingerprint.stale_reason(a) is None
-    m = make_manifest("uaf eval ...", "smoke", "seeds", 1.0)
+    m = make_manifest("uaf eval ...", "smoke", "seeds", 1.0, sim_fingerprint=safe_fingerprint("smoke"))
     assert m["sim_fingerprint"] == a and staleness_note(m) is None
 
 
 def test_a_changed_operator_makes_results_stale(monkeypatch):
-    m = make_manifest("python scripts/expert_success.py", "smoke", "seeds", 1.0)
+    m = make_manifest(
+        "python scripts/expert_success.py", "smoke", "seeds", 1.0, sim_fingerprint=safe_fingerprint("smoke")
+    )
     from uaf_mini.teleop import operator
 
     monkeypatch.setattr(operator, "CAN_SETTLE", operator.CAN_SETTLE + 0.1)
@@ -39,7 +42,7 @@ def test_a_changed_operator_makes_results_stale(monkeypatch):
 
 
 def test_a_changed_sensor_model_makes_results_stale(monkeypatch):
-    m = make_manifest("c", "smoke", "seeds", 1.0)
+    m = make_manifest("c", "smoke", "seeds", 1.0, sim_fingerprint=safe_fingerprint("smoke"))
     from dataclasses import dataclass
 
     from uaf_mini.sim import sensors
@@ -77,7 +80,9 @@ def test_a_result_made_before_layouts_were_fingerprinted_compares_with_the_forme
 
 
 def test_a_changed_cube_region_makes_cube_results_stale(monkeypatch):
-    m = make_manifest("uaf eval --task cube_in_box ...", "course", "seeds", 1.0)
+    m = make_manifest(
+        "uaf eval --task cube_in_box ...", "course", "seeds", 1.0, sim_fingerprint=safe_fingerprint("course")
+    )
     from uaf_mini.sim import scene
 
     regions = dict(scene.CUBE_REGIONS, course=(((0.27, 0.31), (0.06, 0.18)),))
@@ -92,7 +97,7 @@ def test_the_operator_fingerprint_is_per_task(monkeypatch):
     """A change to how the cans are placed leaves cube results fresh, and the other way round."""
     from uaf_mini.teleop import operator
 
-    m = make_manifest("uaf eval ...", "smoke", "seeds", 1.0)
+    m = make_manifest("uaf eval ...", "smoke", "seeds", 1.0, sim_fingerprint=safe_fingerprint("smoke"))
     monkeypatch.setattr(operator, "CAN_SETTLE", operator.CAN_SETTLE + 0.1)
     fingerprint._cached.cache_clear()
     assert "operator differ" in staleness_note(m, task="sort_cans")
@@ -189,7 +194,9 @@ def test_stale_results_script_sorts_committed_results(tmp_path):
     finally:
         del sys.modules["stale_results"]
 
-    now = make_manifest("uaf eval --task sort_cans", "course", [0], 1.0)
+    now = make_manifest(
+        "uaf eval --task sort_cans", "course", [0], 1.0, sim_fingerprint=safe_fingerprint("course")
+    )
     old = json.loads(json.dumps(now))
     old["sim_fingerprint"]["model"]["sort_cans"] = "0" * 16
     for rel, manifest in {

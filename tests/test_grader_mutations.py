@@ -33,7 +33,8 @@ import pytest
 import yaml
 from otter.test_files import ExceptionTestFile
 
-from uaf_mini import course, handout
+from uaf_mini import course
+from uaf_mini.course import handout
 
 
 @dataclass(frozen=True)
@@ -379,7 +380,7 @@ MUTANTS: dict[tuple[str, str], tuple[Mutant, ...]] = {
         _m(
             "the library's state_indices, imported under another name",
             """
-            from uaf_mini.masking import state_indices as _library_state_indices
+            from uaf_mini.ablation.masking import state_indices as _library_state_indices
 
 
             def state_indices(name):
@@ -447,7 +448,7 @@ MUTANTS: dict[tuple[str, str], tuple[Mutant, ...]] = {
         _m(
             "the library's mask_observation, imported under another name",
             """
-            from uaf_mini.masking import mask_observation as _mask
+            from uaf_mini.ablation.masking import mask_observation as _mask
 
 
             def mask_frame(obs, name):
@@ -566,8 +567,8 @@ MUTANTS: dict[tuple[str, str], tuple[Mutant, ...]] = {
             "the library's token_count of an ACT config",
             """
             from uaf_mini import layout as _layout
-            from uaf_mini.policy import act_config as _act_config
-            from uaf_mini.policy import token_count as _token_count
+            from uaf_mini.learn.policy import act_config as _act_config
+            from uaf_mini.learn.policy import token_count as _token_count
 
 
             def encoder_tokens(name, height, width, downsample=1):
@@ -660,7 +661,7 @@ MUTANTS: dict[tuple[str, str], tuple[Mutant, ...]] = {
         _m(
             "the library's count_parameters",
             """
-            from uaf_mini.policy import count_parameters as _count
+            from uaf_mini.learn.policy import count_parameters as _count
 
 
             def backbone_share(policy):
@@ -711,7 +712,7 @@ MUTANTS: dict[tuple[str, str], tuple[Mutant, ...]] = {
         _m(
             "the library's wilson_interval",
             """
-            from uaf_mini.evaluate import wilson_interval as _wilson
+            from uaf_mini.evaluation.evaluate import wilson_interval as _wilson
 
 
             def wilson(k, n, level=0.95):
@@ -775,7 +776,7 @@ MUTANTS: dict[tuple[str, str], tuple[Mutant, ...]] = {
         _m(
             "the library's bootstrap_ci",
             """
-            from uaf_mini.evaluate import bootstrap_ci as _bootstrap
+            from uaf_mini.evaluation.evaluate import bootstrap_ci as _bootstrap
 
 
             def bootstrap_mean_ci(scores, level=0.95, resamples=10_000, seed=0):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from uaf_mini.diagnostics import hand_choice
+from uaf_mini.evaluation.diagnostics import hand_choice
 
 
 def _trial(folder, seed, cube_y, moving, other=None):
@@ -69,7 +69,7 @@ def _carry(start, drop, n=60):
 
 def test_can_drops_classifies_where_each_carried_can_came_down(tmp_path):
     import uaf_mini
-    from uaf_mini.diagnostics import can_drops
+    from uaf_mini.evaluation.diagnostics import can_drops
     from uaf_mini.sim import scene
 
     env = uaf_mini.make_env("sort_cans", scale="smoke", render_cameras=False, n_cans=2)

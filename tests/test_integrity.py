@@ -12,12 +12,13 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
-from uaf_mini import layout, train
+from uaf_mini import layout
 from uaf_mini.cli import main as uaf
-from uaf_mini.integrity import check_dataset
-from uaf_mini.loader import MaskedDataset
-from uaf_mini.record import record_dataset
-from uaf_mini.synthetic import make_synthetic_master_dataset
+from uaf_mini.dataset.integrity import check_dataset
+from uaf_mini.dataset.synthetic import make_synthetic_master_dataset
+from uaf_mini.learn import train
+from uaf_mini.learn.loader import MaskedDataset
+from uaf_mini.recording.record import record_dataset
 
 
 @pytest.fixture(scope="module")

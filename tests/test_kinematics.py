@@ -68,7 +68,7 @@ def test_hand_shapes_close_with_the_width(env):
 
 
 def test_every_preset_is_valid_and_bad_fields_are_refused():
-    from uaf_mini.presets import PRESETS, get_preset
+    from uaf_mini.learn.presets import PRESETS, get_preset
 
     for name, p in PRESETS.items():
         assert get_preset(name) == p
@@ -102,7 +102,7 @@ def test_weights_resolution_offline(monkeypatch, tmp_path):
 
     import torch
 
-    from uaf_mini import policy
+    from uaf_mini.learn import policy
 
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path))
     monkeypatch.delenv(policy.DOWNLOAD_ENV, raising=False)

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from uaf_mini import layout, loader, masking
-from uaf_mini.naming import TABLE_I_POLICIES, parse
-from uaf_mini.synthetic import make_synthetic_master_dataset
+from uaf_mini import layout
+from uaf_mini.ablation import masking
+from uaf_mini.ablation.naming import TABLE_I_POLICIES, parse
+from uaf_mini.dataset.synthetic import make_synthetic_master_dataset
+from uaf_mini.learn import loader
 
 CHUNK = 5
 DELTA = {"action": [i / 10 for i in range(CHUNK)]}
@@ -146,7 +148,7 @@ def test_masked_cameras_are_never_read_or_decoded(master_dataset, monkeypatch, c
 
     import pyarrow.parquet as pq
 
-    caplog.set_level(logging.INFO, logger="uaf_mini.loader")
+    caplog.set_level(logging.INFO, logger="uaf_mini.learn.loader")
     decoded, read_columns = [], []
     real_decode, real_read = loader._decode_png_column, pq.read_table
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import uaf_mini
-from uaf_mini import modes
-from uaf_mini.record import episode_seed
+from uaf_mini.analysis import modes
+from uaf_mini.dataset.metadata import episode_seed
 from uaf_mini.rollout import rollout
 from uaf_mini.sim import scene
 from uaf_mini.teleop import operator

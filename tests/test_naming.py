@@ -7,7 +7,7 @@ import itertools
 import pytest
 
 from uaf_mini import layout
-from uaf_mini.naming import GRAMMAR, TABLE_I_POLICIES, TABLE_I_RUNS, SensorConfig, canonical, parse
+from uaf_mini.ablation.naming import GRAMMAR, TABLE_I_POLICIES, TABLE_I_RUNS, SensorConfig, canonical, parse
 
 # name -> (state size, camera count), with 12 pressure values per hand
 TABLE_I = {

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uaf_mini.pressure_snr import snr, snr_sweep
+from uaf_mini.analysis.pressure_snr import snr, snr_sweep
 
 
 def test_snr_of_known_patterns():

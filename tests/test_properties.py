@@ -3,9 +3,9 @@
 * Damaged copies of one tiny master dataset: :func:`check_dataset` always
   returns a report (never raises), and whenever the report says the dataset
   is consistent, the dataset really opens with ``LeRobotDataset`` and
-  :class:`~uaf_mini.loader.MaskedDataset` and yields the episodes and frames
+  :class:`~uaf_mini.learn.loader.MaskedDataset` and yields the episodes and frames
   ``info.json`` counts.
-* Any text given to :func:`uaf_mini.naming.parse` either fails with a
+* Any text given to :func:`uaf_mini.ablation.naming.parse` either fails with a
   ``ValueError`` whose reason is one line (followed by the grammar), or gives a
   configuration whose canonical name parses back to the same configuration.
 """
@@ -25,9 +25,9 @@ import pytest
 from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
-from uaf_mini.integrity import DatasetReport, check_dataset
-from uaf_mini.naming import GRAMMAR, parse
-from uaf_mini.synthetic import make_synthetic_master_dataset
+from uaf_mini.ablation.naming import GRAMMAR, parse
+from uaf_mini.dataset.integrity import DatasetReport, check_dataset
+from uaf_mini.dataset.synthetic import make_synthetic_master_dataset
 
 INFO = "meta/info.json"
 STATS = "meta/stats.json"
@@ -269,7 +269,7 @@ def _assert_trains(root: Path) -> None:
     import lerobot.datasets.lerobot_dataset as lerobot_dataset
     from lerobot.datasets import LeRobotDataset
 
-    from uaf_mini.loader import MaskedDataset
+    from uaf_mini.learn.loader import MaskedDataset
 
     info = json.loads((root / INFO).read_text())
     n_frames, n_episodes, fps = info["total_frames"], info["total_episodes"], info["fps"]

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from uaf_mini import layout
-from uaf_mini.record import EPISODE_META_FILE, load_episode_metadata, record_dataset
+from uaf_mini.dataset.metadata import EPISODE_META_FILE, load_episode_metadata
+from uaf_mini.recording.record import record_dataset
 
 SIZE = (24, 32)
 OPTS = {"n_cans": 2}
@@ -203,7 +204,7 @@ def test_sort_cans_metadata_has_colours(tmp_path):
 
 def test_one_writer_per_folder(tmp_path):
     """A second writer of the same folder fails at once with one clear line; the lock goes with the writer."""
-    from uaf_mini.record import DatasetBusyError, writer_lock
+    from uaf_mini.recording.record import DatasetBusyError, writer_lock
 
     root = tmp_path / "ds"
     with writer_lock(root):

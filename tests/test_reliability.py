@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from uaf_mini.integrity import check_dataset
-from uaf_mini.journal import JOURNAL, EpisodeJournal, cut_back, recover
-from uaf_mini.record import EPISODE_META_FILE, record_dataset
+from uaf_mini.dataset.integrity import check_dataset
+from uaf_mini.dataset.metadata import EPISODE_META_FILE
+from uaf_mini.recording.journal import JOURNAL, EpisodeJournal, cut_back, recover
+from uaf_mini.recording.record import record_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (24, 32)
@@ -216,7 +217,7 @@ def test_train_warns_when_the_dataset_was_recorded_at_another_scale(dataset, tmp
 
 
 def test_a_policy_list_is_checked_before_the_first_policy_trains(tmp_path):
-    from uaf_mini.synthetic import make_synthetic_master_dataset
+    from uaf_mini.dataset.synthetic import make_synthetic_master_dataset
 
     root = make_synthetic_master_dataset(tmp_path / "ds", n_episodes=2, frames_per_episode=8, image_size=SIZE)
     info = json.loads((root / "meta" / "info.json").read_text())

@@ -1,15 +1,17 @@
-"""The book serves MathJax from the local install (uaf_mini.sphinx_mathjax), so math renders offline."""
+"""The book serves MathJax from the local install (sphinx_mathjax), so math renders offline."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import yaml
 
-from uaf_mini import sphinx_mathjax
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "book" / "_ext"))
+
+import sphinx_mathjax  # noqa: E402
 
 
 def test_the_local_mathjax_is_installed():
@@ -20,7 +22,7 @@ def test_the_local_mathjax_is_installed():
 
 def test_the_book_uses_the_extension():
     cfg = yaml.safe_load((ROOT / "_config.yml").read_text())
-    assert "uaf_mini.sphinx_mathjax" in cfg["sphinx"]["extra_extensions"]
+    assert cfg["sphinx"]["local_extensions"] == {"sphinx_mathjax": "book/_ext"}
 
 
 def test_the_configuration_named_in_the_path_is_shipped():

@@ -7,15 +7,14 @@ import json
 import numpy as np
 import pytest
 
-from uaf_mini.record import (
+from uaf_mini.dataset.metadata import (
     EPISODE_META_FILE,
     SKIPPED_FILE,
     episode_seed,
     load_episode_metadata,
     load_skipped_takes,
-    record_dataset,
-    take_failure,
 )
+from uaf_mini.recording.record import record_dataset, take_failure
 from uaf_mini.scale import SCALES
 from uaf_mini.sim import scene
 from uaf_mini.sim.tasks import in_region, region_rects, sample_region

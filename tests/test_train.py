@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from uaf_mini import cli, layout, train
-from uaf_mini.naming import TABLE_I_POLICIES, parse
-from uaf_mini.policy import SENSOR_FILE
-from uaf_mini.runner import PolicyRunner
+from uaf_mini import cli, layout
+from uaf_mini.ablation.naming import TABLE_I_POLICIES, parse
+from uaf_mini.evaluation.runner import PolicyRunner
+from uaf_mini.learn import train
+from uaf_mini.learn.policy import SENSOR_FILE
 
 # tiny runs: a 1-camera policy, few steps, frequent checkpoints
 QUICK = dict(batch_size=4, log_every=2, val_every=4, val_batches=1, checkpoint_every=4)
@@ -160,8 +161,8 @@ def test_reload_with_lerobot_alone_and_run(full_run, master_dataset):
     from lerobot.policies import make_pre_post_processors
     from lerobot.policies.act import ACTPolicy
 
-    from uaf_mini.loader import MaskedDataset
-    from uaf_mini.masking import mask_observation
+    from uaf_mini.ablation.masking import mask_observation
+    from uaf_mini.learn.loader import MaskedDataset
 
     path = full_run.final_dir
     policy = ACTPolicy.from_pretrained(path)
@@ -269,17 +270,17 @@ def test_missing_stream_fails_before_training(tmp_path, monkeypatch):
 
 @pytest.fixture
 def uaf_cli(monkeypatch):
-    """``uaf_mini.cli.main``; a stub ``uaf_mini.record`` stands in while the recorder is not there yet."""
+    """``uaf_mini.cli.main``, with a stub ``uaf_mini.recording.record`` while the recorder is not there."""
     import importlib
     import sys
     import types
 
     try:
-        importlib.import_module("uaf_mini.record")
+        importlib.import_module("uaf_mini.recording.record")
     except ImportError:
-        stub = types.ModuleType("uaf_mini.record")
+        stub = types.ModuleType("uaf_mini.recording.record")
         stub.add_cli = lambda sub: None
-        monkeypatch.setitem(sys.modules, "uaf_mini.record", stub)
+        monkeypatch.setitem(sys.modules, "uaf_mini.recording.record", stub)
         import uaf_mini
 
         monkeypatch.setattr(uaf_mini, "record", stub, raising=False)
@@ -390,8 +391,8 @@ def test_resume_with_another_preset_is_refused(full_run, master_dataset):
 
 
 def test_table_i_is_the_datasets_task(tmp_path):
-    from uaf_mini.naming import TABLE_I_RUNS
-    from uaf_mini.record import RECORDING_FILE
+    from uaf_mini.ablation.naming import TABLE_I_RUNS
+    from uaf_mini.dataset.metadata import RECORDING_FILE
 
     for task in ("sort_cans", "cube_in_box"):
         root = tmp_path / task
@@ -405,7 +406,7 @@ def test_table_i_is_the_datasets_task(tmp_path):
 
 
 def test_build_policy_leaves_the_callers_config_alone():
-    from uaf_mini.policy import act_config, build_policy
+    from uaf_mini.learn.policy import act_config, build_policy
 
     pc = act_config("A_L", "smoke", features=layout.dataset_features((24, 32)))
     pc.pretrained_backbone_weights = None
@@ -483,7 +484,7 @@ def test_resume_with_fewer_steps_than_done_is_refused(full_run, master_dataset):
 
 
 def test_zero_threads_is_refused():
-    from uaf_mini.policy import set_torch_threads
+    from uaf_mini.learn.policy import set_torch_threads
 
     with pytest.raises(ValueError, match="at least 1"):
         set_torch_threads(0)
@@ -561,7 +562,7 @@ def test_cli_messages_follow_a_replaced_stderr(monkeypatch):
     cli._show_library_messages()
     first.close()  # what pytest does to a finished test's captured stream
     monkeypatch.setattr("sys.stderr", second)
-    logging.getLogger("uaf_mini.train").info("hello")
+    logging.getLogger("uaf_mini.learn.train").info("hello")
     assert second.getvalue() == "hello\n"
 
 
@@ -578,9 +579,9 @@ def test_a_damaged_recording_record_is_one_line_naming_it(master_dataset, tmp_pa
     """A damaged meta/uaf_recording.json is not read as 'no task' (which would train all 11 policies)."""
     import shutil
 
-    from uaf_mini.files import DamagedFileError
-    from uaf_mini.record import RECORDING_FILE
-    from uaf_mini.train import dataset_task
+    from uaf_mini.dataset.metadata import RECORDING_FILE
+    from uaf_mini.learn.train import dataset_task
+    from uaf_mini.utils.files import DamagedFileError
 
     root = tmp_path / "ds"
     shutil.copytree(master_dataset, root)

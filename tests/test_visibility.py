@@ -8,7 +8,7 @@ import pytest
 
 import uaf_mini
 from uaf_mini import layout
-from uaf_mini.visibility import PHASES, phase_visibility, summarize
+from uaf_mini.analysis.visibility import PHASES, phase_visibility, summarize
 
 
 @pytest.fixture(scope="module")

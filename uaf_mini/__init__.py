@@ -3,7 +3,7 @@
 The library under the book: a simulated Unitree G1 with Dex3-1 hands in MuJoCo
 (:mod:`uaf_mini.sim`), an emulated VR operator (:mod:`uaf_mini.teleop`), the
 master-dataset layout (:mod:`uaf_mini.layout`), recording to LeRobotDataset
-(:mod:`uaf_mini.record`), and the scale switch (:mod:`uaf_mini.scale`).
+(:mod:`uaf_mini.recording.record`), and the scale switch (:mod:`uaf_mini.scale`).
 """
 
 from __future__ import annotations

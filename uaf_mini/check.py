@@ -1,8 +1,8 @@
 """``uaf check``: is a master dataset, or an evaluation folder, complete and consistent?
 
 A folder holding ``eval.json`` is an evaluation written by ``uaf eval`` and is
-checked with :func:`uaf_mini.evaluate.check_evaluation`; any other folder is a
-dataset, checked with :func:`uaf_mini.integrity.check_dataset`. The command sits
+checked with :func:`uaf_mini.evaluation.evaluate.check_evaluation`; any other folder is a
+dataset, checked with :func:`uaf_mini.dataset.integrity.check_dataset`. The command sits
 above both, so that the dataset checks import nothing of the evaluation.
 """
 
@@ -12,8 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from uaf_mini.evaluate import EVAL_FILE, check_evaluation
-from uaf_mini.integrity import check_dataset
+from uaf_mini.dataset.integrity import check_dataset
+from uaf_mini.evaluation.evaluate import EVAL_FILE, check_evaluation
 
 
 def add_cli(subparsers) -> None:

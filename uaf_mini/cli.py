@@ -2,7 +2,7 @@
 
 Bad input is refused with one line, ``uaf <command>: error: <what is wrong and what to do>``,
 before anything is recorded, trained or overwritten; ``uaf --debug <command> ...`` shows the
-traceback instead. The argument types the sub-commands share are in :mod:`uaf_mini.arguments`.
+traceback instead. The argument types the sub-commands share are in :mod:`uaf_mini.utils.arguments`.
 """
 
 from __future__ import annotations
@@ -29,7 +29,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from uaf_mini import check, encoder, evaluate, handout, record, train
+    from uaf_mini import check
+    from uaf_mini.course import handout
+    from uaf_mini.evaluation import evaluate
+    from uaf_mini.learn import encoder, train
+    from uaf_mini.recording import record
 
     record.add_cli(sub)
     train.add_cli(sub)

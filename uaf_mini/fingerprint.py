@@ -264,3 +264,30 @@ def stale_reason(stored: dict | None, task: str | None = None) -> str | None:
     if not changed:
         return None
     return "the simulator has changed since it was made (" + ", ".join(changed) + " differ)"
+
+
+def safe_fingerprint(scale: str) -> dict | None:
+    """:func:`sim_fingerprint`, or ``None`` if it cannot be computed (never raises)."""
+    try:
+        return sim_fingerprint(scale)
+    except Exception:  # a result must be saved even if the fingerprint fails
+        return None
+
+
+def staleness_note(manifest: dict, task: str | None = None) -> str | None:
+    """A one-line warning for a committed result whose simulator fingerprint differs from today's.
+
+    Args:
+        manifest: The result's manifest (with ``sim_fingerprint`` and its
+            ``command``, or a list of ``commands`` run one after the other).
+        task: The task the result is about (default: the manifest's ``task``,
+            if it names one); only that task's simulator parts are compared.
+    """
+    task = task or manifest.get("task")
+    reason = stale_reason(manifest.get("sim_fingerprint"), task=task if task in TASKS else None)
+    if reason is None:
+        return None
+    command = (
+        manifest.get("command") or "; then ".join(manifest.get("commands") or []) or "(no command recorded)"
+    )
+    return f"warning: this result may be stale: {reason}. Re-make it with: {command}"

@@ -15,7 +15,7 @@ An *agent* is anything with
 :func:`rollout` runs one trial of one agent; recording, the expert-success
 script, evaluation, the benchmarks and the notebooks all go through it.
 :func:`rollout_batch` runs several trials in lockstep so that a policy answers
-all of them with one batched forward pass (see :mod:`uaf_mini.evaluate`).
+all of them with one batched forward pass (see :mod:`uaf_mini.evaluation.evaluate`).
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ in the data, not to be an optimal planner:
   own side in one diagonal sweep, or across the body along an arc that backs
   out of the can row and crests over the boxes' shared wall. The dataset is
   bimodal, and the pointwise mean of the two modes runs into that wall
-  (:mod:`uaf_mini.modes` measures it);
+  (:mod:`uaf_mini.analysis.modes` measures it);
 * care with the cans, as a person takes it: a carried can clears the cans
   already in the boxes by :data:`CAN_CARRY_CLEARANCE`, it is set down
   :data:`CAN_RELEASE_HEIGHT` above the box floor instead of dropped, the

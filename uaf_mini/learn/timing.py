@@ -15,9 +15,9 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.masking import as_config, mask_observation, policy_image_size
-from uaf_mini.naming import SensorConfig
-from uaf_mini.policy import (
+from uaf_mini.ablation.masking import as_config, mask_observation, policy_image_size
+from uaf_mini.ablation.naming import SensorConfig
+from uaf_mini.learn.policy import (
     act_config,
     build_policy,
     count_parameters,
@@ -25,7 +25,7 @@ from uaf_mini.policy import (
     make_optimizer,
     token_count,
 )
-from uaf_mini.presets import get_preset
+from uaf_mini.learn.presets import get_preset
 from uaf_mini.scale import Scale, get_scale
 
 
@@ -40,7 +40,7 @@ def control_latencies(
         post: Its post-processor.
         obs: One full observation (six cameras, 110-D state), as from the simulator.
         cfg: The policy's sensor configuration.
-        image_size: Image size the policy takes (see :func:`uaf_mini.masking.policy_image_size`).
+        image_size: Image size the policy takes (see :func:`uaf_mini.ablation.masking.policy_image_size`).
         calls: Timed calls after ``warmup`` untimed ones.
     """
     policy.eval()
@@ -68,7 +68,7 @@ def time_policy(
     No dataset is needed: the policy is built from the layout at the scale's
     image size, trained for ``train_steps`` steps on random batches (after one
     warm-up step) and then queried ``latency_calls`` times through
-    :func:`~uaf_mini.masking.mask_observation`, the pre-processor,
+    :func:`~uaf_mini.ablation.masking.mask_observation`, the pre-processor,
     ``select_action`` and the post-processor, as in a control loop.
 
     Returns:

@@ -230,10 +230,11 @@ def build_bundle(
         ValueError: A given folder is not a dataset or checkpoint, or a dataset
             is inconsistent (``uaf check`` says why).
     """
-    from uaf_mini.integrity import require_consistent
-    from uaf_mini.manifest import command_line, make_manifest
-    from uaf_mini.record import record_dataset
-    from uaf_mini.train import train_policy
+    from uaf_mini.dataset.integrity import require_consistent
+    from uaf_mini.fingerprint import safe_fingerprint
+    from uaf_mini.learn.train import train_policy
+    from uaf_mini.recording.record import record_dataset
+    from uaf_mini.utils.manifest import command_line, make_manifest
 
     sc = get_scale(scale).name
     out = Path(out).expanduser()
@@ -302,6 +303,7 @@ def build_bundle(
             scale=sc,
             seeds=seed,
             wall_time_s=round(time.time() - t0, 1),
+            sim_fingerprint=safe_fingerprint(sc),
             tasks=list(BUNDLE_TASKS),
             policies=list(BUNDLE_POLICIES),
             sources=sources,

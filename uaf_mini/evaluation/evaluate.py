@@ -39,11 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from uaf_mini.files import read_json
 from uaf_mini.scale import TASKS, check_task, get_scale
+from uaf_mini.utils.files import read_json
 
 #: Evaluation seeds are ``EVAL_SEED_BASE + i``: far from the recorded episodes'
-#: seeds (``dataset_seed * 100003 + k``, see :func:`uaf_mini.record.episode_seed`).
+#: seeds (``dataset_seed * 100003 + k``, see :func:`uaf_mini.dataset.metadata.episode_seed`).
 EVAL_SEED_BASE = 900_000_000
 #: The seed lists of ``uaf eval --seed-set``: ``evaluation`` for the results that are reported,
 #: ``selection`` for choosing a checkpoint or a setting first (disjoint from the evaluation seeds
@@ -143,13 +143,13 @@ def trial_sorting(subtasks: list[dict], drops: list[dict]) -> dict:
     Args:
         subtasks: The trial's per-can subtask scores (``in_box`` is 1 for a can
             resting in its own box).
-        drops: Where each lifted can came down (:func:`uaf_mini.diagnostics.classify_drops`).
+        drops: Where each lifted can came down (:func:`uaf_mini.evaluation.diagnostics.classify_drops`).
 
     Returns:
         ``{"cans": n, "in_correct_box": k, "lifted": {place: count}}`` over
-        :data:`~uaf_mini.diagnostics.DROP_PLACES`.
+        :data:`~uaf_mini.evaluation.diagnostics.DROP_PLACES`.
     """
-    from uaf_mini.diagnostics import DROP_PLACES
+    from uaf_mini.evaluation.diagnostics import DROP_PLACES
 
     lifted = {place: 0 for place in DROP_PLACES}
     for d in drops:
@@ -177,7 +177,7 @@ def sorting_summary(trials: list[dict], level: float = 0.95, resamples: int = BO
         level: Coverage of the intervals.
         resamples: Bootstrap resamples.
     """
-    from uaf_mini.diagnostics import DROP_PLACES
+    from uaf_mini.evaluation.diagnostics import DROP_PLACES
 
     rec = [t["sorting"] for t in trials]
     cans = np.array([r["cans"] for r in rec], float)
@@ -236,7 +236,7 @@ def describe_target(checkpoint: str | Path) -> EvalTarget:
     """Read a checkpoint's sensor file and its run's ``run.json``/``summary.json``."""
     if str(checkpoint) == EXPERT:
         return EvalTarget(EXPERT, None, {}, {}, {})
-    from uaf_mini.runner import read_sensor_file
+    from uaf_mini.evaluation.runner import read_sensor_file
 
     path = Path(checkpoint)
     if not path.exists():
@@ -248,7 +248,7 @@ def describe_target(checkpoint: str | Path) -> EvalTarget:
             f"{path} is not a lerobot policy checkpoint (config.json missing); pass a run's 'final' "
             "folder or one of its 'checkpoints/<step>' folders"
         )
-    from uaf_mini.privileged import MARKER_FILE, is_privileged
+    from uaf_mini.learn.privileged import MARKER_FILE, is_privileged
 
     run_dir = path.parent if path.name == "final" else path.parent.parent
     if is_privileged(path):
@@ -304,7 +304,7 @@ def _dataset_seeds(target: EvalTarget) -> set[int]:
     ds = target.run_info.get("dataset")
     if not ds:
         return set()
-    from uaf_mini.record import load_episode_metadata
+    from uaf_mini.dataset.metadata import load_episode_metadata
 
     try:
         return {int(m["seed"]) for m in load_episode_metadata(ds)}
@@ -314,16 +314,16 @@ def _dataset_seeds(target: EvalTarget) -> set[int]:
 
 # ------------------------------------------------------------------ evaluation
 def _trial_record(index: int, res, traj_file: str | None, colours: list[str] | None = None) -> dict:
-    from uaf_mini.record import _to_jsonable
+    from uaf_mini.utils.files import to_jsonable
 
     info = res.info
     sorting = {}
     if colours is not None:  # sort_cans: where every lifted can came down, and which box it is in
-        from uaf_mini.diagnostics import classify_drops
+        from uaf_mini.evaluation.diagnostics import classify_drops
 
         drops = classify_drops(res.trajectory.arrays(), colours)
         sorting = {"colours": list(colours), "sorting": trial_sorting(info["subtasks"], drops)}
-    return _to_jsonable(
+    return to_jsonable(
         {
             "trial": index,
             "seed": res.seed,
@@ -434,7 +434,7 @@ class _Agents:
 
 
 def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps) -> _Agents:
-    from uaf_mini.runner import ensemble_setting
+    from uaf_mini.evaluation.runner import ensemble_setting
 
     temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
     overrides = temporal_ensemble_coeff is not None or n_action_steps is not None
@@ -445,7 +445,7 @@ def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_act
             "--n-action-steps applies only with --ensemble off (ensembling executes one action per query)"
         )
     if target.name == "privileged":
-        from uaf_mini.privileged import PrivilegedAgents
+        from uaf_mini.learn.privileged import PrivilegedAgents
 
         if overrides:
             raise ValueError(
@@ -453,7 +453,7 @@ def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_act
             )
         return _Agents(privileged=PrivilegedAgents(target.checkpoint, []))
     if target.checkpoint is not None:
-        from uaf_mini.runner import PolicyRunner
+        from uaf_mini.evaluation.runner import PolicyRunner
 
         return _Agents(
             runner=PolicyRunner(
@@ -475,7 +475,7 @@ def _identity(target: EvalTarget, task: str, sc, env_kw: dict, seeds: list[int],
     (weights, configs, processors, sensor file): changed weights at the same
     path are another evaluation.
     """
-    from uaf_mini.files import hash_files
+    from uaf_mini.utils.files import hash_files
 
     return {
         "policy": target.name,
@@ -512,7 +512,7 @@ def _open_folder(out: Path, identity: dict, batch: int) -> dict[int, dict]:
         ValueError: The folder holds another evaluation, or trials of two evaluations.
         FileExistsError: The folder is not empty and holds no evaluation.
     """
-    from uaf_mini.files import read_json, write_json_atomic, write_text_atomic
+    from uaf_mini.utils.files import read_json, write_json_atomic, write_text_atomic
 
     eval_json = out / EVAL_FILE
     if eval_json.is_file():
@@ -584,7 +584,7 @@ def evaluate(
         scale: Scale of the simulator (default: the checkpoint's, else ``UAF_SCALE``).
         batch: Trials run in lockstep per group (one batched forward pass).
         temporal_ensemble_coeff: Override the checkpoint's chunk execution
-            (a coefficient, or ``"off"``); see :class:`uaf_mini.runner.PolicyRunner`.
+            (a coefficient, or ``"off"``); see :class:`uaf_mini.evaluation.runner.PolicyRunner`.
         n_action_steps: Actions per query with ensembling off (1 to the chunk size).
         device: Torch device for the policy (``auto``: GPU if there is one).
         videos: Write ``videos/success.gif`` and ``videos/failure.gif``.
@@ -605,9 +605,9 @@ def evaluate(
         ValueError: A checkpoint of another task or image size, bad counts,
             or an evaluation folder made with other settings or other weights.
         FileNotFoundError: No checkpoint at ``checkpoint``.
-        uaf_mini.files.BusyError: Another process is writing ``out_dir``.
+        uaf_mini.utils.files.BusyError: Another process is writing ``out_dir``.
     """
-    from uaf_mini.files import exclusive_lock
+    from uaf_mini.utils.files import exclusive_lock
 
     check_task(task)
     target = describe_target(checkpoint)
@@ -623,7 +623,7 @@ def evaluate(
         raise ValueError(f"evaluation seeds {sorted(overlap)[:5]} were used to record the training data")
     env_kw = _env_settings(target, task, sc, cube_region)
     _check_target(target, task, sc.image_size, sc.fps)
-    from uaf_mini.arguments import check_folder_arg
+    from uaf_mini.utils.arguments import check_folder_arg
 
     out = check_folder_arg(out_dir, "--out", "the evaluation")
     agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps)
@@ -685,8 +685,8 @@ def _run_trials(
     from tqdm import tqdm
 
     from uaf_mini.env import make_env
-    from uaf_mini.files import read_json, write_json_atomic
     from uaf_mini.rollout import rollout_batch
+    from uaf_mini.utils.files import read_json, write_json_atomic
 
     n = len(seeds)
     have_video = {k: not videos or (out / "videos" / f"{k}.gif").is_file() for k in ("success", "failure")}
@@ -754,8 +754,9 @@ def _write_summary(
     command: str,
 ) -> dict:
     """Write ``trials.csv`` and ``summary.json`` (with the manifest) from the trials, in index order."""
-    from uaf_mini.files import write_json_atomic
-    from uaf_mini.manifest import make_manifest
+    from uaf_mini.fingerprint import safe_fingerprint
+    from uaf_mini.utils.files import write_json_atomic
+    from uaf_mini.utils.manifest import make_manifest
 
     trials = sorted(trials, key=lambda r: r["trial"])
     runner = agents.runner
@@ -774,6 +775,7 @@ def _write_summary(
         sc.name,
         f"eval_seeds({n}, {seed_set!r}) = {SEED_SETS[seed_set]} + i, i < {n}",
         wall_total,  # all sessions of this evaluation (groups cut by a crash excluded)
+        sim_fingerprint=safe_fingerprint(sc.name),
         checkpoint=str(target.checkpoint) if target.checkpoint else EXPERT,
         training=_training_manifest(target),
         batch=int(batch),
@@ -870,7 +872,7 @@ def check_evaluation(out_dir: str | Path) -> list[str]:
     Args:
         out_dir: An evaluation folder written by :func:`evaluate`.
     """
-    from uaf_mini.files import DamagedFileError
+    from uaf_mini.utils.files import DamagedFileError
 
     out = Path(out_dir)
     try:
@@ -951,9 +953,9 @@ def add_sorting(out_dir: str | Path, command: str | None = None) -> dict:
     Raises:
         ValueError: The folder is not a complete ``sort_cans`` evaluation.
     """
-    from uaf_mini.diagnostics import classify_drops, trial_colours
-    from uaf_mini.files import write_json_atomic, write_text_atomic
-    from uaf_mini.manifest import code_version
+    from uaf_mini.evaluation.diagnostics import classify_drops, trial_colours
+    from uaf_mini.utils.files import write_json_atomic, write_text_atomic
+    from uaf_mini.utils.manifest import code_version
 
     out = Path(out_dir)
     problems = check_evaluation(out)
@@ -989,7 +991,7 @@ def add_sorting(out_dir: str | Path, command: str | None = None) -> dict:
 # ------------------------------------------------------------------ CLI
 def add_cli(subparsers) -> None:
     """Register ``uaf eval``."""
-    from uaf_mini.arguments import positive_int, torch_device
+    from uaf_mini.utils.arguments import positive_int, torch_device
 
     p = subparsers.add_parser(
         "eval",
@@ -1070,7 +1072,7 @@ def format_summary(s: dict) -> str:
 
 
 def _cli_eval(args: argparse.Namespace) -> int:
-    from uaf_mini.manifest import command_line
+    from uaf_mini.utils.manifest import command_line
 
     s = evaluate(
         args.checkpoint,

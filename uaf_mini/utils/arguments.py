@@ -127,3 +127,16 @@ def check_folder_arg(path: str | Path, flag: str, purpose: str) -> Path:
                 )
             break
     return path
+
+
+def resolve_device(device: str | None = "auto") -> str:
+    """``auto`` picks ``cuda`` if available, else ``mps``, else ``cpu``; other names pass through."""
+    import torch
+
+    if device in (None, "", "auto"):
+        if torch.cuda.is_available():
+            return "cuda"
+        if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
+            return "mps"
+        return "cpu"
+    return str(device)

@@ -1,7 +1,7 @@
 """The masked dataset loader: :class:`MaskedDataset` and the frame decoding behind it.
 
 A :class:`MaskedDataset` is the view of a master dataset that one sensor
-configuration trains on (the masking itself is :mod:`uaf_mini.masking`). It
+configuration trains on (the masking itself is :mod:`uaf_mini.ablation.masking`). It
 reads and decodes only the configuration's cameras, PNG images or video,
 into an in-memory ``uint8`` cache, and returns batches in the form
 ``LeRobotDataset`` with ``delta_timestamps`` returns them (action chunks
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.masking import (
+from uaf_mini.ablation.masking import (
     INDEX_COLUMNS,
     VIDEO_BACKEND,
     as_config,
@@ -32,7 +32,7 @@ from uaf_mini.masking import (
     state_indices,
     state_names_of,
 )
-from uaf_mini.naming import SensorConfig
+from uaf_mini.ablation.naming import SensorConfig
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +111,7 @@ class MaskedDataset(torch.utils.data.Dataset):
             area-resampled per batch by :func:`mask_observation` (``None``:
             native size). The cache always holds native frames.
         images: Load the camera frames (``False``: state and actions only,
-            for training on cached image features, see :mod:`uaf_mini.encoder`).
+            for training on cached image features, see :mod:`uaf_mini.learn.encoder`).
 
     Raises:
         FileNotFoundError: If ``root`` holds no LeRobotDataset.

@@ -54,8 +54,8 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.files import read_json, reading
 from uaf_mini.scale import Scale, get_scale
+from uaf_mini.utils.files import read_json, reading
 
 logger = logging.getLogger(__name__)
 
@@ -200,7 +200,7 @@ def folded_backbone_state(backbone: torch.nn.Module) -> dict[str, torch.Tensor]:
     """A trained BatchNorm backbone's state dict as lerobot's frozen backbone holds it."""
     import copy
 
-    from uaf_mini.backbone_norm import _swap, _to_frozen
+    from uaf_mini.learn.backbone_norm import _swap, _to_frozen
 
     frozen = copy.deepcopy(backbone).eval()
     _swap(frozen, _to_frozen)
@@ -225,7 +225,7 @@ def _random_shift(x: torch.Tensor, pad: int, g: torch.Generator) -> torch.Tensor
 # -------------------------------------------------------------- helpers
 def _normaliser(features, stats, image_downsample: int):
     """lerobot's ACT pre-processor for every camera, so images are normalised exactly as in training."""
-    from uaf_mini.policy import act_config, build_policy
+    from uaf_mini.learn.policy import act_config, build_policy
 
     # only the processors are used; a smoke-sized config keeps building the model cheap
     cfg = act_config(ALL_CAMERAS_POLICY, "smoke", features=features, image_downsample=image_downsample)
@@ -273,9 +273,9 @@ def _check_arguments(root: Path, out: Path, resume: bool) -> None:
         NotADirectoryError: ``out`` is a file or lies below one.
         FileExistsError: ``out`` holds files that are not an encoder's, or (without ``resume``) any.
     """
-    from uaf_mini.arguments import check_folder_arg
-    from uaf_mini.integrity import require_consistent
-    from uaf_mini.record import EPISODE_META_FILE
+    from uaf_mini.dataset.integrity import require_consistent
+    from uaf_mini.dataset.metadata import EPISODE_META_FILE
+    from uaf_mini.utils.arguments import check_folder_arg
 
     if not (root / "meta" / "info.json").is_file():
         what = (
@@ -329,10 +329,10 @@ def train_encoder(
     """
     from tqdm import tqdm
 
-    from uaf_mini.loader import MaskedDataset
-    from uaf_mini.manifest import command_line, make_manifest
-    from uaf_mini.masking import policy_image_size, split_episodes
-    from uaf_mini.record import EPISODE_META_FILE, load_episode_metadata, recording_info
+    from uaf_mini.ablation.masking import policy_image_size, split_episodes
+    from uaf_mini.dataset.metadata import EPISODE_META_FILE, load_episode_metadata, recording_info
+    from uaf_mini.learn.loader import MaskedDataset
+    from uaf_mini.utils.manifest import command_line, make_manifest
 
     sc = get_scale(scale)
     p = preset or get_encoder_preset(sc)
@@ -525,11 +525,11 @@ def train_encoder(
             sc.name,
             f"encoder seed {seed}; split seed {seed}",
             wall,
-            dataset_sim_fingerprint=recording.get("sim_fingerprint"),
+            sim_fingerprint=recording.get("sim_fingerprint"),  # the data's: learning builds no scene
             task=recording.get("task"),
         ),
     }
-    from uaf_mini.manifest import write_result
+    from uaf_mini.utils.manifest import write_result
 
     write_result(out / INFO_FILE, info)
     state_path.unlink(missing_ok=True)
@@ -574,7 +574,7 @@ def build_feature_cache(
     """
     from tqdm import tqdm
 
-    from uaf_mini.loader import MaskedDataset
+    from uaf_mini.learn.loader import MaskedDataset
 
     enc, root = Path(encoder_dir), Path(dataset_root)
     info = read_info(enc)
@@ -613,7 +613,7 @@ def build_feature_cache(
             del arr
             (cache / f"{cam}.npy.tmp").replace(cache / f"{cam}.npy")
     bar.close()
-    from uaf_mini.manifest import write_result
+    from uaf_mini.utils.manifest import write_result
 
     info["cache_wall_time_s"] = round(
         float(info.get("cache_wall_time_s") or 0.0) + time.perf_counter() - started, 1
@@ -725,7 +725,7 @@ def _run_cli(args) -> int:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf encoder`` on an ``argparse`` sub-parser collection."""
-    from uaf_mini.arguments import int_at_least, non_negative_int, positive_int
+    from uaf_mini.utils.arguments import int_at_least, non_negative_int, positive_int
 
     p = subparsers.add_parser(
         "encoder",

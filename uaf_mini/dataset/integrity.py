@@ -146,7 +146,7 @@ def check_dataset(root: str | Path) -> DatasetReport:
 
     The check never raises: whatever is damaged becomes a line in
     ``report.problems``. A dataset it passes opens with ``LeRobotDataset`` and
-    :class:`uaf_mini.loader.MaskedDataset` and yields the frames ``info.json``
+    :class:`uaf_mini.learn.loader.MaskedDataset` and yields the frames ``info.json``
     counts.
 
     Args:
@@ -229,7 +229,7 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
     from lerobot.datasets.utils import DEFAULT_DATA_PATH, DatasetInfo
     from lerobot.utils.constants import DEFAULT_FEATURES
 
-    from uaf_mini import masking, naming
+    from uaf_mini.ablation import masking, naming
 
     n_before = len(report.problems)
     info = _Info()

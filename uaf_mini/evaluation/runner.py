@@ -1,9 +1,9 @@
 """A trained checkpoint, reloaded with plain lerobot, as an agent.
 
-:class:`PolicyRunner` loads a folder written by :func:`uaf_mini.train.train_policy`
+:class:`PolicyRunner` loads a folder written by :func:`uaf_mini.learn.train.train_policy`
 with lerobot alone (``ACTPolicy.from_pretrained`` and
 ``make_pre_post_processors(pretrained_path=...)``), masks every full
-master-layout observation with :func:`uaf_mini.masking.mask_observation` (the
+master-layout observation with :func:`uaf_mini.ablation.masking.mask_observation` (the
 function that prepared the training batches) and returns 30-D actions. It
 implements both agent protocols of :mod:`uaf_mini.rollout`: one trial
 (``reset`` / ``act``) and several trials in lockstep (``reset(seeds)`` /
@@ -21,25 +21,15 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.files import read_json
-from uaf_mini.masking import mask_observation, state_indices
-from uaf_mini.naming import parse
-from uaf_mini.policy import SENSOR_FILE, load_checkpoint
-
-
-def resolve_device(device: str | None = "auto") -> str:
-    """``auto`` picks ``cuda`` if available, else ``mps``, else ``cpu``; other names pass through."""
-    if device in (None, "", "auto"):
-        if torch.cuda.is_available():
-            return "cuda"
-        if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
-            return "mps"
-        return "cpu"
-    return str(device)
+from uaf_mini.ablation.masking import mask_observation, state_indices
+from uaf_mini.ablation.naming import parse
+from uaf_mini.learn.policy import SENSOR_FILE, load_checkpoint
+from uaf_mini.utils.arguments import resolve_device
+from uaf_mini.utils.files import read_json
 
 
 def read_sensor_file(checkpoint: str | Path) -> dict:
-    """The :data:`~uaf_mini.policy.SENSOR_FILE` of a checkpoint folder (``{}`` if absent)."""
+    """The :data:`~uaf_mini.learn.policy.SENSOR_FILE` of a checkpoint folder (``{}`` if absent)."""
     path = Path(checkpoint) / SENSOR_FILE
     if not path.is_file():
         return {}
@@ -77,10 +67,10 @@ class PolicyRunner:
     """Run a trained checkpoint on full master-layout observations.
 
     Args:
-        checkpoint: A folder written by :func:`uaf_mini.train.train_policy`
+        checkpoint: A folder written by :func:`uaf_mini.learn.train.train_policy`
             (a ``checkpoints/<step>`` folder or the run's ``final`` folder).
         policy_name: Sensor configuration to use if the folder has no
-            :data:`~uaf_mini.policy.SENSOR_FILE`.
+            :data:`~uaf_mini.learn.policy.SENSOR_FILE`.
         device: Torch device, or ``auto``.
         temporal_ensemble_coeff: Override how chunks are executed: a
             coefficient switches temporal ensembling on (one action per

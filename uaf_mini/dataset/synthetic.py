@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from uaf_mini import layout
-from uaf_mini.masking import VIDEO_BACKEND
+from uaf_mini.ablation.masking import VIDEO_BACKEND
 
 
 def make_synthetic_master_dataset(

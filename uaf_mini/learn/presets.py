@@ -4,7 +4,7 @@
 ``ACTConfig``); :data:`PRESETS` holds one per scale and :func:`get_preset`
 returns the preset of a scale with optional field overrides. The reasoning
 behind each value is in the book chapter *The augmented ACT*; the paper's
-values are described in :mod:`uaf_mini.policy`.
+values are described in :mod:`uaf_mini.learn.policy`.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class ActPreset:
         backbone_norm: ``"batchnorm"`` trains real BatchNorm layers in a
             backbone that starts from random weights (folded back into
             lerobot's ``FrozenBatchNorm2d`` on saving, see
-            :mod:`uaf_mini.backbone_norm`); ``"frozen"`` keeps lerobot's frozen
+            :mod:`uaf_mini.learn.backbone_norm`); ``"frozen"`` keeps lerobot's frozen
             layers as they are (identity statistics from a random start).
             With ImageNet weights the layers always stay frozen.
     """
@@ -234,7 +234,7 @@ PRESETS: dict[str, ActPreset] = {
 
 
 #: Fields of a scale's preset that change when a policy trains on the cached maps of a frozen
-#: encoder (``uaf train --encoder``, :mod:`uaf_mini.encoder`). A step then costs only the
+#: encoder (``uaf train --encoder``, :mod:`uaf_mini.learn.encoder`). A step then costs only the
 #: transformer side (on the course machine, a step of batch 32 on cached maps takes about a
 #: quarter of an end-to-end step of batch 8), so the same minutes buy four times the batch and
 #: more steps. The course step count, 4000 of batch 32 (128 000 samples, against 24 000 end to

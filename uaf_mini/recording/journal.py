@@ -142,7 +142,7 @@ def consistent_prefix(root: str | Path) -> tuple[int, list[dict]]:
     """
     import pyarrow.parquet as pq
 
-    from uaf_mini.integrity import frames_per_episode
+    from uaf_mini.dataset.integrity import frames_per_episode
 
     root = Path(root)
     rows: dict[int, dict] = {}
@@ -192,7 +192,7 @@ def cut_back(root: str | Path, log_file: str = "meta/uaf_episodes.jsonl") -> str
             unreadable, or a file mixes kept and cut episodes); the message says
             what to do.
     """
-    from uaf_mini.integrity import check_dataset
+    from uaf_mini.dataset.integrity import check_dataset
 
     root = Path(root)
     report = check_dataset(root)

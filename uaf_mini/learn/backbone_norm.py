@@ -6,7 +6,7 @@ frozen layers hold ImageNet's statistics. From a random start, as here (no
 ImageNet weights can be downloaded), every frozen layer holds mean 0,
 variance 1, scale 1 and shift 0, so the network has no normalisation at all.
 
-The remedy used by :mod:`uaf_mini.train`:
+The remedy used by :mod:`uaf_mini.learn.train`:
 
 * during training every ``FrozenBatchNorm2d`` of the backbone is replaced by a
   real ``torch.nn.BatchNorm2d`` (:func:`use_trainable_batchnorm`), which

@@ -4,8 +4,8 @@ Jupyter Book loads MathJax from a CDN by default; without internet access the
 equations then show as raw ``\\(...\\)``. This extension points Sphinx's
 ``mathjax_path`` at a copy of MathJax 2.7 that the ``jupyter-server-mathjax``
 package (the Jupyter project's own offline MathJax) installs, and copies it
-into ``_static/mathjax`` of the built HTML. It is listed under
-``sphinx.extra_extensions`` in ``_config.yml``.
+into ``_static/mathjax`` of the built HTML. It lives with the book
+(``book/_ext/``) and is listed under ``sphinx.local_extensions`` in ``_config.yml``.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ Before tuning a recipe, find out *where* the failure lies:
    operator's, per body part, in radians (:func:`open_loop_errors`)? A policy
    that cannot even reproduce the demonstrations' actions on their own states
    will not do so in closed loop.
-2. **Closed loop**: the same policy in the simulator (:mod:`uaf_mini.evaluate`),
+2. **Closed loop**: the same policy in the simulator (:mod:`uaf_mini.evaluation.evaluate`),
    where errors compound.
 
 The error is measured on the first action of each predicted chunk -- the one
@@ -38,7 +38,7 @@ def open_loop_errors(
 
     Args:
         checkpoint: A checkpoint folder (loaded with plain lerobot through
-            :class:`uaf_mini.runner.PolicyRunner`).
+            :class:`uaf_mini.evaluation.runner.PolicyRunner`).
         dataset_root: The master dataset the frames come from.
         episodes: Episodes to use (default: all).
         max_frames: At most this many frames (a fixed random subset).
@@ -49,8 +49,8 @@ def open_loop_errors(
         ``{"frames": n, "per_part_rad": {part: error}, "per_joint_rad": array}``;
         errors are mean absolute differences in the action's units (rad).
     """
-    from uaf_mini.loader import MaskedDataset
-    from uaf_mini.runner import PolicyRunner
+    from uaf_mini.evaluation.runner import PolicyRunner
+    from uaf_mini.learn.loader import MaskedDataset
 
     runner = PolicyRunner(checkpoint)
     data = MaskedDataset(
@@ -205,7 +205,7 @@ def can_drops(eval_dir: str | Path, scale: str | None = None) -> list[dict]:
     """
     eval_dir = Path(eval_dir)
     if scale is None:
-        from uaf_mini.files import read_json
+        from uaf_mini.utils.files import read_json
 
         scale = read_json(eval_dir / "eval.json", "pass scale= or rerun the evaluation").get("scale")
     paths = sorted(eval_dir.glob("trajectories/seed_*.npz"))

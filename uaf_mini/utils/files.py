@@ -21,6 +21,8 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
+
 
 class DamagedFileError(ValueError):
     """A file exists but cannot be read: missing fields, cut short, not the format it should be."""
@@ -187,3 +189,16 @@ __all__ = [
     "write_json_atomic",
     "write_text_atomic",
 ]
+
+
+def to_jsonable(x):
+    """``x`` with numpy scalars and arrays (inside dicts, lists and tuples) turned into Python values."""
+    if isinstance(x, dict):
+        return {k: to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [to_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return x

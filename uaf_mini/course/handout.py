@@ -31,8 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uaf_mini.course import BUNDLE_ENV, build_bundle, read_bundle, tree_bytes
-from uaf_mini.files import read_json, reading
 from uaf_mini.scale import get_scale
+from uaf_mini.utils.files import read_json, reading
 
 log = logging.getLogger(__name__)
 
@@ -189,8 +189,9 @@ def build_handout(
     Returns:
         The manifest written to ``handout.json``.
     """
-    from uaf_mini.arguments import check_folder_arg
-    from uaf_mini.manifest import command_line, make_manifest
+    from uaf_mini.fingerprint import safe_fingerprint
+    from uaf_mini.utils.arguments import check_folder_arg
+    from uaf_mini.utils.manifest import command_line, make_manifest
 
     sc = get_scale(scale).name
     out = Path(out).expanduser()
@@ -256,6 +257,7 @@ def build_handout(
         scale=sc,
         seeds=seed,
         wall_time_s=round(time.time() - t0, 1),
+        sim_fingerprint=safe_fingerprint(sc),
         chapters=[a.chapter for a in made],
         tests_run_on_solutions=run_tests,
         bundle_scale=data.scale,
@@ -294,8 +296,8 @@ def _check_sources(dataset, checkpoint, bundle) -> None:
             )
         _read_bundle(bundle)
     if dataset is not None:
-        from uaf_mini.integrity import require_consistent
-        from uaf_mini.train import dataset_task
+        from uaf_mini.dataset.integrity import require_consistent
+        from uaf_mini.learn.train import dataset_task
 
         root = Path(dataset).expanduser()
         if not (root / "meta" / "info.json").is_file():
@@ -310,7 +312,7 @@ def _check_sources(dataset, checkpoint, bundle) -> None:
             raise ValueError(f"--dataset {root} holds {task}; the bundle needs a cube_in_box dataset")
         require_consistent(root)
     if checkpoint is not None:
-        from uaf_mini.policy import SENSOR_FILE
+        from uaf_mini.learn.policy import SENSOR_FILE
 
         ck = Path(checkpoint).expanduser()
         if not (ck / "config.json").is_file():
@@ -330,7 +332,7 @@ def _check_sources(dataset, checkpoint, bundle) -> None:
 
 def format_handout(out: Path, manifest: dict) -> str:
     """What ``uaf handout`` prints: every file with its size, and how to use them."""
-    from uaf_mini.loader import human_bytes
+    from uaf_mini.learn.loader import human_bytes
 
     lines = [f"wrote {out}/ ({human_bytes(manifest['total_bytes'])}, {manifest['wall_time_s']:.0f} s):"]
     for name, size in manifest["files"].items():
@@ -347,7 +349,7 @@ def format_handout(out: Path, manifest: dict) -> str:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf handout``."""
-    from uaf_mini.arguments import non_negative_int
+    from uaf_mini.utils.arguments import non_negative_int
 
     p = subparsers.add_parser(
         "handout",

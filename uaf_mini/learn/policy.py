@@ -5,16 +5,16 @@ ACT (Action Chunking with Transformers) receives
 * one token per ResNet18 feature-map cell of every selected camera (one shared
   backbone, tokens concatenated over cameras),
 * one token for the *augmented state* ``s_t = [q, q_dot, tau, f_pres]`` -- the
-  masked ``observation.state`` of :mod:`uaf_mini.masking`, projected to the
+  masked ``observation.state`` of :mod:`uaf_mini.ablation.masking`, projected to the
   model width by ACT's state projection,
 * one token for the CVAE latent ``z`` (the encoder's posterior sample in
   training, zero at inference),
 
 and predicts a chunk of future 30-D actions. This module builds the lerobot
 config, policy, processors and optimiser from a preset
-(:mod:`uaf_mini.presets`), counts tokens and parameters, and writes the sensor
-file of a checkpoint. :mod:`uaf_mini.timing` times training steps and control
-latency; :class:`uaf_mini.runner.PolicyRunner` loads a checkpoint with lerobot
+(:mod:`uaf_mini.learn.presets`), counts tokens and parameters, and writes the sensor
+file of a checkpoint. :mod:`uaf_mini.learn.timing` times training steps and control
+latency; :class:`uaf_mini.evaluation.runner.PolicyRunner` loads a checkpoint with lerobot
 alone and drives a robot.
 
 Presets:
@@ -30,7 +30,7 @@ Presets:
     backbone lr 1e-5, weight decay 1e-4, batch 12, 80 000 steps (the step count
     of the paper's loss logs and Table I), ResNet18 with ImageNet weights.
 ``course``
-    A CPU-sized version for the 2-core course machine (see :data:`uaf_mini.presets.PRESETS` and
+    A CPU-sized version for the 2-core course machine (see :data:`uaf_mini.learn.presets.PRESETS` and
     the book chapter *The augmented ACT* for the reasoning).
 ``smoke``
     Tiny, for CI: it only checks that everything runs.
@@ -51,9 +51,9 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.masking import as_config, policy_features, policy_image_size
-from uaf_mini.naming import SensorConfig
-from uaf_mini.presets import ActPreset, get_preset
+from uaf_mini.ablation.masking import as_config, policy_features, policy_image_size
+from uaf_mini.ablation.naming import SensorConfig
+from uaf_mini.learn.presets import ActPreset, get_preset
 from uaf_mini.scale import Scale, get_scale
 
 #: File written next to lerobot's files in every checkpoint folder.
@@ -218,7 +218,7 @@ def build_policy(policy_config, stats: Mapping | None = None, backbone_norm: str
         stats: Masked normalisation statistics (``MaskedDataset.stats``).
         backbone_norm: ``"batchnorm"`` swaps trainable BatchNorm layers into a
             backbone that starts from random weights
-            (:func:`uaf_mini.backbone_norm.use_trainable_batchnorm`);
+            (:func:`uaf_mini.learn.backbone_norm.use_trainable_batchnorm`);
             ``"frozen"`` keeps lerobot's layers.
 
     Returns:
@@ -233,7 +233,7 @@ def build_policy(policy_config, stats: Mapping | None = None, backbone_norm: str
     policy = ACTPolicy(copy.deepcopy(policy_config))
     policy.config.pretrained_backbone_weights = None
     if backbone_norm == "batchnorm" and random_start:
-        from uaf_mini.backbone_norm import use_trainable_batchnorm
+        from uaf_mini.learn.backbone_norm import use_trainable_batchnorm
 
         use_trainable_batchnorm(policy)
     pre, post = make_pre_post_processors(policy.config, dataset_stats=_stats_to_torch(stats))
@@ -318,7 +318,7 @@ def load_checkpoint(checkpoint: str | Path, preprocessor_overrides: Mapping | No
     """Reload a trained checkpoint folder with plain lerobot: the policy and its processors.
 
     Every way the folder's files can be damaged (``config.json``, ``model.safetensors``,
-    the processor files) is one line naming the file (:mod:`uaf_mini.files`).
+    the processor files) is one line naming the file (:mod:`uaf_mini.utils.files`).
 
     Args:
         checkpoint: A folder written by training (``final`` or ``checkpoints/<step>``).
@@ -331,7 +331,7 @@ def load_checkpoint(checkpoint: str | Path, preprocessor_overrides: Mapping | No
     from lerobot.policies import make_pre_post_processors
     from lerobot.policies.act import ACTPolicy
 
-    from uaf_mini.files import read_json, reading
+    from uaf_mini.utils.files import read_json, reading
 
     path = Path(checkpoint)
     fix = "the checkpoint is damaged or incomplete: retrain it or restore the folder"

@@ -2,7 +2,7 @@
 
 A plain PyTorch loop over lerobot's ``ACTPolicy`` with lerobot's pre- and
 post-processors. The data come from the masked view of the master dataset
-(:class:`uaf_mini.loader.MaskedDataset`), so every configuration trains on the
+(:class:`uaf_mini.learn.loader.MaskedDataset`), so every configuration trains on the
 same frames and validates on the same held-out episodes.
 
 A run folder looks like this::
@@ -40,12 +40,11 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, load_into_trainable
-from uaf_mini.files import DamagedFileError, read_json, reading
-from uaf_mini.loader import MaskedDataset
-from uaf_mini.masking import as_config, policy_image_size, split_episodes
-from uaf_mini.naming import TABLE_I_POLICIES, TABLE_I_RUNS
-from uaf_mini.policy import (
+from uaf_mini.ablation.masking import as_config, policy_image_size, split_episodes
+from uaf_mini.ablation.naming import TABLE_I_POLICIES, TABLE_I_RUNS
+from uaf_mini.learn.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, load_into_trainable
+from uaf_mini.learn.loader import MaskedDataset
+from uaf_mini.learn.policy import (
     act_config,
     build_policy,
     count_parameters,
@@ -55,8 +54,9 @@ from uaf_mini.policy import (
     token_count,
     write_sensor_file,
 )
-from uaf_mini.presets import ActPreset, get_preset
+from uaf_mini.learn.presets import ActPreset, get_preset
 from uaf_mini.scale import get_scale
+from uaf_mini.utils.files import DamagedFileError, read_json, reading
 
 logger = logging.getLogger(__name__)
 
@@ -279,7 +279,7 @@ def validation_l1(
 ) -> float:
     """Mean L1 over ``rows`` in eval mode (no dropout, zero latent, no RNG use).
 
-    ``features`` (a :class:`uaf_mini.encoder.FeatureCache`) supplies cached
+    ``features`` (a :class:`uaf_mini.learn.encoder.FeatureCache`) supplies cached
     image maps in place of the images.
     """
     was_training = policy.training
@@ -310,7 +310,7 @@ def _maybe_cached(policy, features):
 
     if features is None:
         return nullcontext()
-    from uaf_mini.encoder import cached_backbone
+    from uaf_mini.learn.encoder import cached_backbone
 
     return cached_backbone(policy)
 
@@ -402,7 +402,7 @@ def train_policy(
         resume: Continue from the newest checkpoint in ``out_dir``.
         preset: Use this preset instead of the scale's.
         overrides: Preset fields to replace (e.g. ``{"batch_size": 4}``).
-        threads: Torch threads (default: :func:`uaf_mini.policy.set_torch_threads`).
+        threads: Torch threads (default: :func:`uaf_mini.learn.policy.set_torch_threads`).
         progress: Show a tqdm progress bar.
         verbose: Print what is being trained.
         callback: Called as ``callback(step, info)`` after every step
@@ -410,7 +410,7 @@ def train_policy(
             to stop the run like Ctrl-C.
         device: Torch device (``auto``: a GPU if there is one). A run started
             on one device can be resumed on another.
-        encoder: A trained encoder folder (:mod:`uaf_mini.encoder`): the
+        encoder: A trained encoder folder (:mod:`uaf_mini.learn.encoder`): the
             backbone is that frozen encoder, and training reads its cached
             ``layer4`` maps instead of the images (lever (a) of the course
             recipe). ``None``: end to end.
@@ -520,7 +520,7 @@ def _prepare(
     run_dir = Path(out_dir)
     enc_id = None
     if encoder is not None:
-        from uaf_mini.encoder import read_info
+        from uaf_mini.learn.encoder import read_info
 
         enc_info = read_info(encoder)
         enc_id = {"dir": str(Path(encoder).resolve()), "backbone_sha256": enc_info["backbone_sha256"]}
@@ -538,11 +538,11 @@ def _prepare(
 
     if not (dataset_root / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"no LeRobotDataset at {dataset_root} (meta/info.json is missing)")
-    from uaf_mini.integrity import require_consistent
+    from uaf_mini.dataset.integrity import require_consistent
 
     require_consistent(dataset_root)  # fewer frames or files than the metadata says: refuse, naming what
     meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
-    from uaf_mini.masking import check_streams
+    from uaf_mini.ablation.masking import check_streams
 
     check_streams(cfg, meta.features, where=f"the dataset at {dataset_root}")
     split = split_episodes(meta.total_episodes, p.val_fraction, seed)
@@ -558,7 +558,7 @@ def _prepare(
     torch.manual_seed(seed)
     np.random.seed(seed)
     random.seed(seed)
-    from uaf_mini.runner import resolve_device
+    from uaf_mini.utils.arguments import resolve_device
 
     dev = resolve_device(device)
     t = _Session(cfg, sc, p, int(seed), dataset_root, run_dir, identity, prev, n_threads, dev)
@@ -574,7 +574,7 @@ def _prepare(
         images=encoder is None,
     )
     if encoder is not None:
-        from uaf_mini.encoder import FeatureCache
+        from uaf_mini.learn.encoder import FeatureCache
 
         seen = tuple(image_size or meta.features[cfg.image_keys[0]]["shape"][:2])
         if tuple(enc_info["image_size"]) != seen:
@@ -585,7 +585,7 @@ def _prepare(
         t.encoder_dir = Path(encoder)
         t.features = FeatureCache(encoder, cfg.image_keys, t.data._index.numpy())
         if verbose:
-            from uaf_mini.loader import human_bytes
+            from uaf_mini.learn.loader import human_bytes
 
             logger.info(
                 f"[train] {cfg}: frozen encoder {encoder}; cached maps of {len(cfg.image_keys)} camera(s) "
@@ -607,13 +607,13 @@ def _build(t: _Session) -> None:
     norm = "frozen" if t.encoder_dir is not None else t.p.backbone_norm
     t.policy, t.pre, t.post = build_policy(t.policy_config, t.data.stats, backbone_norm=norm)
     if t.encoder_dir is not None:
-        from uaf_mini.encoder import use_encoder
+        from uaf_mini.learn.encoder import use_encoder
 
         use_encoder(t.policy, t.encoder_dir)
     t.policy.to(t.device)
     t.trainable_bn = has_trainable_batchnorm(t.policy)
     t.optimizer = make_optimizer(t.policy)
-    from uaf_mini.record import recording_info
+    from uaf_mini.dataset.metadata import recording_info
 
     t.recording = recording = recording_info(t.dataset_root)
     if recording.get("scale") and recording["scale"] != t.sc.name:
@@ -819,14 +819,14 @@ def _finish(t: _Session, verbose: bool) -> TrainResult:
         "encoder": run_info.get("encoder"),
         "final_dir": str(final_dir),
     }
-    from uaf_mini.manifest import command_line, make_manifest
+    from uaf_mini.utils.manifest import command_line, make_manifest
 
     summary["manifest"] = make_manifest(
         command_line(prog="uaf"),
         t.sc.name,
         f"training seed {t.seed}; dataset {t.dataset_root}",
         wall,
-        dataset_sim_fingerprint=t.recording.get("sim_fingerprint"),
+        sim_fingerprint=t.recording.get("sim_fingerprint"),  # the data's: learning builds no scene
     )
     (t.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     if verbose:
@@ -851,9 +851,9 @@ def dataset_task(dataset_root: str | Path) -> str | None:
     """The task a master dataset was recorded for (from ``meta/uaf_recording.json``), if known.
 
     Raises:
-        uaf_mini.files.DamagedFileError: That file exists but cannot be read.
+        uaf_mini.utils.files.DamagedFileError: That file exists but cannot be read.
     """
-    from uaf_mini.record import recording_info
+    from uaf_mini.dataset.metadata import recording_info
 
     return recording_info(dataset_root).get("task")
 
@@ -905,9 +905,9 @@ def _check_dataset_arg(dataset: Path) -> dict:
 
 
 def _privileged_cli(args) -> int:
-    """``uaf train --policy privileged``: the vision-free diagnostic (:mod:`uaf_mini.privileged`)."""
-    from uaf_mini.arguments import check_folder_arg
-    from uaf_mini.privileged import train_privileged
+    """``uaf train --policy privileged``: the vision-free diagnostic (:mod:`uaf_mini.learn.privileged`)."""
+    from uaf_mini.learn.privileged import train_privileged
+    from uaf_mini.utils.arguments import check_folder_arg
 
     given = [f for f, v in (("--encoder", args.encoder), ("--threads", args.threads)) if v is not None]
     given += [f for f, v in (("--device", args.device), ("--scale", args.scale)) if v is not None]
@@ -915,7 +915,7 @@ def _privileged_cli(args) -> int:
     if given:
         raise ValueError(
             f"{', '.join(given)}: not a setting of the privileged diagnostic (it trains a fixed small ACT on "
-            f"the CPU, see uaf_mini.privileged); drop {'it' if len(given) == 1 else 'them'}"
+            f"the CPU, see uaf_mini.learn.privileged); drop {'it' if len(given) == 1 else 'them'}"
         )
     if args.resume:
         raise ValueError("the privileged diagnostic trains in minutes and does not resume; drop --resume")
@@ -924,7 +924,7 @@ def _privileged_cli(args) -> int:
     task = dataset_task(dataset)
     if task not in (None, "cube_in_box"):
         raise ValueError(f"the privileged diagnostic exists for cube_in_box only; {dataset} holds {task}")
-    from uaf_mini.record import EPISODE_META_FILE, load_episode_metadata
+    from uaf_mini.dataset.metadata import EPISODE_META_FILE, load_episode_metadata
 
     with reading(dataset / EPISODE_META_FILE, "record the dataset again with uaf record"):
         episodes = load_episode_metadata(dataset)
@@ -936,7 +936,7 @@ def _privileged_cli(args) -> int:
     check_folder_arg(out, "--out", "the training run")
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"--out {out} exists and is not empty; give a new or empty folder")
-    from uaf_mini.manifest import command_line
+    from uaf_mini.utils.manifest import command_line
 
     s = train_privileged(
         dataset,
@@ -954,7 +954,7 @@ def _privileged_cli(args) -> int:
 
 
 def _run_cli(args) -> int:
-    from uaf_mini.arguments import check_folder_arg
+    from uaf_mini.utils.arguments import check_folder_arg
 
     if args.policy.strip() == "privileged":
         return _privileged_cli(args)
@@ -962,13 +962,13 @@ def _run_cli(args) -> int:
     names = _policy_names(args.policy, dataset)  # every check here comes before the first run trains
     get_scale(args.scale)
     info = _check_dataset_arg(dataset)
-    from uaf_mini.masking import check_streams
+    from uaf_mini.ablation.masking import check_streams
 
     for n in names:
         check_streams(as_config(n), info["features"], where=f"the dataset at {dataset}")
     check_folder_arg(out, "--out", "the training run")
     if args.encoder is not None:
-        from uaf_mini.encoder import read_info
+        from uaf_mini.learn.encoder import read_info
 
         read_info(args.encoder)
     overrides = {name: getattr(args, name) for name in _PRESET_FLAGS if getattr(args, name, None) is not None}
@@ -1020,7 +1020,7 @@ def _parse_optional_float(text: str) -> float | str:
 
 def _flag_type(name: str, annotation):
     """The ``argparse`` type of a preset flag: its kind, and the range it must lie in."""
-    from uaf_mini.arguments import float_in, non_negative_int, positive_int
+    from uaf_mini.utils.arguments import float_in, non_negative_int, positive_int
 
     ranges = {
         "lr": float_in(0.0, low_open=True),
@@ -1053,8 +1053,8 @@ def _flag_metavar(annotation) -> str:
 
 def add_cli(subparsers) -> None:
     """Register ``uaf train`` on an ``argparse`` sub-parser collection."""
-    from uaf_mini.arguments import non_negative_int, positive_int, torch_device
-    from uaf_mini.naming import GRAMMAR
+    from uaf_mini.ablation.naming import GRAMMAR
+    from uaf_mini.utils.arguments import non_negative_int, positive_int, torch_device
 
     p = subparsers.add_parser(
         "train",
@@ -1093,7 +1093,7 @@ def add_cli(subparsers) -> None:
         help="a trained encoder folder (uaf encoder): its frozen backbone and cached maps are used",
     )
     g = p.add_argument_group(
-        "preset fields", "override any field of the scale's ACT preset (uaf_mini.presets.PRESETS)"
+        "preset fields", "override any field of the scale's ACT preset (uaf_mini.learn.presets.PRESETS)"
     )
     for name in _PRESET_FLAGS:
         f = ActPreset.__dataclass_fields__[name]

@@ -4,7 +4,7 @@ The Unified Ablation Framework trains every policy on the same demonstrations
 and changes only what the policy may see. This module turns a master
 LeRobotDataset (six cameras, 110-D state, 30-D action, see
 :mod:`uaf_mini.layout`) into a *masked view* for one
-:class:`~uaf_mini.naming.SensorConfig`:
+:class:`~uaf_mini.ablation.naming.SensorConfig`:
 
 * excluded cameras and state entries are **dropped**, not zeroed; the state is
   sliced by name, so the policy's input sizes shrink;
@@ -12,14 +12,14 @@ LeRobotDataset (six cameras, 110-D state, 30-D action, see
   stays 30-D and comes in chunks with an ``action_is_pad`` mask, exactly as
   ``LeRobotDataset`` with ``delta_timestamps`` returns it;
 * only the selected cameras are ever read and decoded (the loader,
-  :class:`uaf_mini.loader.MaskedDataset`, keeps them in an in-memory
+  :class:`uaf_mini.learn.loader.MaskedDataset`, keeps them in an in-memory
   ``uint8`` cache so that training is limited by compute);
 * the episode split depends only on the number of episodes and the seed, so
   every configuration sees the same training and validation frames.
 
 :func:`mask_observation` is the one function that maps a full observation
 (simulator or real robot, master layout) to the policy's inputs. The view uses
-it for every batch, and :class:`uaf_mini.runner.PolicyRunner` uses it at
+it for every batch, and :class:`uaf_mini.evaluation.runner.PolicyRunner` uses it at
 inference.
 """
 
@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.naming import SensorConfig, parse
+from uaf_mini.ablation.naming import SensorConfig, parse
 
 #: Index-like columns returned with every frame, as ``LeRobotDataset`` does.
 INDEX_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")

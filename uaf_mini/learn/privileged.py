@@ -10,7 +10,7 @@ exists only for ``cube_in_box``.
 
 The checkpoint is a plain lerobot ``ACTPolicy`` folder (no backbone is built
 without image features) with :data:`MARKER_FILE` beside lerobot's files;
-:func:`uaf_mini.evaluate.evaluate` recognises it and feeds the pose from the
+:func:`uaf_mini.evaluation.evaluate.evaluate` recognises it and feeds the pose from the
 environment's episode metadata (privileged information, as ACT's scripted
 policies get ``env_state``).
 """
@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.naming import parse
+from uaf_mini.ablation.naming import parse
 
 MARKER_FILE = "uaf_privileged.json"
 ENV_STATE_KEY = "observation.environment_state"
@@ -64,8 +64,8 @@ def pose_of_episode(meta: dict) -> np.ndarray:
 def _load_frames(root: Path):
     import pyarrow.parquet as pq
 
-    from uaf_mini.masking import state_indices, state_names_of
-    from uaf_mini.record import load_episode_metadata
+    from uaf_mini.ablation.masking import state_indices, state_names_of
+    from uaf_mini.dataset.metadata import load_episode_metadata
 
     info = json.loads((root / "meta" / "info.json").read_text())
     tables = [
@@ -127,8 +127,8 @@ def train_privileged(
     from lerobot.policies.act import ACTConfig, ACTPolicy
     from tqdm import tqdm
 
-    from uaf_mini.masking import split_episodes
-    from uaf_mini.record import recording_info
+    from uaf_mini.ablation.masking import split_episodes
+    from uaf_mini.dataset.metadata import recording_info
 
     p = preset or PrivilegedPreset()
     if steps is not None:
@@ -258,14 +258,16 @@ def train_privileged(
     with (out / "log.csv").open("w") as f:
         f.write("step,l1,val_l1\n" + "".join(f"{r['step']},{r['l1']:.6g},\n" for r in log))
         f.write(f"{p.steps},{log[-1]['l1']:.6g},{summary['final_val_l1']}\n" if val else "")
-    from uaf_mini.manifest import make_manifest
+    from uaf_mini.utils.manifest import make_manifest
 
-    scale = recording_info(root).get("scale") or "course"
+    recording = recording_info(root)
+    scale = recording.get("scale") or "course"
     summary["manifest"] = make_manifest(
         command or f"uaf train --policy privileged --dataset {dataset_root} --out {out_dir} --seed {seed}",
         scale,
         int(seed),
         summary["wall_time_s"],
+        sim_fingerprint=recording.get("sim_fingerprint"),  # the data's: learning builds no scene
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
@@ -287,8 +289,8 @@ class PrivilegedAgents:
 
     def __init__(self, checkpoint: str | Path, envs) -> None:
 
-        from uaf_mini.masking import state_indices
-        from uaf_mini.policy import load_checkpoint
+        from uaf_mini.ablation.masking import state_indices
+        from uaf_mini.learn.policy import load_checkpoint
 
         self.policy, self.pre, self.post = load_checkpoint(checkpoint)
         self.policy.eval()

@@ -9,8 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-from uaf_mini.scale import TASKS
-
 
 def code_version() -> str:
     """Package version plus the git commit of the checkout (``+dirty`` if the library has local edits)."""
@@ -76,8 +74,23 @@ def command_line(argv: list[str] | None = None, prog: str | None = None) -> str:
     return " ".join([prog, *(shlex.quote(a) for a in args)])
 
 
-def make_manifest(command: str, scale: str, seeds, wall_time_s: float, **extra) -> dict:
-    """The manifest that every committed result carries."""
+def make_manifest(
+    command: str, scale: str, seeds, wall_time_s: float, *, sim_fingerprint: dict | None, **extra
+) -> dict:
+    """The manifest that every committed result carries.
+
+    Args:
+        command: The command line that re-makes the result.
+        scale: The scale it was made at.
+        seeds: Its seeds, as a value or a sentence.
+        wall_time_s: Its wall time.
+        sim_fingerprint: The simulator fingerprint the result rests on: a
+            recording or an evaluation passes
+            :func:`uaf_mini.fingerprint.safe_fingerprint` of its scale, a
+            training run its dataset's (``meta/uaf_recording.json``), so that
+            learning never builds a scene. ``None`` where there is none.
+        **extra: More fields of the manifest.
+    """
     import torch
 
     return {
@@ -91,40 +104,9 @@ def make_manifest(command: str, scale: str, seeds, wall_time_s: float, **extra) 
         "torch_threads": torch.get_num_threads(),
         "libraries": library_versions(),
         "wall_time_s": round(float(wall_time_s), 1),
-        "sim_fingerprint": safe_fingerprint(scale),
+        "sim_fingerprint": sim_fingerprint,
         **extra,
     }
-
-
-def safe_fingerprint(scale: str) -> dict | None:
-    """:func:`uaf_mini.fingerprint.sim_fingerprint`, or ``None`` if it cannot be computed (never raises)."""
-    try:
-        from uaf_mini.fingerprint import sim_fingerprint
-
-        return sim_fingerprint(scale)
-    except Exception:  # a result must be saved even if the fingerprint fails
-        return None
-
-
-def staleness_note(manifest: dict, task: str | None = None) -> str | None:
-    """A one-line warning for a committed result whose simulator fingerprint differs from today's.
-
-    Args:
-        manifest: The result's manifest (with ``sim_fingerprint`` and its
-            ``command``, or a list of ``commands`` run one after the other).
-        task: The task the result is about (default: the manifest's ``task``,
-            if it names one); only that task's simulator parts are compared.
-    """
-    from uaf_mini.fingerprint import stale_reason
-
-    task = task or manifest.get("task")
-    reason = stale_reason(manifest.get("sim_fingerprint"), task=task if task in TASKS else None)
-    if reason is None:
-        return None
-    command = (
-        manifest.get("command") or "; then ".join(manifest.get("commands") or []) or "(no command recorded)"
-    )
-    return f"warning: this result may be stale: {reason}. Re-make it with: {command}"
 
 
 def write_result(path: str | Path, result: dict, indent: int = 1) -> Path:

@@ -37,33 +37,28 @@ from pathlib import Path
 import numpy as np
 
 from uaf_mini import layout
-from uaf_mini.files import BusyError, exclusive_lock, read_json, reading
-from uaf_mini.journal import EpisodeJournal, cut_back, recover
+from uaf_mini.dataset.metadata import (
+    EPISODE_META_FILE,
+    RECORDING_FILE,
+    SKIPPED_FILE,
+    TASK_STRINGS,
+    episode_seed,
+    load_episode_metadata,
+    load_skipped_takes,
+    read_episode_meta,
+    recording_info,
+)
+from uaf_mini.recording.journal import EpisodeJournal, cut_back, recover
 from uaf_mini.scale import TASKS, check_task, get_scale
+from uaf_mini.utils.files import BusyError, exclusive_lock, to_jsonable
 
 log = logging.getLogger(__name__)
 
-EPISODE_META_FILE = "meta/uaf_episodes.jsonl"
-SKIPPED_FILE = "meta/uaf_skipped_takes.jsonl"
 #: At most this many takes per requested episode before the recorder gives up.
 MAX_TAKES_PER_EPISODE = 4
-RECORDING_FILE = "meta/uaf_recording.json"
 #: PNG encoding runs in lerobot's background writer threads, overlapping the
 #: simulation (MuJoCo releases the GIL while it steps and renders).
 IMAGE_WRITER_THREADS = 2
-TASK_STRINGS = {
-    "sort_cans": "Sort the cans by colour: red cans into the red box, green cans into the green box.",
-    "cube_in_box": "Pick up the small cube and put it into the box.",
-}
-
-
-def episode_seed(seed: int, take: int) -> int:
-    """The trial seed of take ``take`` of a dataset recorded with ``seed``.
-
-    Without skipped takes, episode ``k`` is take ``k``; the episode metadata
-    lists each episode's seed.
-    """
-    return int(seed) * 100003 + int(take)
 
 
 def take_failure(out: dict) -> str | None:
@@ -81,23 +76,6 @@ def take_failure(out: dict) -> str | None:
         if score < 1.0
     ]
     return f"expert success {float(out['success']):.2f} < 1 ({'; '.join(missed) or 'unscored'})"
-
-
-def load_skipped_takes(root: str | Path) -> list[dict]:
-    """The failed takes a recording skipped, one dict each (take, seed, reason, scores); ``[]`` if none."""
-    path = Path(root) / SKIPPED_FILE
-    if not path.is_file():
-        return []
-    out, seen = [], set()
-    for line in path.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:  # a line cut by a crash: that take runs again on resume
-            continue
-        if rec.get("take") not in seen:
-            seen.add(rec.get("take"))
-            out.append(rec)
-    return out
 
 
 def _next_take(root: Path, seed: int, episodes: list[dict]) -> int:
@@ -124,26 +102,13 @@ def _append_skipped(root: Path, record: dict) -> None:
     if any(r.get("take") == record["take"] for r in load_skipped_takes(root)):
         return
     with open(root / SKIPPED_FILE, "a") as fh:
-        fh.write(json.dumps(_to_jsonable(record)) + "\n")
+        fh.write(json.dumps(to_jsonable(record)) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
 
 
 def _is_dataset(root: Path) -> bool:
     return (root / "meta" / "info.json").is_file()
-
-
-def _read_episode_meta(root: Path) -> list[dict]:
-    path = root / EPISODE_META_FILE
-    if not path.is_file():
-        return []
-    out = []
-    with reading(path, "restore it, or record the dataset again"):
-        for line in path.read_text().splitlines():
-            line = line.strip()
-            if line:
-                out.append(json.loads(line))
-    return out
 
 
 def _append_episode_meta(root: Path, record: dict) -> None:
@@ -154,35 +119,8 @@ def _append_episode_meta(root: Path, record: dict) -> None:
         os.fsync(fh.fileno())
 
 
-def recording_info(root: str | Path) -> dict:
-    """``meta/uaf_recording.json`` of a dataset (task, scale, sizes...); ``{}`` if absent.
-
-    Raises:
-        uaf_mini.files.DamagedFileError: The file exists but cannot be read (one line naming it).
-    """
-    path = Path(root) / RECORDING_FILE
-    return read_json(path, "restore it, or record the dataset again") if path.is_file() else {}
-
-
-def load_episode_metadata(root: str | Path) -> list[dict]:
-    """Per-episode metadata of a recorded dataset (one dict per episode)."""
-    return _read_episode_meta(Path(root))
-
-
-def _to_jsonable(x):
-    if isinstance(x, dict):
-        return {k: _to_jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_to_jsonable(v) for v in x]
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return x
-
-
 def _episode_record(index: int, seed: int, task: str, out: dict) -> dict:
-    return _to_jsonable(
+    return to_jsonable(
         {
             "episode_index": index,
             "seed": seed,
@@ -208,7 +146,7 @@ def _saved_episodes(root: Path) -> int | None:
 
 def _episodes_kept(root: Path) -> int | None:
     """The episodes a ``--resume`` keeps: those before an interrupted save, else ``total_episodes``."""
-    from uaf_mini.journal import JOURNAL
+    from uaf_mini.recording.journal import JOURNAL
 
     journal = root / JOURNAL / "journal.json"
     if journal.is_file():
@@ -293,7 +231,7 @@ def record_dataset(
     check_task(task)
     sc = get_scale(scale)
     root = Path(root)
-    from uaf_mini.arguments import check_folder_arg
+    from uaf_mini.utils.arguments import check_folder_arg
 
     check_folder_arg(root, "--root", "the dataset")
     n_episodes = int(episodes if episodes is not None else sc.episodes[task])
@@ -402,7 +340,7 @@ def _record(
     repo_id = repo_id or f"uaf_mini/{task}_master"
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-    env_options = _to_jsonable(dict(env_options or {}))
+    env_options = to_jsonable(dict(env_options or {}))
     # What a resume must match; also written (with the scale, repo id and version) into RECORDING_FILE.
     identity = {
         "task": task,
@@ -412,7 +350,7 @@ def _record(
         "n_cans": env.n_cans,
         "use_videos": bool(use_videos),
         "env_options": env_options,
-        "cube_region": _to_jsonable(env.cube_region) if task == "cube_in_box" else None,
+        "cube_region": to_jsonable(env.cube_region) if task == "cube_in_box" else None,
         "keep_failed": bool(keep_failed),
         "sim_fingerprint": _fingerprint(sc.name),
     }
@@ -469,7 +407,7 @@ def _record(
     bar = tqdm(total=n_episodes, initial=done, desc=f"record {task}", unit="ep", disable=not progress)
     t0 = time.time()
     journal = EpisodeJournal(root)
-    take = _next_take(root, seed, _read_episode_meta(root)[:done])
+    take = _next_take(root, seed, read_episode_meta(root)[:done])
     max_takes = MAX_TAKES_PER_EPISODE * n_episodes
     k = done
     try:
@@ -577,7 +515,7 @@ def writer_lock(root: Path):
     """Hold an advisory lock on a dataset folder for the whole recording.
 
     The lock is a file beside the folder (``.<name>.uaf-lock``, since lerobot
-    creates the folder itself), held with :func:`uaf_mini.files.exclusive_lock`;
+    creates the folder itself), held with :func:`uaf_mini.utils.files.exclusive_lock`;
     a second writer fails at once with :class:`DatasetBusyError`.
     """
     with exclusive_lock(
@@ -625,7 +563,7 @@ def _align_episode_meta(
     that follow the last listed one without rendering, skipping failed takes
     by the same rule as the recording.
     """
-    records = _read_episode_meta(root)[:done]
+    records = read_episode_meta(root)[:done]
     if len(records) < done:
         opts = {k: v for k, v in (env_options or {}).items() if k not in ("image_size", "fps", "n_cans")}
         replay = type(env)(
@@ -648,32 +586,32 @@ def _align_episode_meta(
 
 
 def _machine() -> str:
-    from uaf_mini.manifest import machine
+    from uaf_mini.utils.manifest import machine
 
     return machine()
 
 
 def _fingerprint(scale: str) -> dict | None:
-    from uaf_mini.manifest import safe_fingerprint
+    from uaf_mini.fingerprint import safe_fingerprint
 
     return safe_fingerprint(scale)
 
 
 def _version() -> str:
-    from uaf_mini.manifest import code_version
+    from uaf_mini.utils.manifest import code_version
 
     return code_version()
 
 
 def _libraries() -> dict[str, str]:
-    from uaf_mini.manifest import library_versions
+    from uaf_mini.utils.manifest import library_versions
 
     return library_versions()
 
 
 def add_cli(subparsers) -> None:
     """Register ``uaf record``."""
-    from uaf_mini.arguments import non_negative_int, positive_int
+    from uaf_mini.utils.arguments import non_negative_int, positive_int
 
     p = subparsers.add_parser(
         "record",
@@ -702,7 +640,7 @@ def add_cli(subparsers) -> None:
 
 
 def _cli_record(args: argparse.Namespace) -> int:
-    from uaf_mini.manifest import command_line
+    from uaf_mini.utils.manifest import command_line
 
     root = record_dataset(
         args.task,

@@ -105,7 +105,7 @@ class Bundle:
 
 def repo_data_dir() -> Path | None:
     """The repository's ``data/`` folder when the library runs from a checkout, else ``None``."""
-    here = Path(__file__).resolve().parent.parent / "data"
+    here = Path(__file__).resolve().parents[2] / "data"
     return here if (here / "course_eval").is_dir() else None
 
 

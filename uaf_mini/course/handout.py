@@ -49,7 +49,7 @@ class AssignError(ValueError):
 
 def exercises_dir() -> Path:
     """``book/exercises`` of the checkout the library runs from."""
-    path = Path(__file__).resolve().parent.parent / "book" / "exercises"
+    path = Path(__file__).resolve().parents[2] / "book" / "exercises"
     if not path.is_dir():
         raise FileNotFoundError(
             f"{path} is missing: `uaf handout` builds from the book's exercise notebooks, so run it "

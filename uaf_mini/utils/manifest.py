@@ -14,7 +14,7 @@ def code_version() -> str:
     """Package version plus the git commit of the checkout (``+dirty`` if the library has local edits)."""
     from uaf_mini import __version__
 
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]  # the package folder: edits anywhere in it make the code dirty
     try:
         rev = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5

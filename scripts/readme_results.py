@@ -1,0 +1,321 @@
+"""The README's result statements, rendered from the committed results under data/.
+
+The README is not executed, so its results are generated: the block between
+``<!-- results:start -->`` and ``<!-- results:end -->`` (the committed results
+in "Where the results come from") and every inline value written as
+``<!-- result:NAME -->text<!-- /result -->`` (timings in the tables) are
+rendered here from the committed JSON and manifests, and from the presets for
+settings. Nothing in them is typed by hand.
+
+    python scripts/readme_results.py           # rewrite README.md
+    python scripts/readme_results.py --check   # exit 1 when README.md is out of date
+
+``tests/test_readme.py`` runs the check.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import re
+import sys
+import textwrap
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from uaf_mini.evaluation.diagnostics import hand_choice  # noqa: E402
+from uaf_mini.learn.presets import ON_CACHED_MAPS, PRESETS  # noqa: E402
+
+DATA = ROOT / "data"
+EVAL = DATA / "course_eval"
+BLOCK = re.compile(r"(<!-- results:start -->\n)(.*?)(<!-- results:end -->)", re.S)
+INLINE = re.compile(r"(<!-- result:(?P<name>[\w@.-]+) -->)(?P<old>.*?)(<!-- /result -->)", re.S)
+
+
+def load(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def summary(task: str, name: str, region: str = "") -> dict:
+    base = EVAL / region / task if region else EVAL / task
+    return load(base / name / "summary.json")
+
+
+def train(task: str, name: str) -> dict:
+    return load(EVAL / task / "train" / name / "summary.json")
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def ci(s: dict, key: str = "success_ci95") -> str:
+    lo, hi = s[key]
+    return f"{100 * lo:.0f}-{100 * hi:.0f} %"
+
+
+def minutes(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min"
+
+
+def hours(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h"
+
+
+def thousands(n: int) -> str:
+    return f"{n:,}".replace(",", " ")
+
+
+def completed(s: dict) -> str:
+    return "none completed" if s["completed"] == 0 else f"{s['completed']} completed"
+
+
+def hands(task_dir: Path) -> Counter:
+    """Per evaluation: trials with the hand on the cube's side alone ("correct"), and per moving hand."""
+    rows = hand_choice(task_dir)
+    return (
+        Counter(r["moving_hand"] for r in rows)
+        + Counter(correct=sum(r["right_hand"] for r in rows))
+        + Counter(cube_right=sum(r["cube_side"] == "right" for r in rows))
+    )
+
+
+def overlap(a: dict, b: dict) -> bool:
+    """Whether the 95 % intervals of two mean successes overlap."""
+    return a["success_ci95"][0] <= b["success_ci95"][1] and b["success_ci95"][0] <= a["success_ci95"][1]
+
+
+def paper_order(task: str, first: str, second: str) -> bool:
+    """Whether Table I puts ``first`` ahead of ``second`` on ``task``."""
+    import csv
+
+    with open(DATA / "paper_table1.csv") as fh:
+        rows = [r for r in csv.DictReader(line for line in fh if not line.startswith("#"))]
+    sr = {r["policy"]: float(r["success_rate_pct"]) for r in rows if r["task"] == task}
+    return sr[first] > sr[second]
+
+
+def drops(s: dict) -> dict:
+    return s["sorting"]["lifted"] | {"lifted": s["sorting"]["lifted_cans"]}
+
+
+def recording(task: str) -> dict:
+    """The committed course recording of a task: episodes, skipped takes, wall time."""
+    folder = EVAL / task / "dataset"
+    info, rec = load(folder / "info.json"), load(folder / "uaf_recording.json")
+    seeds = [json.loads(line)["seed"] for line in (folder / "uaf_episodes.jsonl").read_text().splitlines()]
+    takes = max(seeds) - rec["seed"] * 100003 + 1  # episode_seed(seed, take) = seed * 100003 + take
+    return {
+        "episodes": info["total_episodes"],
+        "skipped": takes - info["total_episodes"],
+        "wall": rec["last_run_wall_time_s"],
+    }
+
+
+def manifests_wall_time(task: str) -> float:
+    """Sum of the wall times of every committed course result of a task (its manifests)."""
+    total = 0.0
+    for path in (EVAL / task).rglob("manifest.json"):
+        total += load(path).get("wall_time_s") or 0.0
+    enc = EVAL / task / "encoder" / "encoder.json"
+    if enc.is_file():
+        total += load(enc).get("cache_wall_time_s") or 0.0
+    return total
+
+
+def inline_values() -> dict[str, str]:
+    """The inline values of the README's tables, by name."""
+    course, cached = PRESETS["course"], ON_CACHED_MAPS["course"]
+    rec = recording("cube_in_box")
+    enc = load(EVAL / "cube_in_box" / "encoder" / "encoder.json")
+    t = {n: train("cube_in_box", n) for n in ("A", "A_native", "WA-P", "privileged")}
+    e = {n: summary("cube_in_box", n) for n in ("A_native", "A_enc", "expert")}
+    a_enc_cans = train("sort_cans", "A_enc")
+    return {
+        "course_preset": f"{thousands(course.steps)} ACT steps of batch {course.batch_size}",
+        "course_train_time": f"{minutes(t['A']['wall_time_s'])} for `A` on `cube_in_box`",
+        "encoder_time": minutes(enc["wall_time_s"] + (enc.get("cache_wall_time_s") or 0)),
+        "cached_preset": f"{thousands(cached['steps'])} steps of batch {cached['batch_size']}",
+        "cached_batch": str(cached["batch_size"]),
+        "cached_steps": thousands(cached["steps"]),
+        "course_steps_batch": f"{thousands(course.steps)} steps of batch {course.batch_size}",
+        "cached_train_time": f"{minutes(a_enc_cans['wall_time_s'])} for `A` on `sort_cans`",
+        "record": f"{rec['episodes']} `cube_in_box` episodes ({rec['skipped']} failed takes skipped): "
+        f"{minutes(rec['wall'])}",
+        "train": f"`A`, {thousands(t['A']['steps'])} steps: {minutes(t['A']['wall_time_s'])} at 48×64, "
+        f"{minutes(t['A_native']['wall_time_s'])} at 96×128; `WA-P`: {minutes(t['WA-P']['wall_time_s'])}; "
+        f"`privileged`: {minutes(t['privileged']['wall_time_s'])}",
+        "encoder": f"{minutes(enc['wall_time_s'])} training + {minutes(enc['cache_wall_time_s'])} caching "
+        f"for the {rec['episodes']}-episode course cube dataset",
+        "eval": f"{e['A_native']['trials']} trials of `A` on 96×128 images: "
+        f"{minutes(e['A_native']['manifest']['wall_time_s'])}; of `A_enc`: "
+        f"{minutes(e['A_enc']['manifest']['wall_time_s'])}; of the operator: "
+        f"{minutes(e['expert']['manifest']['wall_time_s'])}",
+        "cube_reach": minutes(load(DATA / "cube_reach.json")["manifest"]["wall_time_s"]),
+        "course_results": f"about {hours(manifests_wall_time('cube_in_box'))} for `cube_in_box` and "
+        f"{hours(manifests_wall_time('sort_cans'))} for `sort_cans` from the manifests' wall times",
+    }
+
+
+def results_block() -> str:
+    """The committed results of "Where the results come from", as Markdown list items."""
+    ex = load(DATA / "expert_success.json")["results"]
+    six = load(DATA / "expert_success_paper_cans.json")["results"]["sort_cans"]
+    cans, cube = ex["sort_cans"], ex["cube_in_box"]
+    c = {
+        n: summary("cube_in_box", n)
+        for n in ("expert", "privileged", "A_enc", "WA-P_enc", "A", "A_native", "WA-P")
+    }
+    s = {n: summary("sort_cans", n) for n in ("expert", "A_enc", "WA-P_enc", "A", "WA-P")}
+    f = {n: summary("cube_in_box", n, "former_region") for n in ("A", "WA-P", "A_native", "privileged")}
+    h = {n: hands(EVAL / "cube_in_box" / n) for n in ("A_enc", "A", "A_native", "WA-P")}
+    d = {n: drops(s[n]) for n in ("A_enc", "WA-P_enc", "A", "WA-P")}
+    cached, course = ON_CACHED_MAPS["course"], PRESETS["course"]
+    rec_cans = recording("sort_cans")
+    trials = c["A"]["trials"]
+    wpe_ahead = c["WA-P_enc"]["mean_success"] > c["A_enc"]["mean_success"]
+    order = "the opposite of" if wpe_ahead == paper_order("cube_in_box", "A", "WA-P") else "as in"
+    wpe = (
+        f"{'ahead of' if wpe_ahead else 'behind'} `A_enc`, {order} the paper's order on this task, with "
+        f"{'overlapping' if overlap(c['WA-P_enc'], c['A_enc']) else 'separate'} intervals and"
+    )
+    a_cans = "ahead of" if s["A"]["mean_success"] > s["WA-P"]["mean_success"] else "behind"
+    text = f"""\
+  * `data/expert_success.json`: the emulated operator over {cans["trials"]} seeds per task at
+    course scale (`python scripts/expert_success.py --scale course --seeds 50
+    --out data/expert_success.json`): mean success {pct(cans["mean_success"])} for `sort_cans`
+    ({cans["n_cans"]} cans; {100 * cans["perfect_trials"]:.0f} % of trials perfect,
+    {cans["events_per_trial"]["placed_object_contact"]:.2f} touches of a placed can per trial)
+    and {pct(cube["mean_success"])} for `cube_in_box` (15 mm cube, course region;
+    {100 * cube["perfect_trials"]:.0f} % perfect);
+  * `data/expert_success_paper_cans.json`: the same for `sort_cans` at paper
+    scale, {six["n_cans"]} cans over {six["trials"]} seeds (`python scripts/expert_success.py --scale
+    paper --tasks sort_cans --seeds 20 --out
+    data/expert_success_paper_cans.json`): {pct(six["mean_success"])},
+    {100 * six["perfect_trials"]:.0f} % of trials perfect, and
+    {six["events_per_trial"]["placed_object_contact"]:.2f} touches of a placed can per trial
+    (the target is at most 0.1);
+  * `data/cube_reach.json`: the operator's success with the cube on a 2 cm grid
+    (`python scripts/cube_reach.py --out data/cube_reach.json`), the map the
+    cube's start regions were drawn on;
+  * `data/visibility.json` and `data/pressure_snr.json`: per-phase visibility
+    of the handled object in every camera, and the pressure signal's
+    task-relevant SNR across the noise knob, over course demonstrations
+    (`python scripts/visibility.py ...`, `python scripts/pressure_snr.py ...`;
+    the Simulated G1 chapter shows both);
+  * `data/course_runs/cube_in_box/`: training logs of an earlier course recipe
+    (1200 steps, lerobot's frozen BatchNorm) for `A` and `WA-P`; loss curves only;
+  * `data/course_eval/<task>/`: the closed-loop course-scale evaluations made by
+    `bash scripts/course_results.sh` (every command is in that script, and each
+    `summary.json` carries its manifest): per-trial records, trajectories, GIFs
+    and summaries on fixed evaluation seeds, the training logs (`train/`) and
+    the master dataset's metadata (`dataset/`), and the frozen encoders'
+    records (`encoder/`). On `cube_in_box`, with the cube in the course region
+    ({trials} trials each), re-made on the head-gaze operator's demonstrations:
+    the operator {pct(c["expert"]["mean_success"])} mean success ({completed(c["expert"])});
+    the vision-free diagnostic policy {pct(c["privileged"]["mean_success"])} ({completed(c["privileged"])});
+    with the frozen encoder recipe (`uaf encoder`, then `A` on its cached maps
+    for {thousands(cached["steps"])} steps of batch {cached["batch_size"]}), `A_enc`
+    {pct(c["A_enc"]["mean_success"])} (95 % CI {ci(c["A_enc"])}, {completed(c["A_enc"])}), with the
+    correct hand alone in {h["A_enc"]["correct"]} of {trials} trials; on the same maps `WA-P_enc`
+    {pct(c["WA-P_enc"]["mean_success"])} (95 % CI {ci(c["WA-P_enc"])}, {completed(c["WA-P_enc"])}), {wpe}
+    one training seed each. End to end (the course preset, {thousands(course.steps)} steps of
+    batch {course.batch_size}): the course `A` {pct(c["A"]["mean_success"])} (95 % CI {ci(c["A"])},
+    {completed(c["A"])}), which sends both hands out in {h["A"]["both"]} of {trials} trials (the
+    cube lies on the robot's right in {h["A"]["cube_right"]} of them); `A` on
+    native 96×128 images {pct(c["A_native"]["mean_success"])} ({completed(c["A_native"])}),
+    moving its right hand alone in {h["A_native"]["right"]} trials (the correct
+    hand alone in {h["A_native"]["correct"]}); and `WA-P` {pct(c["WA-P"]["mean_success"])}
+    ({completed(c["WA-P"])}), moving its right hand alone in {h["WA-P"]["right"]} trials (the correct hand
+    alone in {h["WA-P"]["correct"]})
+    (`uaf_mini.evaluation.diagnostics.hand_choice`). On `sort_cans`
+    ({s["expert"]["trials"]} trials) the current operator reaches {pct(s["expert"]["mean_success"])}
+    ({completed(s["expert"])}). On its {rec_cans["episodes"]} course demonstrations of
+    {cans["n_cans"]} cans ({rec_cans["skipped"]} skipped) the encoder recipe gives `A_enc`
+    {pct(s["A_enc"]["mean_success"])} (95 % CI {ci(s["A_enc"])}, {completed(s["A_enc"])}) and
+    `WA-P_enc` {pct(s["WA-P_enc"]["mean_success"])} ({ci(s["WA-P_enc"])}, {completed(s["WA-P_enc"])}):
+    `A_enc` brings {d["A_enc"]["between the boxes"]} of its {d["A_enc"]["lifted"]} lifted cans down
+    between the two boxes (the paper's mode averaging) and {d["A_enc"]["wrong box"]} into the wrong
+    box, `WA-P_enc` {d["WA-P_enc"]["between the boxes"]} of {d["WA-P_enc"]["lifted"]} between the boxes
+    and {d["WA-P_enc"]["wrong box"]} into the wrong one. End to end, the course `A` reaches
+    {pct(s["A"]["mean_success"])} (95 % CI {ci(s["A"])}, {completed(s["A"])}) and brings
+    {d["A"]["wrong box"]} of its {d["A"]["lifted"]} lifted cans into the wrong box and
+    {d["A"]["between the boxes"]} between the boxes (`uaf_mini.evaluation.diagnostics.can_drops`),
+    and `WA-P` {pct(s["WA-P"]["mean_success"])} (95 % CI {ci(s["WA-P"])}, {completed(s["WA-P"])}),
+    bringing {d["WA-P"]["correct box"]} of its {d["WA-P"]["lifted"]} lifted cans into the correct box,
+    {d["WA-P"]["wrong box"]} into the wrong one and {d["WA-P"]["between the boxes"]} between the boxes,
+    so end to end
+    `A` is {a_cans} `WA-P` on the cans.
+    The course policies are far from the paper's figures, and every comparison
+    is one training seed. The evaluation chapter shows all of it beside the
+    paper's values;
+  * `data/course_eval/former_region/cube_in_box/`: the earlier cube results,
+    with the cube anywhere in one 10 × 40 cm patch (made with code version
+    `{f["A"]["manifest"]["code_version"]}`; the chapter flags them as made with another cube layout):
+    the course `A` {pct(f["A"]["mean_success"])}, `WA-P`
+    {pct(f["WA-P"]["mean_success"])}, `A` on 96×128 images {pct(f["A_native"]["mean_success"])}, the
+    vision-free policy {pct(f["privileged"]["mean_success"])}, and the learning-curve, ensembling and
+    normalisation comparisons.
+"""
+    return "\n".join(wrap(item) for item in text.split("\n  * ")) + "\n"
+
+
+def wrap(item: str) -> str:
+    """One list item of the block, filled to the README's width."""
+    words = " ".join(item.replace("  * ", "", 1).split())
+    return textwrap.fill(
+        words,
+        width=80,
+        initial_indent="  * ",
+        subsequent_indent="    ",
+        break_long_words=False,
+        break_on_hyphens=False,
+    )
+
+
+def render(text: str) -> str:
+    """``text`` (the README) with its results block and inline values rendered afresh."""
+    if not BLOCK.search(text):
+        raise SystemExit("README.md has no <!-- results:start --> ... <!-- results:end --> block")
+    text = BLOCK.sub(lambda m: m.group(1) + results_block() + m.group(3), text)
+    values = inline_values()
+
+    def one(m: re.Match) -> str:
+        name = m.group("name")
+        if name not in values:
+            raise SystemExit(
+                f"README.md: unknown inline result '{name}' (known: {', '.join(sorted(values))})"
+            )
+        return m.group(1) + values[name] + m.group(4)
+
+    return INLINE.sub(one, text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if README.md is out of date")
+    parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    args = parser.parse_args(argv)
+    old = args.readme.read_text()
+    new = render(old)
+    if args.check:
+        if new != old:
+            diff = difflib.unified_diff(
+                old.splitlines(), new.splitlines(), "README.md", "rendered", lineterm=""
+            )
+            print("\n".join(diff))
+            print("README.md is out of date: python scripts/readme_results.py", file=sys.stderr)
+            return 1
+        return 0
+    if new != old:
+        args.readme.write_text(new)
+        print(f"updated {args.readme}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -58,6 +58,8 @@ from uaf_mini.scale import Scale, get_scale
 
 #: File written next to lerobot's files in every checkpoint folder.
 SENSOR_FILE = "uaf_sensor_config.json"
+#: The environment-state input of the privileged diagnostic (:mod:`uaf_mini.learn.privileged`).
+ENV_STATE_KEY = "observation.environment_state"
 RESNET18_IMAGENET = "ResNet18_Weights.IMAGENET1K_V1"
 RESNET18_FILE = "resnet18-f37072fd.pth"  # torchvision's file name for IMAGENET1K_V1
 DOWNLOAD_ENV = "UAF_DOWNLOAD_WEIGHTS"
@@ -149,6 +151,9 @@ def act_config(
     preset: ActPreset | None = None,
     device: str = "cpu",
     allow_download: bool | None = None,
+    *,
+    images: bool = True,
+    env_state_dim: int | None = None,
     **overrides: Any,
 ):
     """Build lerobot's ``ACTConfig`` for one sensor configuration.
@@ -161,11 +166,16 @@ def act_config(
         preset: Use this preset instead of the scale's.
         device: Torch device for the policy.
         allow_download: See :func:`resolve_backbone_weights`.
+        images: ``False`` drops the configuration's cameras: the policy sees its state alone (and
+            the environment state), and lerobot builds no backbone.
+        env_state_dim: Size of an :data:`ENV_STATE_KEY` input (the privileged diagnostic's object
+            pose, normalised to mean 0 and std 1 like the state); ``None``: none.
         **overrides: Preset fields to replace.
 
     Returns:
         An ``ACTConfig`` whose inputs are the masked features.
     """
+    from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
     from lerobot.policies.act import ACTConfig
 
     cfg = as_config(cfg)
@@ -178,6 +188,13 @@ def act_config(
     if features is None:
         features = layout.dataset_features(sc.image_size)
     inp, out = policy_features(cfg, features, policy_image_size(features, p.image_downsample))
+    extra = {}
+    if not images:
+        inp = {k: f for k, f in inp.items() if f.type is not FeatureType.VISUAL}
+    if env_state_dim is not None:
+        inp[ENV_STATE_KEY] = PolicyFeature(FeatureType.ENV, (int(env_state_dim),))
+        modes = ("VISUAL", "STATE", "ENV", "ACTION")
+        extra["normalization_mapping"] = {m: NormalizationMode.MEAN_STD for m in modes}
     return ACTConfig(
         input_features=inp,
         output_features=out,
@@ -201,6 +218,7 @@ def act_config(
         optimizer_lr=p.lr,
         optimizer_lr_backbone=p.lr_backbone,
         optimizer_weight_decay=p.weight_decay,
+        **extra,
     )
 
 

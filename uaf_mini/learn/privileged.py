@@ -18,41 +18,65 @@ policies get ``env_state``).
 from __future__ import annotations
 
 import json
+import logging
 import time
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from uaf_mini import layout
 from uaf_mini.ablation.naming import parse
+from uaf_mini.learn import engine
+from uaf_mini.learn.policy import ENV_STATE_KEY, act_config, build_policy, gradient_step, make_optimizer
+from uaf_mini.learn.presets import ActPreset
+
+logger = logging.getLogger(__name__)
 
 MARKER_FILE = "uaf_privileged.json"
-ENV_STATE_KEY = "observation.environment_state"
 ENV_STATE_NAMES = ("cube_x", "cube_y", "cube_yaw")
 #: The proprioceptive part: the state of policy A (joint positions and the camera pan/tilt).
 STATE_CONFIG = "A"
+#: The policy name of the run (``uaf train --policy privileged``).
+POLICY = "privileged"
 
-
-@dataclass(frozen=True)
-class PrivilegedPreset:
-    """Settings of the privileged run (a small ACT; no backbone)."""
-
-    chunk_size: int = 20
-    n_action_steps: int = 10
-    dim_model: int = 128
-    n_heads: int = 4
-    dim_feedforward: int = 512
-    n_encoder_layers: int = 2
-    n_decoder_layers: int = 1
-    n_vae_encoder_layers: int = 2
-    latent_dim: int = 16
-    kl_weight: float = 10.0
-    lr: float = 1e-4
-    batch_size: int = 32
-    steps: int = 3000
-    val_fraction: float = 0.1
+#: The privileged run's ACT and training settings: a small ACT without backbone, the same at every
+#: scale (a fixed diagnostic that trains in minutes on the course CPU). Temporal ensembling off,
+#: chunks of 20 executed 10 at a time; 4 CVAE encoder layers (lerobot's default). The held-out
+#: episodes are validated whole, in batches of :data:`VAL_BATCH`, after the last step (and every
+#: ``val_every`` steps), so ``val_batches`` does not apply.
+PRIVILEGED_PRESET = ActPreset(
+    chunk_size=20,
+    n_action_steps=10,
+    temporal_ensemble_coeff=None,
+    dim_model=128,
+    n_heads=4,
+    dim_feedforward=512,
+    n_encoder_layers=2,
+    n_decoder_layers=1,
+    n_vae_encoder_layers=4,
+    latent_dim=16,
+    kl_weight=10.0,
+    dropout=0.1,
+    lr=1e-4,
+    lr_backbone=1e-5,
+    weight_decay=1e-4,
+    batch_size=32,
+    steps=3000,
+    pretrained_backbone=False,
+    grad_clip=10.0,
+    log_every=25,
+    val_every=3000,
+    checkpoint_every=500,
+    val_fraction=0.1,
+    backbone_norm="frozen",
+)
+#: Preset fields without meaning for a policy that sees no image (``uaf train`` refuses their flags).
+NOT_APPLICABLE = ("pretrained_backbone", "lr_backbone", "image_downsample", "backbone_norm", "val_batches")
+#: Held-out frames per forward pass of the validation.
+VAL_BATCH = 256
 
 
 def pose_of_episode(meta: dict) -> np.ndarray:
@@ -62,6 +86,7 @@ def pose_of_episode(meta: dict) -> np.ndarray:
 
 
 def _load_frames(root: Path):
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     from uaf_mini.ablation.masking import state_indices, state_names_of
@@ -72,8 +97,6 @@ def _load_frames(root: Path):
         pq.read_table(p, columns=[layout.STATE_KEY, layout.ACTION_KEY, "episode_index", "frame_index"])
         for p in sorted((root / "data").rglob("*.parquet"))
     ]
-    import pyarrow as pa
-
     t = pa.concat_tables(tables)
     n = t.num_rows
     state = np.asarray(
@@ -88,7 +111,7 @@ def _load_frames(root: Path):
     if meta and next(iter(meta.values())).get("task") != "cube_in_box":
         raise ValueError("the privileged policy exists for cube_in_box only")
     env_state = np.stack([pose_of_episode(meta[int(e)]) for e in ep])
-    return state[:, idx], env_state, action, ep
+    return state[:, idx], env_state, action, ep, info["features"]
 
 
 def _stats(x: np.ndarray) -> dict:
@@ -100,176 +123,342 @@ def _stats(x: np.ndarray) -> dict:
     }
 
 
+def privileged_preset(
+    preset: ActPreset | None = None, overrides: dict[str, Any] | None = None, steps: int | None = None
+) -> ActPreset:
+    """The preset of a privileged run: :data:`PRIVILEGED_PRESET` (or ``preset``) with overrides applied.
+
+    Raises:
+        ValueError: An override of a field in :data:`NOT_APPLICABLE`, an unknown field, or a value the
+            preset refuses.
+    """
+    given = sorted(k for k, v in (overrides or {}).items() if v is not None and k in NOT_APPLICABLE)
+    if given:
+        flags = ", ".join("--" + k.replace("_", "-") for k in given)
+        raise ValueError(
+            f"{flags}: not a setting of the privileged diagnostic (it sees no image and validates every "
+            f"held-out frame); drop {'it' if len(given) == 1 else 'them'}"
+        )
+    return engine.resolve_preset(None, preset or PRIVILEGED_PRESET, overrides, steps, cached_maps=False)
+
+
+def privileged_identity(dataset_root: str | Path, scale: str, seed: int, p: ActPreset) -> dict:
+    """What a ``--resume`` of a privileged run must match (as for every policy: the preset but ``steps``)."""
+    return engine.run_identity(POLICY, Path(dataset_root), scale, seed, p)
+
+
+@dataclass
+class _Run:
+    """Everything one call of :func:`train_privileged` works with, filled in stage by stage."""
+
+    p: ActPreset
+    scale: str
+    seed: int
+    root: Path
+    out: Path
+    identity: dict
+    prev: dict | None
+    n_threads: int
+    device: str = "cpu"
+    frames: Any = None  # (state, env_state, action, episode of every frame)
+    split: Any = None
+    train_rows: Any = None
+    val_rows: Any = None
+    ends: dict = field(default_factory=dict)
+    recording: dict = field(default_factory=dict)
+    policy: Any = None
+    pre: Any = None
+    post: Any = None
+    optimizer: Any = None
+    sampler: Any = None
+    start_step: int = 0
+    wall_before: float = 0.0
+    ckpt: Path | None = None
+    log: Any = None
+    last_val: float | None = None
+    step: int = 0
+    wall: float = 0.0
+
+
 def train_privileged(
     dataset_root: str | Path,
     out_dir: str | Path,
     seed: int = 0,
     steps: int | None = None,
-    preset: PrivilegedPreset | None = None,
+    preset: ActPreset | None = None,
     progress: bool = True,
     command: str | None = None,
+    *,
+    scale: str | None = None,
+    resume: bool = False,
+    overrides: dict[str, Any] | None = None,
+    threads: int | None = None,
+    device: str = "cpu",
+    verbose: bool = True,
+    callback=None,
 ) -> dict:
-    """Train the privileged ACT on a ``cube_in_box`` master dataset.
+    """Train the privileged ACT on a ``cube_in_box`` master dataset, through the training engine.
 
     Args:
         dataset_root: The master dataset.
-        out_dir: New folder for the run (``final/`` holds the checkpoint).
+        out_dir: Run folder (``final/`` holds the checkpoint); absent or empty unless ``resume``.
         seed: Seed of the initialisation, batch order and episode split.
         steps: Gradient steps (default: the preset's).
-        preset: Settings.
+        preset: Settings (default: :data:`PRIVILEGED_PRESET`).
         progress: Show a progress bar.
+        command: The command line for the manifest.
+        scale: The scale the run belongs to (``None`` reads ``UAF_SCALE``): recorded, checked against
+            the dataset's and part of the resume identity; the preset is the same at every scale.
+        resume: Continue from the newest checkpoint in ``out_dir``.
+        overrides: Preset fields to replace (e.g. ``{"batch_size": 4}``).
+        threads: Torch threads (default: :func:`uaf_mini.learn.policy.set_torch_threads`).
+        device: Torch device (``auto``: a GPU if there is one).
+        verbose: Log what is trained.
+        callback: Called as ``callback(step, info)`` after every step; may raise ``KeyboardInterrupt``.
 
     Returns:
         The run summary (also written to ``summary.json``).
-    """
-    from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
-    from lerobot.policies import make_pre_post_processors
-    from lerobot.policies.act import ACTConfig, ACTPolicy
-    from tqdm import tqdm
 
+    Raises:
+        FileExistsError: ``out_dir`` holds something and ``resume`` is false.
+        ValueError: A resume with other settings, or a preset field that does not apply.
+        KeyboardInterrupt: On Ctrl-C; the newest checkpoint is kept.
+    """
+    t = _settings(dataset_root, out_dir, seed, steps, preset, scale, resume, overrides, threads)
+    _load(t)
+    _build(t, device)
+    _resume(t, resume, verbose)
+    _write_run_info(t, verbose)
+    _loop(t, progress, callback)
+    return _finish(t, command, dataset_root, out_dir)
+
+
+def _settings(dataset_root, out_dir, seed, steps, preset, scale, resume, overrides, threads) -> _Run:
+    """Preset, identity and run folder: what can fail before the frames are loaded."""
+    from uaf_mini.scale import get_scale
+
+    p = privileged_preset(preset, overrides, steps)
+    sc = get_scale(scale)
+    root, out = Path(dataset_root), Path(out_dir)
+    identity = privileged_identity(root, sc.name, seed, p)
+    prev = engine.check_run_dir(out, resume, identity)
+    last = engine.latest_checkpoint(out / "checkpoints") if resume else None
+    if last is not None and p.steps < int(last.name):
+        raise engine.fewer_steps(out, int(last.name), p.steps)
+    return _Run(p, sc.name, int(seed), root, out, identity, prev, engine.resume_threads(threads, prev))
+
+
+def _load(t: _Run) -> None:
+    """The frames (state, cube pose, actions), the episode split and each episode's last row."""
     from uaf_mini.ablation.masking import split_episodes
     from uaf_mini.dataset.metadata import recording_info
 
-    p = preset or PrivilegedPreset()
-    if steps is not None:
-        p = replace(p, steps=int(steps))
-    root, out = Path(dataset_root), Path(out_dir)
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"{out} exists and is not empty; choose another folder")
-    state, env_state, action, ep = _load_frames(root)
-    n_ep = int(ep.max()) + 1
-    split = split_episodes(n_ep, p.val_fraction, seed)
-    train_rows = np.nonzero(np.isin(ep, split.train))[0]
-    val_rows = np.nonzero(np.isin(ep, split.val))[0]
-    # Action chunks with padding past each episode's end.
-    ends = {int(e): int(np.nonzero(ep == e)[0].max()) for e in np.unique(ep)}
-    offs = np.arange(p.chunk_size)
+    state, env_state, action, ep, features = _load_frames(t.root)
+    t.frames = (state, env_state, action, ep, features)
+    t.split = split_episodes(int(ep.max()) + 1, t.p.val_fraction, t.seed)
+    t.train_rows = np.nonzero(np.isin(ep, t.split.train))[0]
+    t.val_rows = np.nonzero(np.isin(ep, t.split.val))[0]
+    if len(t.train_rows) < t.p.batch_size:
+        raise ValueError(
+            f"the training episodes of {t.root} hold {len(t.train_rows)} frames, fewer than one batch of "
+            f"{t.p.batch_size}; pass a --batch-size of at most {len(t.train_rows)}"
+        )
+    t.ends = {int(e): int(np.nonzero(ep == e)[0].max()) for e in np.unique(ep)}
+    t.recording = recording_info(t.root)
+    engine.scale_warning(t.recording, t.scale, t.root)
 
-    def batch(rows):
-        q = rows[:, None] + offs[None, :]
-        end = np.array([ends[int(ep[r])] for r in rows])[:, None]
-        pad = q > end
-        q = np.minimum(q, end)
-        return {
-            layout.STATE_KEY: torch.from_numpy(state[rows]),
-            ENV_STATE_KEY: torch.from_numpy(env_state[rows]),
-            layout.ACTION_KEY: torch.from_numpy(action[q]),
-            f"{layout.ACTION_KEY}_is_pad": torch.from_numpy(pad),
-        }
 
-    cfg = ACTConfig(
-        input_features={
-            layout.STATE_KEY: PolicyFeature(FeatureType.STATE, (state.shape[1],)),
-            ENV_STATE_KEY: PolicyFeature(FeatureType.ENV, (env_state.shape[1],)),
-        },
-        output_features={layout.ACTION_KEY: PolicyFeature(FeatureType.ACTION, (layout.ACTION_DIM,))},
-        device="cpu",
-        push_to_hub=False,
-        chunk_size=p.chunk_size,
-        n_action_steps=p.n_action_steps,
-        dim_model=p.dim_model,
-        n_heads=p.n_heads,
-        dim_feedforward=p.dim_feedforward,
-        n_encoder_layers=p.n_encoder_layers,
-        n_decoder_layers=p.n_decoder_layers,
-        latent_dim=p.latent_dim,
-        kl_weight=p.kl_weight,
-        optimizer_lr=p.lr,
-        pretrained_backbone_weights=None,
-        normalization_mapping={
-            "VISUAL": NormalizationMode.MEAN_STD,
-            "STATE": NormalizationMode.MEAN_STD,
-            "ENV": NormalizationMode.MEAN_STD,
-            "ACTION": NormalizationMode.MEAN_STD,
-        },
+def _batch(t: _Run, rows: np.ndarray) -> dict:
+    """The raw batch of some rows: state, cube pose, and action chunks padded past each episode's end."""
+    state, env_state, action, ep, _ = t.frames
+    q = rows[:, None] + np.arange(t.p.chunk_size)[None, :]
+    end = np.array([t.ends[int(ep[r])] for r in rows])[:, None]
+    pad = q > end
+    q = np.minimum(q, end)
+    return {
+        layout.STATE_KEY: torch.from_numpy(state[rows]),
+        ENV_STATE_KEY: torch.from_numpy(env_state[rows]),
+        layout.ACTION_KEY: torch.from_numpy(action[q]),
+        f"{layout.ACTION_KEY}_is_pad": torch.from_numpy(pad),
+    }
+
+
+def _build(t: _Run, device: str) -> None:
+    """The ACT config (from the builder every policy uses), policy, processors, optimiser and sampler."""
+    from uaf_mini.utils.arguments import resolve_device
+
+    state, env_state, action, _, features = t.frames
+    t.device = resolve_device(device)
+    config = act_config(
+        STATE_CONFIG,
+        features=features,
+        preset=t.p,
+        device=t.device,
+        images=False,
+        env_state_dim=env_state.shape[1],
     )
-    torch.manual_seed(seed)
-    policy = ACTPolicy(cfg)
+    rows = t.train_rows
     stats = {
-        layout.STATE_KEY: _stats(state[train_rows]),
-        ENV_STATE_KEY: _stats(env_state[train_rows]),
-        layout.ACTION_KEY: _stats(action[train_rows]),
+        layout.STATE_KEY: _stats(state[rows]),
+        ENV_STATE_KEY: _stats(env_state[rows]),
+        layout.ACTION_KEY: _stats(action[rows]),
     }
-    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
-    opt = torch.optim.AdamW(policy.parameters(), lr=p.lr, weight_decay=1e-4, fused=True)
-    rng = np.random.default_rng(seed)
-    policy.train()
-    t0 = time.time()
-    log = []
-    for step in tqdm(range(1, p.steps + 1), desc="train privileged", disable=not progress):
-        rows = rng.choice(train_rows, p.batch_size, replace=False)
-        loss, info = policy.forward(pre(batch(rows)))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
-        opt.step()
-        if step % 25 == 0 or step == p.steps:
-            log.append({"step": step, "l1": float(info["l1_loss"])})
-    policy.eval()
-    with torch.no_grad():
-        val = (
-            [
-                float(policy.forward(pre(batch(val_rows[s : s + 256])))[1]["l1_loss"])
-                for s in range(0, len(val_rows), 256)
-            ]
-            if len(val_rows)
-            else []
-        )
-    final = out / "final"
-    final.mkdir(parents=True)
-    policy.save_pretrained(final)
-    pre.save_pretrained(final)
-    post.save_pretrained(final)
-    (final / MARKER_FILE).write_text(
-        json.dumps(
-            {
-                "state_config": STATE_CONFIG,
-                "env_state": list(ENV_STATE_NAMES),
-                "task": "cube_in_box",
-                "dataset": str(root.resolve()),
-            }
-        )
-    )
-    summary = {
-        "policy": "privileged",
-        "steps": p.steps,
-        "batch_size": p.batch_size,
-        "wall_time_s": time.time() - t0,
-        "first_l1": log[0]["l1"],
-        "final_l1": log[-1]["l1"],
-        "final_val_l1": float(np.mean(val)) if val else None,
-        "train_frames": int(len(train_rows)),
-        "n_episodes": n_ep,
-        "preset": p.__dict__,
-        "split": {"train": list(map(int, split.train)), "val": list(map(int, split.val))},
+    engine.seed_everything(t.seed)
+    t.policy, t.pre, t.post = build_policy(config, stats, backbone_norm="frozen")
+    t.policy.to(t.device)
+    t.optimizer = make_optimizer(t.policy)
+    t.sampler = np.random.default_rng(t.seed)  # the batch order: one draw per step
+
+
+def _resume(t: _Run, resume: bool, verbose: bool) -> None:
+    """Load the newest checkpoint (weights, optimiser, random state, the sampler's state), if resuming."""
+    t.ckpt = engine.latest_checkpoint(t.out / "checkpoints") if resume else None
+    if t.ckpt is None:
+        if resume and verbose:
+            logger.info(f"[train] no checkpoint in {t.out}; starting {POLICY} from scratch")
+        return
+    state = engine.restore_policy(t.ckpt, t.policy, t.optimizer, t.device)
+    t.sampler.bit_generator.state = state["sampler"]
+    t.start_step, t.wall_before = state["step"], state["wall_time_s"]
+    if verbose:
+        logger.info(f"[train] resuming {POLICY} from {t.ckpt} (step {t.start_step})")
+
+
+def _write_run_info(t: _Run, verbose: bool) -> None:
+    """``run.json`` (the run's identity and sizes) and the log, continued on resume."""
+    t.out.mkdir(parents=True, exist_ok=True)
+    info = {
+        **t.identity,
+        "description": "no camera; the joint state of A and the cube's start pose",
+        "state_config": STATE_CONFIG,
+        "env_state": list(ENV_STATE_NAMES),
+        "n_episodes": int(len(t.ends)),
+        "split": asdict(t.split),
+        "train_frames": int(len(t.train_rows)),
+        "val_frames": int(len(t.val_rows)),
+        "preset": t.p.to_dict(),
+        "threads": t.n_threads,
+        "device": t.device,
+        "torch": torch.__version__,
+        "dataset_sim_fingerprint": t.recording.get("sim_fingerprint"),
     }
-    (out / "run.json").write_text(
-        json.dumps(
-            {
-                "policy": "privileged",
-                "dataset": str(root.resolve()),
-                "seed": int(seed),
-                "scale": recording_info(root).get("scale"),
-                **summary,
-            },
-            indent=1,
+    from uaf_mini.utils.files import write_json_atomic
+
+    write_json_atomic(t.out / "run.json", info, indent=1)
+    t.log = engine.RunLog(t.out / "log.csv", keep_until_step=t.start_step if t.ckpt is not None else None)
+    if verbose:
+        logger.info(
+            f"[train] {POLICY}: {len(t.train_rows)} train / {len(t.val_rows)} val frames; "
+            f"steps {t.start_step}->{t.p.steps}, batch {t.p.batch_size}, {t.n_threads} thread(s), {t.device}"
         )
+
+
+@torch.no_grad()
+def _validation_l1(t: _Run) -> float | None:
+    """Mean over batches of :data:`VAL_BATCH` held-out frames of the L1 in eval mode; ``None`` without any."""
+    if not len(t.val_rows):
+        return None
+    was_training = t.policy.training
+    t.policy.eval()
+    rows = t.val_rows
+    val = [
+        float(t.policy.forward(t.pre(_batch(t, rows[s : s + VAL_BATCH])))[1]["l1_loss"])
+        for s in range(0, len(rows), VAL_BATCH)
+    ]
+    t.policy.train(was_training)
+    return float(np.mean(val))
+
+
+def _save_files(t: _Run, directory: Path) -> None:
+    """The policy, its processors and :data:`MARKER_FILE`."""
+    engine.save_policy_files(directory, t.policy, t.pre, t.post)
+    marker = {
+        "state_config": STATE_CONFIG,
+        "env_state": list(ENV_STATE_NAMES),
+        "task": "cube_in_box",
+        "dataset": str(t.root.resolve()),
+    }
+    (directory / MARKER_FILE).write_text(json.dumps(marker))
+
+
+def _loop(t: _Run, progress: bool, callback) -> None:
+    """The gradient steps through the engine: logging, validation, checkpoints, Ctrl-C safety."""
+    p = t.p
+
+    def validate(step: int) -> float | None:
+        if not engine.due(step, p.val_every, p.steps):
+            return None
+        t.last_val = _validation_l1(t)
+        return t.last_val
+
+    def checkpoint(step: int, wall: float) -> Path:
+        return engine.save_checkpoint(
+            t.out / "checkpoints" / f"{step:06d}",
+            step,
+            t.optimizer,
+            wall,
+            lambda tmp: _save_files(t, tmp),
+            engine.tensor_bytes(t.policy.state_dict()),
+            extra={"sampler": t.sampler.bit_generator.state},
+        )
+
+    job = engine.Job(
+        name=f"train {POLICY}",
+        steps=p.steps,
+        batch_size=p.batch_size,
+        draw=lambda step: t.pre(_batch(t, t.sampler.choice(t.train_rows, p.batch_size, replace=False))),
+        update=lambda batch: gradient_step(t.policy, t.optimizer, batch, p.grad_clip),
+        optimizer=t.optimizer,
+        log_every=p.log_every,
+        checkpoint_every=p.checkpoint_every,
+        checkpoint=checkpoint,
+        start_step=t.start_step,
+        wall_before=t.wall_before,
+        steps_per_epoch=len(t.train_rows) / p.batch_size,
+        validate=validate,
+        last_checkpoint=t.ckpt,
     )
-    with (out / "log.csv").open("w") as f:
-        f.write("step,l1,val_l1\n" + "".join(f"{r['step']},{r['l1']:.6g},\n" for r in log))
-        f.write(f"{p.steps},{log[-1]['l1']:.6g},{summary['final_val_l1']}\n" if val else "")
+    t.policy.train()
+    outcome = engine.run(job, t.log, progress, callback)
+    t.step, t.wall = outcome.step, outcome.wall_time_s
+
+
+def _finish(t: _Run, command: str | None, dataset_root, out_dir) -> dict:
+    """The final policy folder and ``summary.json`` with its manifest."""
+    from uaf_mini.utils.files import write_json_atomic
     from uaf_mini.utils.manifest import make_manifest
 
-    recording = recording_info(root)
-    scale = recording.get("scale") or "course"
-    summary["manifest"] = make_manifest(
-        command or f"uaf train --policy privileged --dataset {dataset_root} --out {out_dir} --seed {seed}",
-        scale,
-        int(seed),
-        summary["wall_time_s"],
-        sim_fingerprint=recording.get("sim_fingerprint"),  # the data's: learning builds no scene
+    engine.write_folder_atomically(
+        t.out / "final",
+        "the final policy",
+        engine.tensor_bytes(t.policy.state_dict()),
+        lambda tmp: _save_files(t, tmp),
     )
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    l1s = t.log.column("l1")
+    summary = {
+        "policy": POLICY,
+        "scale": t.scale,
+        "seed": t.seed,
+        "steps": t.step,
+        "batch_size": t.p.batch_size,
+        "wall_time_s": t.wall,
+        "first_l1": l1s[0] if l1s else None,
+        "final_l1": l1s[-1] if l1s else None,
+        "final_val_l1": t.last_val,
+        "train_frames": int(len(t.train_rows)),
+        "n_episodes": int(len(t.ends)),
+        "preset": t.p.to_dict(),
+        "split": asdict(t.split),
+        "device": t.device,
+    }
+    summary["manifest"] = make_manifest(
+        command or f"uaf train --policy privileged --dataset {dataset_root} --out {out_dir} --seed {t.seed}",
+        t.scale,
+        t.seed,
+        t.wall,
+        sim_fingerprint=t.recording.get("sim_fingerprint"),  # the data's: learning builds no scene
+    )
+    write_json_atomic(t.out / "summary.json", summary, indent=1)
     return summary
 
 

@@ -23,16 +23,10 @@ machine with the same number of threads.
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import logging
 import math
-import random
-import shutil
-import time
-import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +36,26 @@ import torch
 from uaf_mini import layout
 from uaf_mini.ablation.masking import as_config, policy_image_size, split_episodes
 from uaf_mini.ablation.naming import TABLE_I_POLICIES, TABLE_I_RUNS
-from uaf_mini.learn.backbone_norm import frozen_batchnorm, has_trainable_batchnorm, load_into_trainable
+from uaf_mini.learn import engine
+from uaf_mini.learn.backbone_norm import has_trainable_batchnorm
+from uaf_mini.learn.engine import (  # noqa: F401  (DiskFullError, LOG_COLUMNS, STATE_FILE, read_log: public here too)
+    LOG_COLUMNS,
+    RESUMABLE_FIELDS,
+    STATE_FILE,
+    DiskFullError,
+    RunLog,
+    check_run_dir,
+    fewer_steps,
+    read_log,
+    resolve_preset,
+    resume_threads,
+    run_identity,
+    save_policy_files,
+    scale_warning,
+    seed_everything,
+    tensor_bytes,
+    write_folder_atomically,
+)
 from uaf_mini.learn.loader import MaskedDataset
 from uaf_mini.learn.policy import (
     act_config,
@@ -50,29 +63,14 @@ from uaf_mini.learn.policy import (
     count_parameters,
     gradient_step,
     make_optimizer,
-    set_torch_threads,
     token_count,
     write_sensor_file,
 )
-from uaf_mini.learn.presets import ActPreset, get_preset
+from uaf_mini.learn.presets import ActPreset
 from uaf_mini.scale import get_scale
-from uaf_mini.utils.files import DamagedFileError, read_json, reading
+from uaf_mini.utils.files import DamagedFileError, read_json, reading, write_json_atomic
 
 logger = logging.getLogger(__name__)
-
-LOG_COLUMNS = (
-    "step",
-    "epoch",
-    "loss",
-    "l1",
-    "kl",
-    "lr",
-    "samples_per_s",
-    "data_wait_frac",
-    "wall_time_s",
-    "val_l1",
-)
-STATE_FILE = "training_state.pt"
 
 
 @dataclass(frozen=True)
@@ -121,155 +119,31 @@ def batch_rows(train_rows: np.ndarray, batch_size: int, seed: int, step: int) ->
 
 # ------------------------------------------------------------- checkpoints
 def _save_lerobot(directory: Path, policy, pre, post, cfg, extra: dict) -> None:
-    # Trained BatchNorm layers are written as lerobot's FrozenBatchNorm2d with
-    # their running statistics, so plain ACTPolicy.from_pretrained reloads it.
-    with frozen_batchnorm(policy):
-        policy.save_pretrained(directory)
-    pre.save_pretrained(directory)
-    post.save_pretrained(directory)
+    save_policy_files(directory, policy, pre, post)
     write_sensor_file(directory, cfg, extra)
-
-
-def _rng_state() -> dict:
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": np.random.get_state(),
-        "python": random.getstate(),
-    }
-
-
-def _set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
-
-
-class DiskFullError(OSError):
-    """Not enough free disk space to write a checkpoint or the final policy."""
-
-
-def _tensor_bytes(obj) -> int:
-    if isinstance(obj, torch.Tensor):
-        return obj.numel() * obj.element_size()
-    if isinstance(obj, dict):
-        return sum(_tensor_bytes(v) for v in obj.values())
-    if isinstance(obj, (list, tuple)):
-        return sum(_tensor_bytes(v) for v in obj)
-    return 0
-
-
-def _free_bytes(directory: Path) -> int:
-    return shutil.disk_usage(directory).free
-
-
-def _disk_full(directory: Path, what: str, needed: int, free: int) -> DiskFullError:
-    return DiskFullError(
-        f"not enough disk space to write {what} in {directory}: it needs about "
-        f"{needed / 1e6:.0f} MB and {free / 1e6:.0f} MB are free. Free some space (or train into an "
-        "--out folder on another disk) and rerun with --resume; everything saved before is kept."
-    )
-
-
-def _write_atomically(target: Path, what: str, needed: int, write: Callable[[Path], None]) -> None:
-    """Write a folder through ``write(tmp)`` into a temporary sibling, then rename it to ``target``.
-
-    The free space is checked first (``needed`` bytes plus a margin). On any
-    failure the temporary folder is removed and ``target`` is left as it was; a
-    failure while the disk is (nearly) full is reported as :class:`DiskFullError`
-    instead of torch's terse "unexpected pos" or "file write failed".
-    """
-    parent = target.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    needed = int(needed * 1.05) + 8_000_000  # processors, configs, zip headers
-    free = _free_bytes(parent)
-    if free < needed:
-        raise _disk_full(parent, what, needed, free)
-    tmp = parent / f".tmp-{target.name}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    try:
-        write(tmp)
-    except (OSError, RuntimeError) as err:
-        shutil.rmtree(tmp, ignore_errors=True)
-        free = _free_bytes(parent)
-        if free < needed:
-            raise _disk_full(parent, what, needed, free) from err
-        raise
-    except BaseException:  # Ctrl-C: no half-written folder is left behind
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if target.exists():  # two renames: at no moment is neither the old nor the new folder there
-        old = parent / f".old-{target.name}"
-        if old.exists():
-            shutil.rmtree(old)
-        target.rename(old)
-        tmp.rename(target)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        tmp.rename(target)
 
 
 def save_checkpoint(
     run_dir: Path, step: int, policy, pre, post, optimizer, cfg, wall_time_s: float, extra: dict
 ) -> Path:
-    """Write ``checkpoints/<step>`` atomically (temporary folder, then rename).
+    """Write ``checkpoints/<step>`` atomically (:func:`uaf_mini.learn.engine.save_checkpoint`).
 
     Raises:
         DiskFullError: the disk has too little free space; earlier checkpoints are untouched.
     """
-    final = run_dir / "checkpoints" / f"{step:06d}"
-    state = {
-        "step": step,
-        "optimizer": optimizer.state_dict(),
-        "rng": _rng_state(),
-        "wall_time_s": wall_time_s,
-    }
-
-    def write(tmp: Path) -> None:
-        _save_lerobot(tmp, policy, pre, post, cfg, extra)
-        torch.save(state, tmp / STATE_FILE)
-
-    needed = _tensor_bytes(policy.state_dict()) + _tensor_bytes(state["optimizer"])
-    _write_atomically(final, f"checkpoint {step}", needed, write)
-    return final
+    return engine.save_checkpoint(
+        run_dir / "checkpoints" / f"{step:06d}",
+        step,
+        optimizer,
+        wall_time_s,
+        lambda tmp: _save_lerobot(tmp, policy, pre, post, cfg, extra),
+        tensor_bytes(policy.state_dict()),
+    )
 
 
 def latest_checkpoint(run_dir: str | Path) -> Path | None:
     """Return the newest complete checkpoint folder of a run, or ``None``."""
-    root = Path(run_dir) / "checkpoints"
-    if not root.is_dir():
-        return None
-    done = [p for p in root.iterdir() if p.is_dir() and p.name.isdigit() and (p / STATE_FILE).is_file()]
-    return max(done, key=lambda p: int(p.name)) if done else None
-
-
-# ------------------------------------------------------------------- log
-class _CsvLog:
-    def __init__(self, path: Path, keep_until_step: int | None) -> None:
-        self.path = path
-        rows = []
-        if keep_until_step is not None and path.is_file():
-            with path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(r["step"]) <= keep_until_step]
-        with path.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=LOG_COLUMNS)
-            w.writeheader()
-            w.writerows(rows)
-        self.rows = rows
-
-    def write(self, row: dict) -> None:
-        row = {k: row.get(k, "") for k in LOG_COLUMNS}
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=LOG_COLUMNS).writerow(row)
-        self.rows.append(row)
-
-
-def read_log(run_dir: str | Path):
-    """Return a run's ``log.csv`` as a pandas DataFrame."""
-    import pandas as pd
-
-    return pd.read_csv(Path(run_dir) / "log.csv")
+    return engine.latest_checkpoint(Path(run_dir) / "checkpoints")
 
 
 # ------------------------------------------------------------------ train
@@ -313,63 +187,6 @@ def _maybe_cached(policy, features):
     from uaf_mini.learn.encoder import cached_backbone
 
     return cached_backbone(policy)
-
-
-#: Preset fields that may differ on resume: a run can be extended to more steps.
-RESUMABLE_FIELDS = ("steps",)
-
-
-def run_identity(
-    policy: str, dataset_root: Path, scale: str, seed: int, preset: ActPreset, encoder: dict | None = None
-) -> dict:
-    """What must be equal for ``--resume`` to continue a run (the whole preset but ``steps``, the encoder)."""
-    fixed = {k: v for k, v in preset.to_dict().items() if k not in RESUMABLE_FIELDS}
-    identity = {
-        "policy": policy,
-        "dataset": str(Path(dataset_root).resolve()),
-        "scale": scale,
-        "seed": int(seed),
-        "preset_fixed": fixed,
-        "encoder": encoder,  # None: end to end
-    }
-    return identity
-
-
-def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
-    """Refuse to overwrite; on resume, check the run matches. Returns run.json or None."""
-    if run_dir.exists() and not run_dir.is_dir():
-        raise FileExistsError(f"--out {run_dir} is a file; give a folder for the training run")
-    run_json = run_dir / "run.json"
-    if resume:
-        if not run_json.is_file():
-            if run_dir.exists() and any(run_dir.iterdir()):
-                raise FileExistsError(f"{run_dir} is not a uaf training run (no run.json); cannot resume")
-            return None
-        info = read_json(run_json, f"restore it, or start the run again in another --out than {run_dir}")
-        if "preset_fixed" not in info and "preset" in info:  # runs written before preset_fixed existed
-            info["preset_fixed"] = {k: v for k, v in info["preset"].items() if k not in RESUMABLE_FIELDS}
-        diff = {k: (info.get(k), v) for k, v in identity.items() if info.get(k) != v}
-        if "preset_fixed" in diff:
-            a, b = diff.pop("preset_fixed")
-            a, b = a or {}, b or {}
-            for k in sorted(set(a) | set(b)):
-                if a.get(k) != b.get(k):
-                    diff[f"preset.{k}"] = (a.get(k), b.get(k))
-        if diff:
-            desc = ", ".join(f"{k}: run has {a!r}, asked {b!r}" for k, (a, b) in diff.items())
-            raise ValueError(f"cannot resume {run_dir}: it was started with different settings ({desc})")
-        return info
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if not run_json.is_file():
-            raise FileExistsError(
-                f"{run_dir} already exists, is not empty and holds no training run (no run.json); "
-                "choose another --out"
-            )
-        raise FileExistsError(
-            f"{run_dir} already exists and is not empty; pass --resume (resume=True) to continue "
-            "that run, or choose another --out"
-        )
-    return None
 
 
 def train_policy(
@@ -424,21 +241,10 @@ def train_policy(
             or a resume with different settings.
         KeyboardInterrupt: On Ctrl-C; the newest checkpoint is kept.
     """
-    t = _prepare(
-        policy_name,
-        dataset_root,
-        out_dir,
-        scale,
-        seed,
-        steps,
-        resume,
-        preset,
-        overrides,
-        threads,
-        device,
-        verbose,
-        encoder,
+    t = _settings(
+        policy_name, dataset_root, out_dir, scale, seed, steps, resume, preset, overrides, threads, encoder
     )
+    _load_data(t, device, verbose)
     _build(t)
     _resume(t, resume, verbose)
     _write_run_info(t, verbose)
@@ -459,7 +265,7 @@ class _Session:
     identity: dict
     prev: dict | None
     n_threads: int
-    device: str
+    device: str = "cpu"
     meta: Any = None
     split: Any = None
     image_size: Any = None
@@ -485,120 +291,111 @@ class _Session:
     step: int = 0
     wall: float = 0.0
     encoder_dir: Path | None = None
+    encoder_info: dict | None = None
     features: Any = None
 
 
-def _prepare(
-    policy_name,
-    dataset_root,
-    out_dir,
-    scale,
-    seed,
-    steps,
-    resume,
-    preset,
-    overrides,
-    threads,
-    device,
-    verbose,
-    encoder=None,
+def _settings(
+    policy_name, dataset_root, out_dir, scale, seed, steps, resume, preset, overrides, threads, encoder
 ) -> _Session:
-    """Settings, run folder and data: everything that can fail before a model is built."""
+    """Settings and run folder: what can fail before any data is loaded."""
     cfg = as_config(policy_name)
     sc = get_scale(scale)
-    # None means "keep the preset's value"; "off" switches an optional field off.
-    overrides = {k: (None if v == "off" else v) for k, v in (overrides or {}).items() if v is not None}
-    if steps is not None:
-        overrides["steps"] = int(steps)
-    unknown = set(overrides) - set(ActPreset.__dataclass_fields__)
-    if unknown:
-        raise ValueError(f"unknown preset field(s) {sorted(unknown)}")
-    p = replace(
-        preset if preset is not None else get_preset(sc, cached_maps=encoder is not None), **overrides
-    )
-    dataset_root = Path(dataset_root)
-    run_dir = Path(out_dir)
-    enc_id = None
+    p = resolve_preset(sc, preset, overrides, steps, cached_maps=encoder is not None)
+    dataset_root, run_dir = Path(dataset_root), Path(out_dir)
+    enc_id = enc_info = None
     if encoder is not None:
         from uaf_mini.learn.encoder import read_info
 
         enc_info = read_info(encoder)
         enc_id = {"dir": str(Path(encoder).resolve()), "backbone_sha256": enc_info["backbone_sha256"]}
     identity = run_identity(str(cfg), dataset_root, sc.name, seed, p, enc_id)
-    prev = _check_run_dir(run_dir, resume, identity)
+    prev = check_run_dir(run_dir, resume, identity)
     last = latest_checkpoint(run_dir) if resume else None
     if last is not None and p.steps < int(last.name):  # before any data or model is loaded
-        raise _fewer_steps(run_dir, int(last.name), p.steps)
-    if threads is None and prev is not None and prev.get("threads"):
-        threads = int(prev["threads"])  # same thread count as before: same floating-point reductions
-    n_threads = set_torch_threads(threads)
+        raise fewer_steps(run_dir, int(last.name), p.steps)
+    t = _Session(cfg, sc, p, int(seed), dataset_root, run_dir, identity, prev, resume_threads(threads, prev))
+    if encoder is not None:
+        t.encoder_dir, t.encoder_info = Path(encoder), enc_info
+    return t
 
-    # Data first: a missing stream fails here, before any model is built.
+
+def open_dataset(dataset_root: Path):
+    """lerobot's metadata of a master dataset, after checking that its files agree with it."""
     from lerobot.datasets import LeRobotDatasetMetadata
+
+    from uaf_mini.dataset.integrity import require_consistent
 
     if not (dataset_root / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"no LeRobotDataset at {dataset_root} (meta/info.json is missing)")
-    from uaf_mini.dataset.integrity import require_consistent
-
     require_consistent(dataset_root)  # fewer frames or files than the metadata says: refuse, naming what
-    meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
-    from uaf_mini.ablation.masking import check_streams
+    return LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
 
-    check_streams(cfg, meta.features, where=f"the dataset at {dataset_root}")
-    split = split_episodes(meta.total_episodes, p.val_fraction, seed)
+
+def _load_data(t: _Session, device: str, verbose: bool) -> None:
+    """The dataset, its split and the masked view: a missing stream fails here, before any model is built."""
+    from uaf_mini.ablation.masking import check_streams
+    from uaf_mini.utils.arguments import resolve_device
+
+    cfg, p, meta = t.cfg, t.p, open_dataset(t.dataset_root)
+    check_streams(cfg, meta.features, where=f"the dataset at {t.dataset_root}")
+    split = split_episodes(meta.total_episodes, p.val_fraction, t.seed)
     lengths = dict(zip(meta.episodes["episode_index"], meta.episodes["length"]))
     train_frames = sum(int(lengths.get(e, 0)) for e in split.train)
     if train_frames < p.batch_size:  # before the frames are loaded
         raise ValueError(
-            f"the {len(split.train)} training episode(s) of {dataset_root} hold {train_frames} frames, fewer "
-            f"than one batch of {p.batch_size}; pass a --batch-size of at most {train_frames}"
+            f"the {len(split.train)} training episode(s) of {t.dataset_root} hold {train_frames} frames, "
+            f"fewer than one batch of {p.batch_size}; pass a --batch-size of at most {train_frames}"
         )
-    image_size = policy_image_size(meta.features, p.image_downsample)
-
-    torch.manual_seed(seed)
-    np.random.seed(seed)
-    random.seed(seed)
-    from uaf_mini.utils.arguments import resolve_device
-
-    dev = resolve_device(device)
-    t = _Session(cfg, sc, p, int(seed), dataset_root, run_dir, identity, prev, n_threads, dev)
-    t.meta, t.split, t.image_size = meta, split, image_size
-    t.policy_config = act_config(cfg, sc, features=meta.features, preset=p, device=t.device)
+    t.meta, t.split, t.image_size = meta, split, policy_image_size(meta.features, p.image_downsample)
+    seed_everything(t.seed)
+    t.device = resolve_device(device)
+    t.policy_config = act_config(cfg, t.sc, features=meta.features, preset=p, device=t.device)
     delta = {layout.ACTION_KEY: [i / meta.fps for i in t.policy_config.action_delta_indices]}
     t.data = MaskedDataset(
-        dataset_root,
+        t.dataset_root,
         cfg,
         delta_timestamps=delta,
         verbose=verbose,
-        image_size=image_size,
-        images=encoder is None,
+        image_size=t.image_size,
+        images=t.encoder_dir is None,
     )
-    if encoder is not None:
-        from uaf_mini.learn.encoder import FeatureCache
+    if t.encoder_dir is not None:
+        _attach_feature_cache(t, verbose)
+    _choose_rows(t)
 
-        seen = tuple(image_size or meta.features[cfg.image_keys[0]]["shape"][:2])
-        if tuple(enc_info["image_size"]) != seen:
-            raise ValueError(
-                f"the encoder in {encoder} was trained at {enc_info['image_size']} pixels, the policy sees "
-                f"{list(seen)}; train the encoder with the preset's image_downsample"
-            )
-        t.encoder_dir = Path(encoder)
-        t.features = FeatureCache(encoder, cfg.image_keys, t.data._index.numpy())
-        if verbose:
-            from uaf_mini.learn.loader import human_bytes
 
-            logger.info(
-                f"[train] {cfg}: frozen encoder {encoder}; cached maps of {len(cfg.image_keys)} camera(s) "
-                f"= {human_bytes(t.features.nbytes)}"
-            )
-    t.train_rows = t.data.rows_of_episodes(split.train)
-    t.val_rows_all = t.data.rows_of_episodes(split.val)
-    vperm = np.random.default_rng(seed).permutation(len(t.val_rows_all))
+def _attach_feature_cache(t: _Session, verbose: bool) -> None:
+    """The encoder's cached maps of the policy's cameras, checked against the image size the policy sees."""
+    from uaf_mini.learn.encoder import FeatureCache
+
+    cfg, encoder = t.cfg, t.encoder_dir
+    seen = tuple(t.image_size or t.meta.features[cfg.image_keys[0]]["shape"][:2])
+    if tuple(t.encoder_info["image_size"]) != seen:
+        raise ValueError(
+            f"the encoder in {encoder} was trained at {t.encoder_info['image_size']} pixels, the policy sees "
+            f"{list(seen)}; train the encoder with the preset's image_downsample"
+        )
+    t.features = FeatureCache(encoder, cfg.image_keys, t.data._index.numpy())
+    if verbose:
+        from uaf_mini.learn.loader import human_bytes
+
+        logger.info(
+            f"[train] {cfg}: frozen encoder {encoder}; cached maps of {len(cfg.image_keys)} camera(s) "
+            f"= {human_bytes(t.features.nbytes)}"
+        )
+
+
+def _choose_rows(t: _Session) -> None:
+    """The training rows, and the validation rows the run computes its validation loss on."""
+    p = t.p
+    t.train_rows = t.data.rows_of_episodes(t.split.train)
+    t.val_rows_all = t.data.rows_of_episodes(t.split.val)
+    vperm = np.random.default_rng(t.seed).permutation(len(t.val_rows_all))
     t.val_rows = np.sort(t.val_rows_all[vperm[: p.val_batches * p.batch_size]])
     t.per_epoch = len(t.train_rows) // p.batch_size
     if t.per_epoch == 0:
         raise ValueError(f"{len(t.train_rows)} training frames are fewer than one batch of {p.batch_size}")
-    return t
 
 
 def _build(t: _Session) -> None:
@@ -616,13 +413,7 @@ def _build(t: _Session) -> None:
     from uaf_mini.dataset.metadata import recording_info
 
     t.recording = recording = recording_info(t.dataset_root)
-    if recording.get("scale") and recording["scale"] != t.sc.name:
-        msg = (
-            f"the dataset at {t.dataset_root} was recorded at scale '{recording['scale']}' but is trained "
-            f"with the '{t.sc.name}' preset; pass --scale {recording['scale']} to match"
-        )
-        warnings.warn(msg, stacklevel=3)
-        logger.warning("[train] warning: %s", msg)
+    scale_warning(recording, t.sc.name, t.dataset_root)
     cfg, meta = t.cfg, t.meta
     t.sensor_extra = {
         "scale": t.sc.name,
@@ -640,35 +431,14 @@ def _resume(t: _Session, resume: bool, verbose: bool) -> None:
     """Load the newest checkpoint of the run (weights, optimiser, random state), if resuming."""
     t.ckpt = latest_checkpoint(t.run_dir) if resume else None
     if t.ckpt is not None:
-        from lerobot.policies.act import ACTPolicy
-
-        fix = (
-            f"the checkpoint is damaged: delete {t.ckpt} to resume from the checkpoint before it, "
-            "or train into another --out"
-        )
-        read_json(t.ckpt / "config.json", fix)
-        with reading(t.ckpt / "model.safetensors", fix):
-            loaded = ACTPolicy.from_pretrained(t.ckpt)
-            load_into_trainable(t.policy, loaded.state_dict())
-        del loaded
-        with reading(t.ckpt / STATE_FILE, fix):
-            state = torch.load(t.ckpt / STATE_FILE, weights_only=False, map_location=t.device)
-            t.optimizer.load_state_dict(state["optimizer"])
-            _set_rng_state(state["rng"])
-            t.start_step, t.wall_before = int(state["step"]), float(state["wall_time_s"])
+        state = engine.restore_policy(t.ckpt, t.policy, t.optimizer, t.device)
+        t.start_step, t.wall_before = state["step"], state["wall_time_s"]
         if t.p.steps < t.start_step:
-            raise _fewer_steps(t.run_dir, t.start_step, t.p.steps)
+            raise fewer_steps(t.run_dir, t.start_step, t.p.steps)
         if verbose:
             logger.info(f"[train] resuming {t.cfg} from {t.ckpt} (step {t.start_step})")
     elif resume and verbose:
         logger.info(f"[train] no checkpoint in {t.run_dir}; starting {t.cfg} from scratch")
-
-
-def _fewer_steps(run_dir: Path, done: int, steps: int) -> ValueError:
-    return ValueError(
-        f"{run_dir} has already trained {done} steps; --steps {steps} is fewer. "
-        f"Pass --steps {done} or more to continue it, or another --out for a new run"
-    )
 
 
 def _write_run_info(t: _Session, verbose: bool) -> None:
@@ -699,8 +469,8 @@ def _write_run_info(t: _Session, verbose: bool) -> None:
         "torch": torch.__version__,
         "dataset_sim_fingerprint": t.recording.get("sim_fingerprint"),
     }
-    (t.run_dir / "run.json").write_text(json.dumps(t.run_info, indent=2))
-    t.log = _CsvLog(t.run_dir / "log.csv", keep_until_step=t.start_step if t.ckpt is not None else None)
+    write_json_atomic(t.run_dir / "run.json", t.run_info, indent=2)
+    t.log = RunLog(t.run_dir / "log.csv", keep_until_step=t.start_step if t.ckpt is not None else None)
     if verbose:
         logger.info(
             f"[train] {cfg} ({cfg.describe()}): state {cfg.state_dim}, {len(cfg.cameras)} camera(s), "
@@ -711,96 +481,59 @@ def _write_run_info(t: _Session, verbose: bool) -> None:
 
 
 def _loop(t: _Session, progress: bool, callback) -> None:
-    """The gradient steps, with logging, validation and checkpoints; Ctrl-C keeps the newest checkpoint."""
-    from tqdm import tqdm
+    """The gradient steps through the engine: logging, validation, checkpoints, Ctrl-C safety."""
+    p, policy = t.p, t.policy
 
-    p, policy, optimizer = t.p, t.policy, t.optimizer
-    policy.train()
-    acc = {"loss": 0.0, "l1": 0.0, "kl": 0.0, "n": 0, "data_s": 0.0, "step_s": 0.0}
-    last_val = float("nan")
-    session_start = time.perf_counter()
-    step = t.start_step
-    bar = tqdm(
-        total=p.steps, initial=t.start_step, desc=f"train {t.cfg}", disable=not progress, dynamic_ncols=True
+    def draw(step: int) -> dict:
+        return _batch(t.pre, t.data, batch_rows(t.train_rows, p.batch_size, t.seed, step), t.features)
+
+    def update(batch: dict):
+        with _maybe_cached(policy, t.features):
+            return gradient_step(policy, t.optimizer, batch, p.grad_clip)
+
+    def validate(step: int) -> float | None:
+        if len(t.val_rows) == 0 or not engine.due(step, p.val_every, p.steps):
+            return None
+        return validation_l1(policy, t.pre, t.data, t.val_rows, p.batch_size, t.features)
+
+    def checkpoint(step: int, wall: float) -> Path:
+        return save_checkpoint(
+            t.run_dir, step, policy, t.pre, t.post, t.optimizer, t.cfg, wall, t.sensor_extra
+        )
+
+    job = engine.Job(
+        name=f"train {t.cfg}",
+        steps=p.steps,
+        batch_size=p.batch_size,
+        draw=draw,
+        update=update,
+        optimizer=t.optimizer,
+        log_every=p.log_every,
+        checkpoint_every=p.checkpoint_every,
+        checkpoint=checkpoint,
+        start_step=t.start_step,
+        wall_before=t.wall_before,
+        steps_per_epoch=t.per_epoch,
+        validate=validate,
+        last_checkpoint=t.ckpt,
     )
-    try:
-        while step < p.steps:
-            t0 = time.perf_counter()
-            batch = _batch(t.pre, t.data, batch_rows(t.train_rows, p.batch_size, t.seed, step), t.features)
-            t1 = time.perf_counter()
-            with _maybe_cached(policy, t.features):
-                loss, info = gradient_step(policy, optimizer, batch, p.grad_clip)
-            t2 = time.perf_counter()
-            step += 1
-            acc["loss"] += float(loss.detach())
-            acc["l1"] += float(info["l1_loss"])
-            acc["kl"] += float(info.get("kld_loss", 0.0))
-            acc["n"] += 1
-            acc["data_s"] += t1 - t0
-            acc["step_s"] += t2 - t0
-            bar.update(1)
-            bar.set_postfix(loss=f"{float(loss.detach()):.3f}", l1=f"{float(info['l1_loss']):.3f}")
-            do_val = len(t.val_rows) > 0 and (step % p.val_every == 0 or step == p.steps)
-            if do_val:
-                last_val = validation_l1(policy, t.pre, t.data, t.val_rows, p.batch_size, t.features)
-            if step % p.log_every == 0 or step == p.steps or do_val:
-                n = max(acc["n"], 1)
-                t.log.write(
-                    {
-                        "step": step,
-                        "epoch": f"{step / t.per_epoch:.3f}",
-                        "loss": f"{acc['loss'] / n:.6g}",
-                        "l1": f"{acc['l1'] / n:.6g}",
-                        "kl": f"{acc['kl'] / n:.6g}",
-                        "lr": f"{optimizer.param_groups[0]['lr']:.3g}",
-                        "samples_per_s": f"{acc['n'] * p.batch_size / max(acc['step_s'], 1e-9):.4g}",
-                        "data_wait_frac": f"{acc['data_s'] / max(acc['step_s'], 1e-9):.4f}",
-                        "wall_time_s": f"{t.wall_before + time.perf_counter() - session_start:.2f}",
-                        "val_l1": f"{last_val:.6g}" if do_val else "",
-                    }
-                )
-                acc = {k: 0.0 if k != "n" else 0 for k in acc}
-            if step % p.checkpoint_every == 0 or step == p.steps:
-                save_checkpoint(
-                    t.run_dir,
-                    step,
-                    policy,
-                    t.pre,
-                    t.post,
-                    optimizer,
-                    t.cfg,
-                    t.wall_before + time.perf_counter() - session_start,
-                    t.sensor_extra,
-                )
-            if callback is not None:
-                callback(step, {"loss": float(loss.detach()), **info})
-    except KeyboardInterrupt:
-        bar.close()
-        last = latest_checkpoint(t.run_dir)
-        where = f"the last checkpoint is {last}" if last else "no checkpoint was written yet"
-        logger.warning(f"[train] interrupted at step {step}; {where}. Resume with --resume.")
-        raise
-    bar.close()
-    t.step = step
-    t.wall = t.wall_before + time.perf_counter() - session_start
+    policy.train()
+    outcome = engine.run(job, t.log, progress, callback)
+    t.step, t.wall = outcome.step, outcome.wall_time_s
 
 
 def _finish(t: _Session, verbose: bool) -> TrainResult:
     """The final policy folder, ``summary.json`` with its manifest, and the result."""
     cfg, run_info, step, wall = t.cfg, t.run_info, t.step, t.wall
     final_dir = t.run_dir / "final"
-    _write_atomically(
+    write_folder_atomically(
         final_dir,
         "the final policy",
-        _tensor_bytes(t.policy.state_dict()),
+        tensor_bytes(t.policy.state_dict()),
         lambda tmp: _save_lerobot(tmp, t.policy, t.pre, t.post, cfg, t.sensor_extra),
     )
-
-    rows = t.log.rows
-    l1s = [float(r["l1"]) for r in rows if r["l1"] not in ("", None)]
-    vals = [float(r["val_l1"]) for r in rows if r["val_l1"] not in ("", None)]
-    waits = [float(r["data_wait_frac"]) for r in rows if r["data_wait_frac"] not in ("", None)]
-    sps = [float(r["samples_per_s"]) for r in rows if r["samples_per_s"] not in ("", None)]
+    l1s, vals = t.log.column("l1"), t.log.column("val_l1")
+    waits, sps = t.log.column("data_wait_frac"), t.log.column("samples_per_s")
     summary = {
         **{k: run_info[k] for k in ("policy", "description", "scale", "seed", "state_dim", "tokens")},
         "n_cameras": len(cfg.cameras),
@@ -828,7 +561,7 @@ def _finish(t: _Session, verbose: bool) -> TrainResult:
         wall,
         sim_fingerprint=t.recording.get("sim_fingerprint"),  # the data's: learning builds no scene
     )
-    (t.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json_atomic(t.run_dir / "summary.json", summary, indent=2)
     if verbose:
         logger.info(
             f"[train] {cfg}: {step} steps in {wall / 60:.1f} min; L1 {summary['first_l1']} -> "
@@ -905,20 +638,19 @@ def _check_dataset_arg(dataset: Path) -> dict:
 
 
 def _privileged_cli(args) -> int:
-    """``uaf train --policy privileged``: the vision-free diagnostic (:mod:`uaf_mini.learn.privileged`)."""
-    from uaf_mini.learn.privileged import train_privileged
+    """``uaf train --policy privileged``: the vision-free diagnostic (:mod:`uaf_mini.learn.privileged`).
+
+    Every flag of ``uaf train`` works as for any policy, but those without meaning for a policy that
+    sees no image (``--encoder``, :data:`uaf_mini.learn.privileged.NOT_APPLICABLE`), which are refused.
+    """
+    from uaf_mini.learn import privileged
     from uaf_mini.utils.arguments import check_folder_arg
 
-    given = [f for f, v in (("--encoder", args.encoder), ("--threads", args.threads)) if v is not None]
-    given += [f for f, v in (("--device", args.device), ("--scale", args.scale)) if v is not None]
-    given += ["--" + n.replace("_", "-") for n in _PRESET_FLAGS if getattr(args, n, None) is not None]
-    if given:
-        raise ValueError(
-            f"{', '.join(given)}: not a setting of the privileged diagnostic (it trains a fixed small ACT on "
-            f"the CPU, see uaf_mini.learn.privileged); drop {'it' if len(given) == 1 else 'them'}"
-        )
-    if args.resume:
-        raise ValueError("the privileged diagnostic trains in minutes and does not resume; drop --resume")
+    if args.encoder is not None:
+        raise ValueError("--encoder: the privileged diagnostic sees no image and uses no encoder; drop it")
+    overrides = _preset_overrides(args)
+    p = privileged.privileged_preset(None, overrides, args.steps)
+    sc = get_scale(args.scale)
     dataset, out = Path(args.dataset), Path(args.out)
     _check_dataset_arg(dataset)
     task = dataset_task(dataset)
@@ -934,23 +666,32 @@ def _privileged_cli(args) -> int:
             "start pose); use a cube_in_box dataset recorded with uaf record"
         )
     check_folder_arg(out, "--out", "the training run")
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"--out {out} exists and is not empty; give a new or empty folder")
+    check_run_dir(out, args.resume, privileged.privileged_identity(dataset, sc.name, args.seed, p))
     from uaf_mini.utils.manifest import command_line
 
-    s = train_privileged(
+    s = privileged.train_privileged(
         dataset,
         out,
         seed=args.seed,
         steps=args.steps,
         progress=not args.no_progress,
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
+        scale=args.scale,
+        resume=args.resume,
+        overrides=overrides,
+        threads=args.threads,
+        device=args.device or "cpu",
     )
     print(
         f"privileged: {s['steps']} steps in {s['wall_time_s'] / 60:.1f} min, L1 {s['first_l1']:.3f} -> "
         f"{s['final_l1']:.3f}, val L1 {s['final_val_l1']}; saved {out / 'final'}"
     )
     return 0
+
+
+def _preset_overrides(args) -> dict:
+    """The preset fields given as ``uaf train`` flags."""
+    return {name: getattr(args, name) for name in _PRESET_FLAGS if getattr(args, name, None) is not None}
 
 
 def _run_cli(args) -> int:
@@ -971,7 +712,7 @@ def _run_cli(args) -> int:
         from uaf_mini.learn.encoder import read_info
 
         read_info(args.encoder)
-    overrides = {name: getattr(args, name) for name in _PRESET_FLAGS if getattr(args, name, None) is not None}
+    overrides = _preset_overrides(args)
     for name in names:
         run_dir = out if len(names) == 1 else out / as_config(name).name
         train_policy(

@@ -33,8 +33,8 @@ An encoder folder::
     <dir>/
       encoder.json                what it was trained on, its validation errors, a manifest
       backbone.safetensors        lerobot's ACT backbone (FrozenBatchNorm2d), key names as in ACT
-      train_state.pt              while training: the newest state, for --resume
-      log.csv                     step, loss, wall time
+      checkpoint/                 while training: the newest state (training_state.pt), for --resume
+      log.csv                     the training engine's log (uaf_mini.learn.engine.LOG_COLUMNS)
       features/index.npy          the dataset 'index' of every cached row
       features/<camera>.npy       float16 (frames, 512, h, w) layer4 maps
 """
@@ -49,11 +49,13 @@ from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from uaf_mini import layout
+from uaf_mini.learn import engine
 from uaf_mini.scale import Scale, get_scale
 from uaf_mini.utils.files import read_json, reading
 
@@ -61,15 +63,21 @@ logger = logging.getLogger(__name__)
 
 INFO_FILE = "encoder.json"
 BACKBONE_FILE = "backbone.safetensors"
-STATE_FILE = "train_state.pt"
-LOG_FILE = "log.csv"  # step, mean loss of the last 25 steps, wall time (s); appended as training runs
+#: While training: the newest resumable state (an engine checkpoint folder), removed when done.
+CHECKPOINT_DIR = "checkpoint"
+STATE_FILE = f"{CHECKPOINT_DIR}/{engine.STATE_FILE}"
+LOG_FILE = "log.csv"  # the engine's layout (uaf_mini.learn.engine.LOG_COLUMNS), appended as training runs
+LOG_EVERY = 25  # steps between log rows
 FEATURES_DIR = "features"
 #: What an encoder folder may hold (its files, and theirs while they are being written).
 ENCODER_FILES = (
     INFO_FILE,
     BACKBONE_FILE,
     BACKBONE_FILE + ".tmp",
-    STATE_FILE,
+    CHECKPOINT_DIR,
+    f".tmp-{CHECKPOINT_DIR}",
+    f".old-{CHECKPOINT_DIR}",
+    "train_state.pt",  # the state file of encoders trained before the engine
     "train_state.tmp",
     LOG_FILE,
     FEATURES_DIR,
@@ -252,18 +260,6 @@ def read_info(encoder_dir: str | Path) -> dict:
     return read_json(path, f"train the encoder again with uaf encoder --dataset DATASET --out {encoder_dir}")
 
 
-def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
-    """The keys (``preset.steps``...) in which two identities differ."""
-    out = []
-    for k in sorted(set(old) | set(new)):
-        a, b = old.get(k), new.get(k)
-        if isinstance(a, dict) and isinstance(b, dict):
-            out += _differences(a, b, f"{prefix}{k}.")
-        elif a != b:
-            out.append(f"{prefix}{k}: {a!r} there, {b!r} asked")
-    return out
-
-
 def _check_arguments(root: Path, out: Path, resume: bool) -> None:
     """Refuse, before anything is loaded or written, what :func:`train_encoder` cannot work with.
 
@@ -313,6 +309,10 @@ def train_encoder(
 ) -> dict:
     """Train the task's image encoder on the pretext target, save it frozen, and cache its maps.
 
+    The steps run through the training engine (:mod:`uaf_mini.learn.engine`): its progress bar,
+    ``log.csv`` layout, checkpoint writer (``checkpoint/`` while training, removed when done) and
+    resume check.
+
     Args:
         dataset_root: The master dataset.
         out_dir: The encoder folder (absent or empty unless ``resume``).
@@ -327,13 +327,6 @@ def train_encoder(
     Returns:
         The contents of ``encoder.json``.
     """
-    from tqdm import tqdm
-
-    from uaf_mini.ablation.masking import policy_image_size, split_episodes
-    from uaf_mini.dataset.metadata import EPISODE_META_FILE, load_episode_metadata, recording_info
-    from uaf_mini.learn.loader import MaskedDataset
-    from uaf_mini.utils.manifest import command_line, make_manifest
-
     sc = get_scale(scale)
     p = preset or get_encoder_preset(sc)
     root, out = Path(dataset_root), Path(out_dir)
@@ -341,180 +334,250 @@ def train_encoder(
         raise ValueError(f"--seed must be 0 or more, got {seed}")
     _check_arguments(root, out, resume)
     identity = {"dataset": str(root.resolve()), "scale": sc.name, "seed": int(seed), "preset": asdict(p)}
-    if (out / INFO_FILE).is_file():
-        info = read_json(out / INFO_FILE, f"delete {out} and train the encoder again")
-        if info.get("identity") == identity:
-            if verbose:
-                logger.info(f"[encoder] {out} is already trained with these settings")
-            if build_cache:
-                build_feature_cache(out, root, progress=progress, verbose=verbose)
-            return info
-        why = "; ".join(_differences(info.get("identity") or {}, identity)[:3])
-        raise FileExistsError(
-            f"{out} holds an encoder trained with other settings ({why}); pass another --out"
-        )
-    state_path = out / STATE_FILE
-    if resume and state_path.is_file():  # the settings of an interrupted run, before any data is loaded
-        with reading(state_path, f"delete it to train {out} from the start, or pass another --out"):
-            st = torch.load(state_path, weights_only=False)
-            old = st["identity"]
-        if old != identity:
-            why = "; ".join(_differences(old, identity)[:3])
-            raise ValueError(
-                f"{out} was started with other settings ({why}); use them, or pass another --out"
-            )
+    done = _trained_before(out, identity)
+    if done is not None:
+        if verbose:
+            logger.info(f"[encoder] {out} is already trained with these settings")
+        if build_cache:
+            build_feature_cache(out, root, progress=progress, verbose=verbose)
+        return done
+    state = _resume_state(out, identity) if resume else None
     out.mkdir(parents=True, exist_ok=True)
+    t = _EncoderRun(sc.name, p, int(seed), root, out, identity)
+    _load_data(t, verbose)
+    _build(t, state)
+    if verbose:
+        h, w = t.image_size
+        logger.info(
+            f"[encoder] {sc.name}: ResNet18 on {len(t.cams)} cameras at {h}x{w}, pretext target "
+            f"{t.names}; {len(t.train_rows)} train / {len(t.val_rows)} val frames; "
+            f"steps {t.start}->{p.steps}, batch {p.batch_size}"
+        )
+    outcome = _loop(t, progress)
+    info = _save(t, outcome, _validate(t), verbose)
+    t.data = None  # free the frame cache before the feature cache loads its own
+    if build_cache:
+        build_feature_cache(out, root, progress=progress, verbose=verbose)
+    return info
 
-    with reading(root / EPISODE_META_FILE, "record the dataset again with uaf record"):
-        episodes = load_episode_metadata(root)
-    targets, names = pretext_targets(episodes)
-    split = split_episodes(len(episodes), p.val_fraction, seed)
-    data = MaskedDataset(root, ALL_CAMERAS_POLICY, verbose=verbose)
-    image_size = policy_image_size(data.meta.features, p.image_downsample) or tuple(
+
+@dataclass
+class _EncoderRun:
+    """Everything one call of :func:`train_encoder` works with, filled in stage by stage."""
+
+    scale: str
+    p: EncoderPreset
+    seed: int
+    root: Path
+    out: Path
+    identity: dict
+    targets: Any = None
+    names: Any = None
+    split: Any = None
+    data: Any = None
+    image_size: Any = None
+    pre: Any = None
+    cams: Any = None
+    keys: Any = None
+    train_rows: Any = None
+    val_rows: Any = None
+    ep_of_row: Any = None
+    t_mean: Any = None
+    t_std: Any = None
+    net: Any = None
+    opt: Any = None
+    start: int = 0
+    wall_before: float = 0.0
+
+
+def _trained_before(out: Path, identity: dict) -> dict | None:
+    """``encoder.json`` of a finished encoder with these settings; ``None`` if there is none yet.
+
+    Raises:
+        FileExistsError: The folder holds an encoder trained with other settings.
+    """
+    if not (out / INFO_FILE).is_file():
+        return None
+    info = read_json(out / INFO_FILE, f"delete {out} and train the encoder again")
+    if info.get("identity") == identity:
+        return info
+    why = "; ".join(engine.identity_differences(info.get("identity") or {}, identity)[:3])
+    raise FileExistsError(f"{out} holds an encoder trained with other settings ({why}); pass another --out")
+
+
+def _resume_state(out: Path, identity: dict) -> dict | None:
+    """The newest state of an interrupted run, checked against ``identity`` before any data is loaded."""
+    folder = out / CHECKPOINT_DIR
+    if not (folder / engine.STATE_FILE).is_file():
+        return None
+    with reading(
+        folder / engine.STATE_FILE, f"delete it to train {out} from the start, or pass another --out"
+    ):
+        state = torch.load(folder / engine.STATE_FILE, weights_only=False)
+        old = state["identity"]
+    engine.check_identity(old, identity, out)
+    return state
+
+
+def _load_data(t: _EncoderRun, verbose: bool) -> None:
+    """Pretext targets, split, frames of every camera, their normaliser, rows and target statistics."""
+    from uaf_mini.ablation.masking import policy_image_size, split_episodes
+    from uaf_mini.dataset.metadata import EPISODE_META_FILE, load_episode_metadata
+    from uaf_mini.learn.loader import MaskedDataset
+
+    p = t.p
+    with reading(t.root / EPISODE_META_FILE, "record the dataset again with uaf record"):
+        episodes = load_episode_metadata(t.root)
+    t.targets, t.names = pretext_targets(episodes)
+    t.split = split_episodes(len(episodes), p.val_fraction, t.seed)
+    t.data = data = MaskedDataset(t.root, ALL_CAMERAS_POLICY, verbose=verbose)
+    t.image_size = policy_image_size(data.meta.features, p.image_downsample) or tuple(
         data.meta.features[layout.image_key(layout.CAMERAS[0])]["shape"][:2]
     )
-    data.image_size = tuple(image_size) if p.image_downsample > 1 else None
-    pre = _normaliser(data.meta.features, data.stats, p.image_downsample)
-    cams = list(layout.CAMERAS)
-    keys = [layout.image_key(c) for c in cams]
-    train_rows, val_rows = data.rows_of_episodes(split.train), data.rows_of_episodes(split.val)
-    ep_of_row = data._episode_index.numpy()
-    t_mean = targets[list(split.train)].mean(0)
-    t_std = targets[list(split.train)].std(0) + 1e-6
+    data.image_size = tuple(t.image_size) if p.image_downsample > 1 else None
+    t.pre = _normaliser(data.meta.features, data.stats, p.image_downsample)
+    t.cams = list(layout.CAMERAS)
+    t.keys = [layout.image_key(c) for c in t.cams]
+    t.train_rows, t.val_rows = data.rows_of_episodes(t.split.train), data.rows_of_episodes(t.split.val)
+    t.ep_of_row = data._episode_index.numpy()
+    t.t_mean = t.targets[list(t.split.train)].mean(0)
+    t.t_std = t.targets[list(t.split.train)].std(0) + 1e-6
 
-    torch.manual_seed(seed)
-    net = PretextNet(cams, len(names), map_size(image_size))
-    opt = torch.optim.AdamW(net.parameters(), lr=p.lr, weight_decay=p.weight_decay)
-    start, wall_before = 0, 0.0
-    if resume and state_path.is_file():
-        with reading(state_path, f"delete it to train {out} from the start, or pass another --out"):
-            net.load_state_dict(st["net"])
-            opt.load_state_dict(st["opt"])
-            start, wall_before = int(st["step"]), float(st["wall_time_s"])
-    log = out / LOG_FILE
-    if log.is_file():  # rows past the state being continued are written again
-        keep = [r for r in log.read_text().splitlines() if r and int(r.split(",")[0]) <= start]
-        log.write_text("".join(k + "\n" for k in keep))
-    if verbose:
-        logger.info(
-            f"[encoder] {sc.name}: ResNet18 on {len(cams)} cameras at {image_size[0]}x{image_size[1]}, "
-            f"pretext target {names}; {len(train_rows)} train / {len(val_rows)} val frames; "
-            f"steps {start}->{p.steps}, batch {p.batch_size}"
-        )
 
-    def images_of(rows: np.ndarray, cam_ids: np.ndarray) -> torch.Tensor:
-        batch = pre(data.get_batch(rows))
-        return torch.stack([batch[keys[c]][i] for i, c in enumerate(cam_ids.tolist())])
+def _build(t: _EncoderRun, state: dict | None) -> None:
+    """The pretext network and its optimiser, from the interrupted run's state if there is one."""
+    torch.manual_seed(t.seed)
+    t.net = PretextNet(t.cams, len(t.names), map_size(t.image_size))
+    t.opt = torch.optim.AdamW(t.net.parameters(), lr=t.p.lr, weight_decay=t.p.weight_decay)
+    if state is not None:
+        fix = f"delete it to train {t.out} from the start, or pass another --out"
+        with reading(t.out / CHECKPOINT_DIR / engine.STATE_FILE, fix):
+            t.net.load_state_dict(state["net"])
+        restored = engine.restore(t.out / CHECKPOINT_DIR, t.opt, fix)
+        t.start, t.wall_before = restored["step"], restored["wall_time_s"]
 
-    tn = torch.from_numpy((targets - t_mean) / t_std)
-    session = time.perf_counter()
-    losses: list[float] = []
+
+def _images_of(t: _EncoderRun, rows: np.ndarray, cam_ids: np.ndarray) -> torch.Tensor:
+    """The normalised image of camera ``cam_ids[i]`` at row ``rows[i]``, for every ``i``."""
+    batch = t.pre(t.data.get_batch(rows))
+    return torch.stack([batch[t.keys[c]][i] for i, c in enumerate(cam_ids.tolist())])
+
+
+def _loop(t: _EncoderRun, progress: bool) -> engine.Outcome:
+    """The pretext steps through the engine; the batch of a step depends on ``(seed, step)`` only."""
+    p, net, opt = t.p, t.net, t.opt
+    tn = torch.from_numpy((t.targets - t.t_mean) / t.t_std)
+
+    def draw(step: int):
+        rng = np.random.default_rng([t.seed, step])
+        rows = t.train_rows[rng.integers(0, len(t.train_rows), p.batch_size)]
+        cam_ids = rng.integers(0, len(t.cams), p.batch_size)
+        g = torch.Generator().manual_seed(t.seed * 1_000_003 + step)
+        return _random_shift(_images_of(t, rows, cam_ids), p.shift, g), cam_ids, tn[t.ep_of_row[rows]]
+
+    def update(batch):
+        x, cam_ids, y = batch
+        loss = torch.nn.functional.mse_loss(net(x, torch.from_numpy(cam_ids)), y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return loss, {}
+
+    def checkpoint(step: int, wall: float) -> Path:
+        extra = {"identity": t.identity, "net": net.state_dict()}
+        needed = engine.tensor_bytes(extra["net"])
+        return engine.save_checkpoint(t.out / CHECKPOINT_DIR, step, opt, wall, needed=needed, extra=extra)
+
+    job = engine.Job(
+        name="train encoder",
+        steps=p.steps,
+        batch_size=p.batch_size,
+        draw=draw,
+        update=update,
+        optimizer=opt,
+        log_every=LOG_EVERY,
+        checkpoint_every=p.checkpoint_every,
+        checkpoint=checkpoint,
+        start_step=t.start,
+        wall_before=t.wall_before,
+        checkpoint_at_end=False,  # the finished encoder is encoder.json and backbone.safetensors
+        last_checkpoint=t.out / CHECKPOINT_DIR if t.start else None,
+    )
+    log = engine.RunLog(t.out / LOG_FILE, keep_until_step=t.start)  # rows past the state are written again
     net.train()
-    bar = tqdm(total=p.steps, initial=start, desc="train encoder", disable=not progress, dynamic_ncols=True)
-    try:
-        for step in range(start, p.steps):
-            rng = np.random.default_rng([seed, step])
-            rows = train_rows[rng.integers(0, len(train_rows), p.batch_size)]
-            cam_ids = rng.integers(0, len(cams), p.batch_size)
-            g = torch.Generator().manual_seed(seed * 1_000_003 + step)
-            x = _random_shift(images_of(rows, cam_ids), p.shift, g)
-            y = tn[ep_of_row[rows]]
-            loss = torch.nn.functional.mse_loss(net(x, torch.from_numpy(cam_ids)), y)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            losses.append(float(loss.detach()))
-            if (step + 1) % 25 == 0 or step + 1 == p.steps:
-                with (out / LOG_FILE).open("a") as f:
-                    wall_now = wall_before + time.perf_counter() - session
-                    f.write(f"{step + 1},{np.mean(losses[-25:]):.5f},{wall_now:.1f}\n")
-            bar.update(1)
-            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
-            done = step + 1
-            if done % p.checkpoint_every == 0 and done < p.steps:
-                tmp = state_path.with_suffix(".tmp")
-                torch.save(
-                    {
-                        "identity": identity,
-                        "net": net.state_dict(),
-                        "opt": opt.state_dict(),
-                        "step": done,
-                        "wall_time_s": wall_before + time.perf_counter() - session,
-                    },
-                    tmp,
-                )
-                tmp.replace(state_path)
-    except KeyboardInterrupt:
-        bar.close()
-        logger.warning(f"[encoder] interrupted; resume with --resume (state in {state_path})")
-        raise
-    bar.close()
-    wall = wall_before + time.perf_counter() - session
+    return engine.run(job, log, progress)
 
-    # validation: per camera, on held-out frames, in metres; and the cube's side for every start frame
-    net.eval()
+
+@torch.no_grad()
+def _validate(t: _EncoderRun) -> dict:
+    """Per camera, on held-out frames, in metres; and the cube's side for every start frame."""
+    t.net.eval()
     val = {}
-    rng = np.random.default_rng(seed)
+    val_rows = t.val_rows
+    rng = np.random.default_rng(t.seed)
     pick = (
-        np.sort(rng.choice(val_rows, min(p.val_frames, len(val_rows)), replace=False))
+        np.sort(rng.choice(val_rows, min(t.p.val_frames, len(val_rows)), replace=False))
         if len(val_rows)
         else []
     )
-    first = np.array([r for r in val_rows if int(data._frame_index[r]) == 0], dtype=np.int64)
-    with torch.no_grad():
-        for c, cam in enumerate(cams):
-            entry = {}
-            for label, rows in (("all_frames", pick), ("first_frames", first)):
-                if len(rows) == 0:
-                    continue
-                pred = (
-                    torch.cat(
-                        [
-                            net(
-                                images_of(rows[s : s + 64], np.full(len(rows[s : s + 64]), c)),
-                                torch.full((len(rows[s : s + 64]),), c),
-                            )
-                            for s in range(0, len(rows), 64)
-                        ]
-                    ).numpy()
-                    * t_std
-                    + t_mean
-                )
-                true = targets[ep_of_row[rows]]
-                xy = [i for i, n in enumerate(names) if n.endswith(("_x", "_y"))]
-                entry[label] = {
-                    "frames": int(len(rows)),
-                    "position_rmse_cm": round(
-                        float(np.sqrt(np.mean((pred[:, xy] - true[:, xy]) ** 2)) * 100), 2
-                    ),
-                    "side_accuracy": round(float(np.mean(np.sign(pred[:, 1]) == np.sign(true[:, 1]))), 3),
-                    # the error of always answering the training mean, for comparison
-                    "mean_guess_rmse_cm": round(
-                        float(np.sqrt(np.mean((t_mean[xy] - true[:, xy]) ** 2)) * 100), 2
-                    ),
-                }
-            val[cam] = entry
+    first = np.array([r for r in val_rows if int(t.data._frame_index[r]) == 0], dtype=np.int64)
+    for c, cam in enumerate(t.cams):
+        entry = {}
+        for label, rows in (("all_frames", pick), ("first_frames", first)):
+            if len(rows):
+                entry[label] = _camera_errors(t, c, rows)
+        val[cam] = entry
+    return val
 
-    backbone_state = folded_backbone_state(net.backbone)
+
+def _camera_errors(t: _EncoderRun, c: int, rows: np.ndarray) -> dict:
+    """Position error, side accuracy and the mean guess's error of camera ``c`` on some rows."""
+    chunks = [rows[s : s + 64] for s in range(0, len(rows), 64)]
+    pred = (
+        torch.cat(
+            [t.net(_images_of(t, r, np.full(len(r), c)), torch.full((len(r),), c)) for r in chunks]
+        ).numpy()
+        * t.t_std
+        + t.t_mean
+    )
+    true = t.targets[t.ep_of_row[rows]]
+    xy = [i for i, n in enumerate(t.names) if n.endswith(("_x", "_y"))]
+    return {
+        "frames": int(len(rows)),
+        "position_rmse_cm": round(float(np.sqrt(np.mean((pred[:, xy] - true[:, xy]) ** 2)) * 100), 2),
+        "side_accuracy": round(float(np.mean(np.sign(pred[:, 1]) == np.sign(true[:, 1]))), 3),
+        # the error of always answering the training mean, for comparison
+        "mean_guess_rmse_cm": round(float(np.sqrt(np.mean((t.t_mean[xy] - true[:, xy]) ** 2)) * 100), 2),
+    }
+
+
+def _save(t: _EncoderRun, outcome: engine.Outcome, val: dict, verbose: bool) -> dict:
+    """The folded backbone and ``encoder.json`` (with its manifest); the training state is removed."""
+    import shutil
+
     from safetensors.torch import save_file
 
+    from uaf_mini.dataset.metadata import recording_info
+    from uaf_mini.utils.manifest import command_line, make_manifest, write_result
+
+    out, losses, wall = t.out, outcome.losses, outcome.wall_time_s
     tmp = out / (BACKBONE_FILE + ".tmp")
-    save_file(backbone_state, str(tmp))
+    save_file(folded_backbone_state(t.net.backbone), str(tmp))
     tmp.replace(out / BACKBONE_FILE)
-    recording = recording_info(root)
+    recording = recording_info(t.root)
     info = {
-        "identity": identity,
+        "identity": t.identity,
         "task": recording.get("task"),
-        "dataset": str(root),
-        "n_frames": int(len(data)),
-        "image_size": list(image_size),
-        "map_size": list(map_size(image_size)),
-        "cameras": cams,
-        "targets": names,
-        "target_mean": t_mean.tolist(),
-        "target_std": t_std.tolist(),
-        "split": asdict(split),
-        "steps": p.steps,
+        "dataset": str(t.root),
+        "n_frames": int(len(t.data)),
+        "image_size": list(t.image_size),
+        "map_size": list(map_size(t.image_size)),
+        "cameras": t.cams,
+        "targets": t.names,
+        "target_mean": t.t_mean.tolist(),
+        "target_std": t.t_std.tolist(),
+        "split": asdict(t.split),
+        "steps": t.p.steps,
         "first_loss": round(float(np.mean(losses[:20])), 4) if losses else None,
         "final_loss": round(float(np.mean(losses[-20:])), 4) if losses else None,
         "validation": val,
@@ -522,26 +585,21 @@ def train_encoder(
         "wall_time_s": round(wall, 1),
         "manifest": make_manifest(
             command_line(prog="uaf"),
-            sc.name,
-            f"encoder seed {seed}; split seed {seed}",
+            t.scale,
+            f"encoder seed {t.seed}; split seed {t.seed}",
             wall,
             sim_fingerprint=recording.get("sim_fingerprint"),  # the data's: learning builds no scene
             task=recording.get("task"),
         ),
     }
-    from uaf_mini.utils.manifest import write_result
-
     write_result(out / INFO_FILE, info)
-    state_path.unlink(missing_ok=True)
+    shutil.rmtree(out / CHECKPOINT_DIR, ignore_errors=True)
     if verbose:
         act = {c: v.get("first_frames", {}).get("side_accuracy") for c, v in val.items()}
         logger.info(
             f"[encoder] trained in {wall / 60:.1f} min; loss {info['first_loss']} -> "
             f"{info['final_loss']}; side accuracy at the first frame {act}"
         )
-    data = None  # free the frame cache before the feature cache loads its own
-    if build_cache:
-        build_feature_cache(out, root, progress=progress, verbose=verbose)
     return info
 
 

@@ -218,6 +218,23 @@ class MaskedDataset(torch.utils.data.Dataset):
         lut[abs_idx - lo] = np.arange(len(abs_idx))
         self._abs_lo, self._abs_lut = lo, torch.from_numpy(lut)
 
+        self._check_cache_size(loaded, verbose)
+        self._images: dict[str, torch.Tensor] = {}
+        for key in image_cols:
+            structs = table[key].combine_chunks()
+            blobs = structs.field("bytes").to_pylist()
+            self._images[key] = torch.from_numpy(_decode_png_column(key, blobs, threads))
+            shape = tuple(self._images[key].shape[1:])
+            if shape != tuple(self.meta.features[key]["shape"]):
+                raise ValueError(
+                    f"'{key}' frames have shape {shape}, features say {self.meta.features[key]['shape']}"
+                )
+        for key in video_cols:
+            self._images[key] = torch.from_numpy(self._decode_video(key))
+        del table, tables
+
+    def _check_cache_size(self, loaded, verbose: bool) -> None:
+        """Set :attr:`cache_bytes` of the uint8 image cache; refuse one that would not fit in memory."""
         h, w = None, None
         for key in self.cfg.image_keys:
             h, w = self.meta.features[key]["shape"][:2]
@@ -237,19 +254,6 @@ class MaskedDataset(torch.utils.data.Dataset):
                 f"the uint8 cache of {self.cfg} needs {human_bytes(nbytes)}, but only {human_bytes(avail)} "
                 "of memory is available; use fewer episodes (episodes=...) or a smaller image size"
             )
-        self._images: dict[str, torch.Tensor] = {}
-        for key in image_cols:
-            structs = table[key].combine_chunks()
-            blobs = structs.field("bytes").to_pylist()
-            self._images[key] = torch.from_numpy(_decode_png_column(key, blobs, threads))
-            shape = tuple(self._images[key].shape[1:])
-            if shape != tuple(self.meta.features[key]["shape"]):
-                raise ValueError(
-                    f"'{key}' frames have shape {shape}, features say {self.meta.features[key]['shape']}"
-                )
-        for key in video_cols:
-            self._images[key] = torch.from_numpy(self._decode_video(key))
-        del table, tables
 
     def _decode_video(self, key: str) -> np.ndarray:
         h, w, c = self.meta.features[key]["shape"]

@@ -527,12 +527,19 @@ def train_cases(w: World) -> dict[str, st.SearchStrategy]:
         "privileged_flags": st.sampled_from(
             [
                 ["--encoder", str(w.bad_encoder)],
-                ["--chunk-size", "3"],
-                ["--device", "cpu"],
-                ["--threads", "1"],
+                ["--image-downsample", "2"],
+                ["--backbone-norm", "frozen"],
+                ["--val-batches", "2"],
+                ["--lr-backbone", "0.1"],
+                ["--pretrained-backbone", "true"],
             ]
         ).map(lambda f: Bad({"--policy": ["privileged"], f[0]: f[1:]}, re.escape(f[0]))),
-        "privileged_resume": st.just(Bad({"--policy": ["privileged"], "--resume": []}, "--resume")),
+        "privileged_resume_not_a_run": _paths([w.notes, w.dataset]).map(
+            lambda p: Bad({"--policy": ["privileged"], "--resume": [], "--out": [p]}, re.escape(p))
+        ),
+        "privileged_bad_value": st.sampled_from(
+            [["--batch-size", "0"], ["--threads", "-1"], ["--device", "tpu"], ["--scale", "huge"]]
+        ).map(lambda f: Bad({"--policy": ["privileged"], f[0]: f[1:]}, "batch-size|threads|device|scale")),
         "privileged_dataset": _paths(w.not_folders() + [w.plain]).map(
             lambda p: Bad({"--policy": ["privileged"], "--dataset": [p]}, re.escape(p))
         ),

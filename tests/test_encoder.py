@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -196,3 +197,96 @@ def test_resume_with_another_encoder_is_refused(trained, cube, tmp_path):
             verbose=False,
             resume=True,
         )
+
+
+# ------------------------------------------------- one engine for the three trainers
+PRIV = dict(batch_size=4, log_every=2, checkpoint_every=4, val_every=4)
+
+
+def _privileged(cube, out, **kw):
+    from uaf_mini.learn.privileged import train_privileged
+
+    args = dict(steps=8, overrides=PRIV, threads=1, scale="smoke", progress=False, verbose=False)
+    return train_privileged(cube, out, **{**args, **kw})
+
+
+def test_every_trainer_writes_the_same_log_layout(trained, cube, tmp_path):
+    """ACT, the encoder and the privileged diagnostic: one header, empty cells where a column is moot."""
+    from uaf_mini.learn.engine import LOG_COLUMNS, read_log
+
+    out, _ = trained
+    act = _train_on_maps(cube, out, tmp_path / "A").run_dir
+    _privileged(cube, tmp_path / "priv", steps=4)
+    logs = {"act": read_log(act), "encoder": read_log(out), "privileged": read_log(tmp_path / "priv")}
+    for name, log in logs.items():
+        assert list(log.columns) == list(LOG_COLUMNS), name
+        assert (log["loss"] > 0).all() and (log["samples_per_s"] > 0).all(), name
+    assert logs["act"]["step"].tolist() == [2, 4] and logs["privileged"]["step"].tolist() == [2, 4]
+    assert logs["encoder"]["step"].tolist() == [TINY.steps]  # a row every 25 steps and after the last
+    enc = logs["encoder"]
+    assert enc[["epoch", "l1", "kl", "val_l1"]].isna().all().all()  # no L1, KL, epoch or validation
+    for name in ("act", "privileged"):
+        log = logs[name]
+        assert log[["epoch", "l1", "kl"]].notna().all().all(), name
+        assert log["val_l1"].isna().tolist() == [True, False], name  # validated at step 4
+
+
+def test_interrupted_privileged_run_resumes_to_the_same_weights(cube, tmp_path):
+    from uaf_mini.learn.engine import latest_checkpoint
+
+    whole = _privileged(cube, tmp_path / "whole")
+
+    def stop(step, info):
+        if step == 6:
+            raise KeyboardInterrupt
+
+    cut = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        _privileged(cube, cut, callback=stop)
+    assert latest_checkpoint(cut / "checkpoints").name == "000004" and not (cut / "final").exists()
+    with pytest.raises(FileExistsError, match="--resume"):
+        _privileged(cube, cut)
+    with pytest.raises(ValueError, match=r"cannot resume .*preset\.batch_size: run has 4, asked 2"):
+        _privileged(cube, cut, resume=True, overrides=dict(PRIV, batch_size=2))
+    resumed = _privileged(cube, cut, resume=True)
+    a, b = _state(tmp_path / "whole" / "final"), _state(cut / "final")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert resumed["final_val_l1"] == whole["final_val_l1"] and resumed["steps"] == 8
+    la, lb = (pd.read_csv(d / "log.csv") for d in (tmp_path / "whole", cut))
+    assert la["step"].tolist() == lb["step"].tolist() == [2, 4, 6, 8]
+    np.testing.assert_array_equal(la["l1"].to_numpy(), lb["l1"].to_numpy())
+
+
+def _state(path):
+    from lerobot.policies.act import ACTPolicy
+
+    return ACTPolicy.from_pretrained(path).state_dict()
+
+
+def test_privileged_honours_the_train_flags_and_refuses_bad_values(cube, tmp_path, capsys):
+    from lerobot.policies.act import ACTPolicy
+
+    from uaf_mini import cli
+
+    out = tmp_path / "priv"
+    base = ["train", "--policy", "privileged", "--dataset", str(cube), "--no-progress"]
+    flags = ["--device", "cpu", "--threads", "1", "--batch-size", "4", "--steps", "2", "--seed", "5"]
+    assert cli.main([*base, "--out", str(out), *flags, "--scale", "smoke", "--chunk-size", "12"]) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert (run["threads"], run["device"], run["scale"], run["seed"]) == (1, "cpu", "smoke", 5)
+    assert run["preset"]["batch_size"] == 4 and run["preset"]["chunk_size"] == 12
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["steps"] == 2 and summary["batch_size"] == 4
+    config = ACTPolicy.from_pretrained(out / "final").config
+    assert config.chunk_size == 12 and not config.image_features  # the one ACT builder, no backbone
+    capsys.readouterr()
+    for bad, words in (
+        (["--batch-size", "0"], "--batch-size"),
+        (["--batch-size", "100000"], "a --batch-size of at most"),
+        (["--image-downsample", "2"], "--image-downsample: not a setting of the privileged"),
+        (["--device", "tpu"], "--device"),
+    ):
+        assert cli.main([*base, "--out", str(tmp_path / "bad"), *bad]) == 2, bad
+        err = [line for line in capsys.readouterr().err.splitlines() if ": error: " in line]
+        assert len(err) == 1 and words in err[0], (bad, err)
+    assert not (tmp_path / "bad" / "final").exists()

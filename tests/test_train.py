@@ -11,7 +11,7 @@ import torch
 from uaf_mini import cli, layout
 from uaf_mini.ablation.naming import TABLE_I_POLICIES, parse
 from uaf_mini.evaluation.runner import PolicyRunner
-from uaf_mini.learn import train
+from uaf_mini.learn import engine, train
 from uaf_mini.learn.policy import SENSOR_FILE
 
 # tiny runs: a 1-camera policy, few steps, frequent checkpoints
@@ -500,10 +500,10 @@ def _old_folder(tmp_path):
 
 def test_a_full_disk_is_refused_before_writing(tmp_path, monkeypatch):
     target = _old_folder(tmp_path)
-    monkeypatch.setattr(train, "_free_bytes", lambda d: 5_000_000)
+    monkeypatch.setattr(engine, "free_bytes", lambda d: 5_000_000)
     written = []
     with pytest.raises(train.DiskFullError, match=r"not enough disk space to write checkpoint 4.*--resume"):
-        train._write_atomically(target, "checkpoint 4", 50_000_000, written.append)
+        engine.write_folder_atomically(target, "checkpoint 4", 50_000_000, written.append)
     assert written == [] and (target / "model.safetensors").read_text() == "old"
 
 
@@ -515,9 +515,9 @@ def test_a_disk_filling_up_during_a_write_is_a_clear_error_and_leaves_no_half_fo
         (tmp / "training_state.pt").write_bytes(b"x" * 100)
         raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 22694080 vs 22693972")
 
-    monkeypatch.setattr(train, "_free_bytes", lambda d: next(free))
+    monkeypatch.setattr(engine, "free_bytes", lambda d: next(free))
     with pytest.raises(train.DiskFullError, match="MB are free") as info:
-        train._write_atomically(target, "checkpoint 4", 50_000_000, torch_like_failure)
+        engine.write_folder_atomically(target, "checkpoint 4", 50_000_000, torch_like_failure)
     assert "unexpected pos" in str(info.value.__cause__)
     assert sorted(p.name for p in target.parent.iterdir()) == ["000004"]
     assert (target / "model.safetensors").read_text() == "old"
@@ -526,20 +526,20 @@ def test_a_disk_filling_up_during_a_write_is_a_clear_error_and_leaves_no_half_fo
 @pytest.mark.parametrize("error", [RuntimeError("some other failure"), KeyboardInterrupt()])
 def test_other_failures_propagate_and_leave_the_old_folder(tmp_path, monkeypatch, error):
     target = _old_folder(tmp_path)
-    monkeypatch.setattr(train, "_free_bytes", lambda d: 10**12)
+    monkeypatch.setattr(engine, "free_bytes", lambda d: 10**12)
 
     def fail(tmp):
         (tmp / "model.safetensors").write_text("new, half written")
         raise error
 
     with pytest.raises(type(error)):
-        train._write_atomically(target, "checkpoint 4", 1000, fail)
+        engine.write_folder_atomically(target, "checkpoint 4", 1000, fail)
     assert sorted(p.name for p in target.parent.iterdir()) == ["000004"]
     assert (target / "model.safetensors").read_text() == "old"
 
 
 def test_train_on_a_full_disk_is_one_line(master_dataset, tmp_path, capsys, uaf_cli, monkeypatch):
-    monkeypatch.setattr(train, "_free_bytes", lambda d: 1_000_000)
+    monkeypatch.setattr(engine, "free_bytes", lambda d: 1_000_000)
     out = tmp_path / "full"
     args = ["train", "--policy", "A_L", "--dataset", str(master_dataset), "--out", str(out)]
     args += ["--scale", "smoke", "--steps", "1", "--batch-size", "2", "--threads", "1", "--no-progress"]
@@ -568,9 +568,9 @@ def test_cli_messages_follow_a_replaced_stderr(monkeypatch):
 
 def test_a_rewritten_folder_replaces_the_old_one_and_leaves_nothing_else(tmp_path, monkeypatch):
     target = _old_folder(tmp_path)
-    monkeypatch.setattr(train, "_free_bytes", lambda d: 10**12)
+    monkeypatch.setattr(engine, "free_bytes", lambda d: 10**12)
     write = lambda tmp: (tmp / "model.safetensors").write_text("new")  # noqa: E731
-    train._write_atomically(target, "checkpoint 4", 1000, write)
+    engine.write_folder_atomically(target, "checkpoint 4", 1000, write)
     assert sorted(p.name for p in target.parent.iterdir()) == ["000004"]
     assert (target / "model.safetensors").read_text() == "new"
 

@@ -162,11 +162,10 @@ if needed expert expert@held_out; then  # the operator: the ceiling, and the hel
   collect
 fi
 # rung 2 of the diagnostic ladder: no camera, the cube's initial pose given (uaf_mini.learn.privileged)
-# (it trains in minutes and does not resume: an unfinished run folder is removed first)
+# (an interrupted run resumes from its newest checkpoint, as every training run does)
 if needed privileged privileged@held_out; then
   record
-  [[ -f $TR/privileged/summary.json ]] || { rm -rf "$TR/privileged"; uaf train --policy privileged \
-    --dataset "$DS" --out "$TR/privileged" --seed 0 --no-progress; }
+  train privileged privileged
   evaluate privileged "$TR/privileged/final" 50
   evaluate privileged@held_out "$TR/privileged/final" 50 --cube-region held_out
   collect

@@ -8,6 +8,14 @@ episodes when perception is perfect? If it fails too, the images are not the
 (only) bottleneck. It is a diagnostic, not one of the paper's policies, and it
 exists only for ``cube_in_box``.
 
+It trains like every policy of ``uaf train``: its ACT config comes from
+:func:`uaf_mini.learn.policy.act_config` (without the cameras, with the pose as
+an environment-state input), its steps run through the training engine
+(:mod:`uaf_mini.learn.engine`), and ``--scale``, ``--device``, ``--threads``,
+``--seed``, ``--steps``, ``--resume`` and the preset flags that apply to a policy
+without images work as for any policy. Its preset, :data:`PRIVILEGED_PRESET`,
+is the same at every scale.
+
 The checkpoint is a plain lerobot ``ACTPolicy`` folder (no backbone is built
 without image features) with :data:`MARKER_FILE` beside lerobot's files;
 :func:`uaf_mini.evaluation.evaluate.evaluate` recognises it and feeds the pose from the

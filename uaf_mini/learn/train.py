@@ -1,15 +1,18 @@
 """Training one augmented-ACT policy: ``uaf train`` and :func:`train_policy`.
 
-A plain PyTorch loop over lerobot's ``ACTPolicy`` with lerobot's pre- and
-post-processors. The data come from the masked view of the master dataset
+lerobot's ``ACTPolicy`` with lerobot's pre- and post-processors, trained by the
+one training engine (:mod:`uaf_mini.learn.engine`: step loop, log, checkpoints,
+resume check). The data come from the masked view of the master dataset
 (:class:`uaf_mini.learn.loader.MaskedDataset`), so every configuration trains on the
-same frames and validates on the same held-out episodes.
+same frames and validates on the same held-out episodes. ``--policy privileged``
+trains the vision-free diagnostic (:mod:`uaf_mini.learn.privileged`) through the
+same engine and flags.
 
 A run folder looks like this::
 
     <out>/
       run.json              what was trained (policy, dataset, scale, seed, preset, split)
-      log.csv               one row per log interval (see LOG_COLUMNS)
+      log.csv               one row per log interval (engine.LOG_COLUMNS, the same for every trainer)
       summary.json          totals, written when the run finishes
       checkpoints/000250/   lerobot policy + processors + training_state.pt
       final/                lerobot policy + processors of the last step
@@ -38,7 +41,7 @@ from uaf_mini.ablation.masking import as_config, policy_image_size, split_episod
 from uaf_mini.ablation.naming import TABLE_I_POLICIES, TABLE_I_RUNS
 from uaf_mini.learn import engine
 from uaf_mini.learn.backbone_norm import has_trainable_batchnorm
-from uaf_mini.learn.engine import (  # noqa: F401  (DiskFullError, LOG_COLUMNS, STATE_FILE, read_log: public here too)
+from uaf_mini.learn.engine import (  # noqa: F401  (names of this module's API kept where they were)
     LOG_COLUMNS,
     RESUMABLE_FIELDS,
     STATE_FILE,

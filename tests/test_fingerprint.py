@@ -62,21 +62,43 @@ def test_a_result_without_fingerprint_is_flagged():
 
 def test_a_result_made_before_layouts_were_fingerprinted_compares_with_the_former_layout(monkeypatch):
     """Such results had the cube in the former 10 x 40 cm patch and four drop slots per can box."""
-    from uaf_mini.sim import scene
-
     fp = fingerprint.sim_fingerprint("course")
     before = {k: v for k, v in fp.items() if k != "layout"}  # what such a result stored
     m = {"command": "uaf eval ...", "sim_fingerprint": before}
     for task in ("cube_in_box", "sort_cans"):  # today's cube region and three slots differ from both
         assert "layout differ" in fingerprint.stale_reason(before, task=task)
         assert "layout differ" in staleness_note(m, task=task)
-    # with the four slots of that time the cans' layout is the former one again, the cube's is not
-    monkeypatch.setattr(scene, "BOX_SLOTS", fingerprint._FOUR_SLOTS)
+    # the recorded layout of that time is what the result is compared with: where it is today's, it is fresh
+    values = fingerprint.history()["missing_parts"]["layout"]["values"]
+    from uaf_mini.sim import scene
+
+    monkeypatch.setattr(
+        scene, "CUBE_REGIONS", dict(scene.CUBE_REGIONS, course=values["cube_in_box"]["cube_rects"])
+    )
     fingerprint._cached.cache_clear()
     before = {k: v for k, v in fingerprint.sim_fingerprint("course").items() if k != "layout"}
-    assert fingerprint.stale_reason(before, task="sort_cans") is None
-    assert "layout differ" in fingerprint.stale_reason(before, task="cube_in_box")
-    fingerprint._cached.cache_clear()
+    assert fingerprint.stale_reason(before, task="cube_in_box") is None
+    assert "layout differ" in fingerprint.stale_reason(before, task="sort_cans")  # four slots then, three now
+
+
+def test_the_recorded_former_layout_is_the_region_the_book_draws():
+    """The history's cube patch is ``scene.FORMER_CUBE_REGION``, and its hashes are the committed ones."""
+    from uaf_mini.sim import scene
+
+    values = fingerprint.history()["missing_parts"]["layout"]["values"]
+    assert values["cube_in_box"]["cube_rects"] == [[list(x), list(y)] for x, y in scene.FORMER_CUBE_REGION]
+    assert fingerprint._former("layout") == {
+        "cube_in_box": "4218a0020336782d",
+        "sort_cans": "b1627152f43ab107",
+    }
+
+
+def test_every_history_entry_names_its_verification():
+    record = fingerprint.history()
+    entries = [*record["missing_parts"].values(), *record["equivalent_operator_code"]]
+    entries += record["equivalent_operator"]
+    assert len(entries) == 4
+    assert all(len(e["verification"]) > 40 for e in entries)
 
 
 def test_a_changed_cube_region_makes_cube_results_stale(monkeypatch):
@@ -140,7 +162,8 @@ def test_an_operator_hash_verified_equivalent_is_not_stale(monkeypatch):
     now = fp["operator_code"]["cube_in_box"]
     older = dict(fp, operator_code=dict(fp["operator_code"], cube_in_box="0123456789abcdef"))
     assert "operator differ" in fingerprint.stale_reason(older, task="cube_in_box")
-    monkeypatch.setattr(fingerprint, "EQUIVALENT_OPERATOR_CODE", {"cube_in_box": {"0123456789abcdef": now}})
+    entry = {"task": "cube_in_box", "was": "0123456789abcdef", "drives_as": now, "verification": "a test"}
+    monkeypatch.setattr(fingerprint, "history", lambda: {"equivalent_operator_code": [entry]})
     assert fingerprint.stale_reason(older, task="cube_in_box") is None
     other = dict(fp, operator_code=dict(fp["operator_code"], cube_in_box="fedcba9876543210"))
     assert "operator differ" in fingerprint.stale_reason(other, task="cube_in_box")
@@ -167,7 +190,8 @@ def test_an_old_operator_hash_verified_equivalent_is_not_stale(monkeypatch):
     old = dict(fp, operator="0123456789abcdef")  # made before the per-task hashes
     assert "operator differ" in fingerprint.stale_reason(old, task="cube_in_box")
     now = fingerprint.sim_fingerprint("smoke")["operator_code"]["cube_in_box"]
-    monkeypatch.setattr(fingerprint, "EQUIVALENT_OPERATOR", {"0123456789abcdef": {"cube_in_box": now}})
+    entry = {"was": "0123456789abcdef", "drives_as": {"cube_in_box": now}, "verification": "a test"}
+    monkeypatch.setattr(fingerprint, "history", lambda: {"equivalent_operator": [entry]})
     assert fingerprint.stale_reason(old, task="cube_in_box") is None
     assert "operator differ" in fingerprint.stale_reason(old, task="sort_cans")  # verified for the cube only
 

@@ -20,7 +20,11 @@ emulated operator. :func:`sim_fingerprint` hashes what decides the data:
   entry and are not compared on it.
 
 :func:`stale_reason` compares a stored fingerprint with the current code's; a
-chapter that reads a committed result shows a warning when they differ.
+chapter that reads a committed result shows a warning when they differ. What
+the fingerprints of older results are compared with (the layout of results
+made before layouts were hashed, older operator hashes verified equivalent,
+each with its verification) is data, not code: ``data/fingerprint_history.json``,
+read by :func:`history`.
 """
 
 from __future__ import annotations
@@ -29,76 +33,69 @@ import hashlib
 import json
 from dataclasses import asdict
 from functools import lru_cache
+from pathlib import Path
 
 from uaf_mini.scale import TASKS
+from uaf_mini.utils.files import read_json
 
 
 def _hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _layout(task: str, scale: str, cube_rects=None) -> str:
-    """Hash of where a task's objects may start at a scale (``cube_rects`` overrides the region)."""
+def _layout(task: str, scale: str) -> str:
+    """Hash of where a task's objects may start at a scale."""
     from uaf_mini.sim import scene
 
     if task == "cube_in_box":
-        if cube_rects is None:
-            from uaf_mini.scale import get_scale
+        from uaf_mini.scale import get_scale
 
-            cube_rects = scene.CUBE_REGIONS[get_scale(scale).cube_region]
+        cube_rects = scene.CUBE_REGIONS[get_scale(scale).cube_region]
         return _hash({"cube_rects": cube_rects, "cube_yaw": scene.CUBE_YAW})
-    layout = {"can_row_x": scene.CAN_ROW_X, "can_jitter": scene.CAN_JITTER}
-    if scene.BOX_SLOTS != _FOUR_SLOTS:  # the slots cap the cans of one colour (results before kept four)
-        layout["box_slots"] = scene.BOX_SLOTS
-    return _hash(layout)
+    # the slots cap the cans of one colour
+    return _hash({"can_row_x": scene.CAN_ROW_X, "can_jitter": scene.CAN_JITTER, "box_slots": scene.BOX_SLOTS})
 
 
-#: The 2 x 2 drop slots of a sort_cans box before the careful operator's three.
-_FOUR_SLOTS = ((-0.040, -0.048), (0.040, -0.048), (-0.040, 0.048), (0.040, 0.048))
+#: The record of older fingerprints (see :func:`history`).
+HISTORY = Path(__file__).resolve().parent.parent / "data" / "fingerprint_history.json"
 
 
-def former_layout(scale: str) -> dict:
-    """The layout fingerprint of results made before layouts were fingerprinted.
+@lru_cache(maxsize=1)
+def history() -> dict:
+    """The record of what older results' fingerprints are compared with (``data/fingerprint_history.json``).
 
-    Until then the cube started in one 10 x 40 cm patch
-    (:data:`uaf_mini.sim.scene.FORMER_CUBE_REGION`) at every scale, and a
-    sort_cans box had four drop slots; a stored fingerprint without a ``layout`` entry is compared
-    against this.
+    It holds, each with the verification it rests on:
+
+    * ``missing_parts``: for a part that older fingerprints lack (``layout``),
+      the values of that time, hashed as the part is hashed today;
+    * ``equivalent_operator_code``: per-task operator-code hashes of older code
+      verified to drive the operator exactly as the code of a later hash does;
+    * ``equivalent_operator``: the same for results made before the per-task
+      hashes, which carry only the hash of all the operator's constants.
     """
-    from uaf_mini.sim import scene
-
-    return {
-        "cube_in_box": _layout("cube_in_box", scale, scene.FORMER_CUBE_REGION),
-        "sort_cans": _hash({"can_row_x": scene.CAN_ROW_X, "can_jitter": scene.CAN_JITTER}),
-    }
+    return read_json(HISTORY, fix="restore it from the repository")
 
 
-#: Operator-code hashes (per task) of code verified to drive the operator
-#: exactly as the code of a later hash does, so that results made with the
-#: earlier one are not reported stale. The cube's hash changed when the can
-#: operator gained constants that other can constants are computed from (the
-#: syntax tree then keeps them for the cube too) and a changed slot picker,
-#: though the cube code did not change. Verified: ``scripts/operator_actions.py
-#: --task cube_in_box --seeds 4`` prints the same hash of the operator's action
-#: stream at commit 2e3e0dd (the last with hash 9ffd00cd...) and at the code
-#: of hash 2a105908... (``48987d45a44ef18d``); the cube reach map re-made
-#: with it matches the earlier map on every grid point. It changed again when
-#: segments gained an ``on_start`` hook (the can operator looks again as a
-#: reach begins): ``scripts/operator_actions.py --task cube_in_box --seeds 4``
-#: prints ``17e8e4d11bab6986`` with the code of hash fed7c837... and with that
-#: of hash 573619b1....
-EQUIVALENT_OPERATOR_CODE: dict[str, dict[str, str]] = {
-    "cube_in_box": {"9ffd00cd7304f988": "2a1059085b612a9b", "fed7c837310584c9": "573619b1a0a89bab"},
-}
-#: The same for results made before the per-task hashes, which carry only the
-#: hash of all the operator's constants: that hash, and the per-task hashes of
-#: the code verified to drive the operator as it did. The cube's master
-#: dataset (``data/course_eval/cube_in_box/dataset``): ``scripts/operator_actions.py
-#: --task cube_in_box --seeds 6 --dataset runs/course/cube_in_box`` finds the
-#: current operator's actions equal to the recorded ones (largest difference 0).
-EQUIVALENT_OPERATOR: dict[str, dict[str, str]] = {
-    "a28edf2f97eb0030": {"cube_in_box": "2a1059085b612a9b"},
-}
+def _former(part: str) -> dict:
+    """Per task, the hash of ``part`` for a stored fingerprint that lacks it (from :func:`history`)."""
+    return {task: _hash(values) for task, values in history()["missing_parts"][part]["values"].items()}
+
+
+def _verified_operator_code(task: str, was: str | None) -> str | None:
+    """The operator-code hash that code of hash ``was`` was verified to drive as, if any."""
+    for entry in history()["equivalent_operator_code"]:
+        if entry["task"] == task and entry["was"] == was:
+            return entry["drives_as"]
+    return None
+
+
+def _verified_operator(was: str | None) -> dict:
+    """Per task, the operator-code hash an old all-constants hash ``was`` was verified to drive as."""
+    for entry in history()["equivalent_operator"]:
+        if entry["was"] == was:
+            return entry["drives_as"]
+    return {}
+
 
 #: The methods of :class:`~uaf_mini.teleop.operator.EmulatedOperator` that only
 #: one task's planner runs.
@@ -230,15 +227,16 @@ def stale_reason(stored: dict | None, task: str | None = None) -> str | None:
             does not make it stale). ``None`` compares both.
 
     A result without a fingerprint (made before fingerprints existed) is
-    reported as unknown; one without a ``layout`` entry is compared against
-    :func:`former_layout`.
+    reported as unknown; one without a ``layout`` entry is compared with the
+    layout of that time, and older operator hashes verified equivalent are
+    accepted (both recorded in :func:`history`).
     """
     if not stored:
         return "it carries no simulator fingerprint (made before fingerprints were recorded)"
     scale = stored.get("scale", "course")
     now = sim_fingerprint(scale)
     tasks = [task] if task else list(TASKS)
-    stored_layout = stored.get("layout") or former_layout(scale)
+    stored_layout = stored.get("layout") or _former("layout")
     changed = []
     for part, was, is_ in (
         ("model", stored.get("model") or {}, now["model"]),
@@ -250,12 +248,12 @@ def stale_reason(stored: dict | None, task: str | None = None) -> str | None:
 
         def same_operator(t: str) -> bool:
             was, is_ = stored["operator_code"].get(t), now["operator_code"].get(t)
-            return was == is_ or EQUIVALENT_OPERATOR_CODE.get(t, {}).get(was) == is_
+            return was == is_ or _verified_operator_code(t, was) == is_
 
         if not all(same_operator(t) for t in tasks):
             changed.append("operator")
     elif stored.get("operator") != now.get("operator"):
-        verified = EQUIVALENT_OPERATOR.get(stored.get("operator"), {})
+        verified = _verified_operator(stored.get("operator"))
         if not all(verified.get(t) == now["operator_code"].get(t) for t in tasks):
             changed.append("operator")
     changed += [k for k in ("sensors",) if stored.get(k) != now.get(k)]

@@ -82,8 +82,9 @@ CUBE_REGIONS: dict[str, tuple[tuple[tuple[float, float], tuple[float, float]], .
     ),
     "held_out": (((0.20, 0.235), (-0.16, 0.16)),),
 }
-#: The one region used before regions were named (results made then carry no
-#: layout fingerprint; see :mod:`uaf_mini.fingerprint`).
+#: The one region used before regions were named: the cube results kept in
+#: ``data/course_eval/former_region`` were made with it, and the evaluation
+#: chapter draws it beside today's regions.
 FORMER_CUBE_REGION = (((0.25, 0.35), (-0.20, 0.20)),)
 CUBE_YAW = 0.5  # the cube's yaw is drawn from [-CUBE_YAW, CUBE_YAW]
 

@@ -226,8 +226,7 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
     """Check the counts, paths and features of ``info.json``; return what later checks use."""
     from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
     from lerobot.datasets.feature_utils import get_hf_features_from_features
-    from lerobot.datasets.utils import DEFAULT_DATA_PATH, DatasetInfo
-    from lerobot.utils.constants import DEFAULT_FEATURES
+    from lerobot.datasets.utils import DatasetInfo
 
     from uaf_mini.ablation import masking, naming
 
@@ -238,6 +237,40 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
             f"meta/info.json: codebase_version is {raw.get('codebase_version')!r}, lerobot here reads "
             f"{CODEBASE_VERSION!r} datasets; {_FIX_INFO}"
         )
+    _check_counts(raw, info, report)
+    _check_data_path(raw, info, report)
+
+    feats = raw.get("features")
+    if not isinstance(feats, dict) or not feats:
+        report.add(f"meta/info.json lists no features; {_FIX_INFO}")
+        return info
+    info.malformed = set(feats)
+    for key, ft in feats.items():
+        checked = _check_feature(key, ft, report)
+        if checked is not None:
+            info.features[key] = checked
+            info.malformed.discard(key)
+    _check_default_features(feats, info, report)
+    try:
+        masking.check_streams(naming.parse("SWA-PVT"), info.features, where="meta/info.json")
+    except Exception as err:  # a missing stream (ValueError) or malformed names
+        report.add(f"meta/info.json does not describe a master dataset: {err}")
+    _check_video_path(raw, info, report)
+
+    if len(report.problems) == n_before:  # lerobot's own validation, once everything above agrees
+        try:
+            DatasetInfo.from_dict(copy.deepcopy(raw))
+        except Exception as err:
+            report.add(f"meta/info.json is not one lerobot reads ({_short(err)}); {_FIX_INFO}")
+    try:
+        info.schema = get_hf_features_from_features(info.features).arrow_schema
+    except Exception as err:  # pragma: no cover - every feature passed the same call alone
+        report.add(f"meta/info.json: lerobot cannot build the data files' columns ({_short(err)})")
+    return info
+
+
+def _check_counts(raw: dict, info: _Info, report: DatasetReport) -> None:
+    """The whole-number counts of ``info.json`` (fps, episodes, frames, tasks, file sizes)."""
     info.fps = _whole(raw, "fps", report, 1)
     info.episodes = _whole(raw, "total_episodes", report, 1)
     info.frames = _whole(raw, "total_frames", report, 1)
@@ -245,6 +278,11 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
     for key in ("chunks_size", "data_files_size_in_mb", "video_files_size_in_mb"):  # lerobot has defaults
         if key in raw:
             _whole(raw, key, report, 1)
+
+
+def _check_data_path(raw: dict, info: _Info, report: DatasetReport) -> None:
+    """``data_path`` must name files ``data/<chunk>/<file>.parquet``, the only ones lerobot loads."""
+    from lerobot.datasets.utils import DEFAULT_DATA_PATH
 
     data_path = raw.get("data_path", DEFAULT_DATA_PATH)
     try:
@@ -258,49 +296,53 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
             f"the only data files lerobot loads; {_FIX_INFO}"
         )
 
-    feats = raw.get("features")
-    if not isinstance(feats, dict) or not feats:
-        report.add(f"meta/info.json lists no features; {_FIX_INFO}")
-        return info
-    info.malformed = set(feats)
-    for key, ft in feats.items():
-        if not isinstance(ft, dict):
-            report.add(f"meta/info.json: feature '{key}' is not an object with dtype and shape; {_FIX_INFO}")
-            continue
-        dtype, shape, names = ft.get("dtype"), ft.get("shape"), ft.get("names")
-        if not (
-            isinstance(shape, list | tuple)
-            and shape
-            and all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in shape)
-        ):
+
+def _check_feature(key: str, ft, report: DatasetReport) -> dict | None:
+    """One feature of ``info.json`` as lerobot stores it (shape a tuple), or ``None`` if it is malformed."""
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    if not isinstance(ft, dict):
+        report.add(f"meta/info.json: feature '{key}' is not an object with dtype and shape; {_FIX_INFO}")
+        return None
+    dtype, shape, names = ft.get("dtype"), ft.get("shape"), ft.get("names")
+    if not (
+        isinstance(shape, list | tuple)
+        and shape
+        and all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in shape)
+    ):
+        report.add(
+            f"meta/info.json: feature '{key}' has shape {shape!r}; a shape is a list of positive "
+            f"whole numbers; {_FIX_INFO}"
+        )
+        return None
+    ft = {**copy.deepcopy(ft), "shape": tuple(shape)}
+    try:
+        get_hf_features_from_features({key: ft}).arrow_schema  # noqa: B018 - raises for a bad dtype
+    except Exception as err:
+        report.add(
+            f"meta/info.json: feature '{key}' (dtype {dtype!r}, shape {list(shape)}) is not one lerobot "
+            f"can store ({_short(err)}); {_FIX_INFO}"
+        )
+        return None
+    if dtype in ("image", "video"):
+        if len(shape) != 3 or not isinstance(names, list) or len(names) != 3:
             report.add(
-                f"meta/info.json: feature '{key}' has shape {shape!r}; a shape is a list of positive "
-                f"whole numbers; {_FIX_INFO}"
+                f"meta/info.json: camera feature '{key}' needs a 3-D shape and three names "
+                f"(height, width, channels), it has shape {list(shape)} and names {names!r}; {_FIX_INFO}"
             )
-            continue
-        ft = {**copy.deepcopy(ft), "shape": tuple(shape)}
-        try:
-            get_hf_features_from_features({key: ft}).arrow_schema  # noqa: B018 - raises for a bad dtype
-        except Exception as err:
-            report.add(
-                f"meta/info.json: feature '{key}' (dtype {dtype!r}, shape {list(shape)}) is not one lerobot "
-                f"can store ({_short(err)}); {_FIX_INFO}"
-            )
-            continue
-        if dtype in ("image", "video"):
-            if len(shape) != 3 or not isinstance(names, list) or len(names) != 3:
-                report.add(
-                    f"meta/info.json: camera feature '{key}' needs a 3-D shape and three names "
-                    f"(height, width, channels), it has shape {list(shape)} and names {names!r}; {_FIX_INFO}"
-                )
-                continue
-        elif len(shape) == 1 and isinstance(names, list) and len(names) != shape[0]:
-            report.add(
-                f"meta/info.json: feature '{key}' has shape {list(shape)} but {len(names)} names; {_FIX_INFO}"
-            )
-            continue
-        info.features[key] = ft
-        info.malformed.discard(key)
+            return None
+    elif len(shape) == 1 and isinstance(names, list) and len(names) != shape[0]:
+        report.add(
+            f"meta/info.json: feature '{key}' has shape {list(shape)} but {len(names)} names; {_FIX_INFO}"
+        )
+        return None
+    return ft
+
+
+def _check_default_features(feats: dict, info: _Info, report: DatasetReport) -> None:
+    """The features every LeRobotDataset has (index, timestamp, ...), with lerobot's dtype and shape."""
+    from lerobot.utils.constants import DEFAULT_FEATURES
+
     for key, want in DEFAULT_FEATURES.items():
         ft = info.features.get(key)
         if key not in feats:
@@ -312,31 +354,21 @@ def _check_info(raw: dict, report: DatasetReport) -> _Info:
                 f"meta/info.json: feature '{key}' is {_feature_text(ft)}, lerobot writes "
                 f"{_feature_text(want)}; {_FIX_INFO}"
             )
-    try:
-        masking.check_streams(naming.parse("SWA-PVT"), info.features, where="meta/info.json")
-    except Exception as err:  # a missing stream (ValueError) or malformed names
-        report.add(f"meta/info.json does not describe a master dataset: {err}")
 
-    if info.keys_of("video"):
-        video_path = raw.get("video_path")
-        try:
-            video_path.format(video_key=info.keys_of("video")[0], chunk_index=0, file_index=0)
-            info.video_path = video_path
-        except Exception:  # None, not a str, or unknown placeholders
-            report.add(
-                f"meta/info.json: video_path {video_path!r} does not name the mp4 files of the video "
-                f"features {', '.join(info.keys_of('video'))}; {_FIX_INFO}"
-            )
-    if len(report.problems) == n_before:  # lerobot's own validation, once everything above agrees
-        try:
-            DatasetInfo.from_dict(copy.deepcopy(raw))
-        except Exception as err:
-            report.add(f"meta/info.json is not one lerobot reads ({_short(err)}); {_FIX_INFO}")
+
+def _check_video_path(raw: dict, info: _Info, report: DatasetReport) -> None:
+    """With video features, ``video_path`` must name their mp4 files."""
+    if not info.keys_of("video"):
+        return
+    video_path = raw.get("video_path")
     try:
-        info.schema = get_hf_features_from_features(info.features).arrow_schema
-    except Exception as err:  # pragma: no cover - every feature passed the same call alone
-        report.add(f"meta/info.json: lerobot cannot build the data files' columns ({_short(err)})")
-    return info
+        video_path.format(video_key=info.keys_of("video")[0], chunk_index=0, file_index=0)
+        info.video_path = video_path
+    except Exception:  # None, not a str, or unknown placeholders
+        report.add(
+            f"meta/info.json: video_path {video_path!r} does not name the mp4 files of the video "
+            f"features {', '.join(info.keys_of('video'))}; {_FIX_INFO}"
+        )
 
 
 # ------------------------------------------------------------------ stats and tasks
@@ -442,25 +474,7 @@ def _check_episodes_metadata(root: Path, info: _Info, report: DatasetReport) -> 
         except Exception as err:
             report.add(f"episodes metadata {rel} cannot be read ({_short(err)})")
             continue
-        usable = True
-        for col in _duplicates(schema.names):
-            report.add(
-                f"episodes metadata {rel}: column '{col}' appears {schema.names.count(col)} times; "
-                f"{_FIX_DATA}"
-            )
-            usable = False
-        for col, kind in needed.items():
-            if schema.names.count(col) > 1:
-                continue
-            if col not in schema.names:
-                report.add(f"episodes metadata {rel}: column '{col}' is missing; {_FIX_DATA}")
-                usable = False
-            elif not _kind_ok(schema.field(col).type, kind):
-                report.add(
-                    f"episodes metadata {rel}: column '{col}' is {_type_text(schema.field(col).type)}, "
-                    f"lerobot writes {'int64' if kind == 'int' else 'float64'}; {_FIX_DATA}"
-                )
-                usable = False
+        usable = _episodes_columns_usable(rel, schema, needed, report)
         if first is None:
             first = (rel, schema)
         else:
@@ -482,7 +496,35 @@ def _check_episodes_metadata(root: Path, info: _Info, report: DatasetReport) -> 
             report.add(f"episodes metadata {rel}: column '{empty[0]}' has empty values; {_FIX_DATA}")
             continue
         rows.extend({**r, "_file": rel} for r in table.to_pylist())
+    _check_episode_rows(rows, info, report)
+    return rows
 
+
+def _episodes_columns_usable(rel: str, schema, needed: dict[str, str], report: DatasetReport) -> bool:
+    """Whether an episodes metadata file has each needed column once, of the kind lerobot writes."""
+    usable = True
+    for col in _duplicates(schema.names):
+        report.add(
+            f"episodes metadata {rel}: column '{col}' appears {schema.names.count(col)} times; {_FIX_DATA}"
+        )
+        usable = False
+    for col, kind in needed.items():
+        if schema.names.count(col) > 1:
+            continue
+        if col not in schema.names:
+            report.add(f"episodes metadata {rel}: column '{col}' is missing; {_FIX_DATA}")
+            usable = False
+        elif not _kind_ok(schema.field(col).type, kind):
+            report.add(
+                f"episodes metadata {rel}: column '{col}' is {_type_text(schema.field(col).type)}, "
+                f"lerobot writes {'int64' if kind == 'int' else 'float64'}; {_FIX_DATA}"
+            )
+            usable = False
+    return usable
+
+
+def _check_episode_rows(rows: list[dict], info: _Info, report: DatasetReport) -> None:
+    """Episodes 0..n-1 in file order, counted as ``info.json`` counts them, each right after the last."""
     order = [r["episode_index"] for r in rows]
     if order != list(range(len(order))):
         report.add(
@@ -506,7 +548,6 @@ def _check_episodes_metadata(root: Path, info: _Info, report: DatasetReport) -> 
                 f"length {n}); {_FIX_DATA}"
             )
         start += max(n, 0)
-    return rows
 
 
 # ------------------------------------------------------------------ data files

@@ -22,7 +22,6 @@ bundle is built on the spot in about a minute (a 3-episode dataset and a
 from __future__ import annotations
 
 import fcntl
-import json
 import logging
 import os
 import shutil
@@ -32,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uaf_mini.scale import get_scale
+from uaf_mini.utils.files import read_json, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ class Bundle:
 
     def repo_id(self, task: str = "cube_in_box") -> str:
         """The lerobot repo id stored in the dataset (``LeRobotDataset(repo_id, root=...)``)."""
-        info = json.loads((self.dataset(task) / "meta" / "info.json").read_text())
+        info = read_json(self.dataset(task) / "meta" / "info.json", "rebuild the bundle")
         return info.get("repo_id") or f"uaf_mini/{task}_master"
 
     def checkpoint(self, task: str = "cube_in_box", policy: str = "A") -> Path:
@@ -129,7 +129,7 @@ def read_bundle(root: str | Path) -> Bundle:
             "that file is written). Build one with `uaf handout --scale course --out <folder>` "
             f"(its bundle/ folder) and point {BUNDLE_ENV} at it."
         )
-    manifest = json.loads(path.read_text())
+    manifest = read_json(path, "rebuild the bundle with `uaf handout`")
     return Bundle(root=root, scale=manifest.get("scale", "?"), manifest=manifest)
 
 
@@ -230,16 +230,47 @@ def build_bundle(
         ValueError: A given folder is not a dataset or checkpoint, or a dataset
             is inconsistent (``uaf check`` says why).
     """
-    from uaf_mini.dataset.integrity import require_consistent
     from uaf_mini.fingerprint import safe_fingerprint
-    from uaf_mini.learn.train import train_policy
-    from uaf_mini.recording.record import record_dataset
     from uaf_mini.utils.manifest import command_line, make_manifest
 
     sc = get_scale(scale).name
     out = Path(out).expanduser()
     datasets = {k: Path(v) for k, v in (datasets or {}).items()}
     checkpoints = {k: Path(v) for k, v in (checkpoints or {}).items()}
+    data = _check_bundle_inputs(out, checkpoints)
+    t0 = time.time()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    sources: dict[str, str] = {}
+    try:
+        for task in BUNDLE_TASKS:
+            sources |= _stage_task(stage, task, datasets, checkpoints, sc, seed, progress)
+        shutil.rmtree(stage / "train", ignore_errors=True)
+        sources |= _stage_results(stage, data)
+        manifest = make_manifest(
+            command=command_line(),
+            format=BUNDLE_FORMAT,
+            scale=sc,
+            seeds=seed,
+            wall_time_s=round(time.time() - t0, 1),
+            sim_fingerprint=safe_fingerprint(sc),
+            tasks=list(BUNDLE_TASKS),
+            policies=list(BUNDLE_POLICIES),
+            sources=sources,
+            size_bytes=tree_bytes(stage),
+        )
+        write_json_atomic(stage / MANIFEST, manifest, indent=2)
+        if out.exists():
+            shutil.rmtree(out)
+        stage.rename(out)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    return read_bundle(out)
+
+
+def _check_bundle_inputs(out: Path, checkpoints: dict[tuple[str, str], Path]) -> Path:
+    """Refuse a bad checkpoint folder or a non-bundle ``out`` before any work; the repository's ``data/``."""
     for (task, policy), ck in checkpoints.items():
         if not (ck / "config.json").is_file():
             raise ValueError(f"{ck} is not a checkpoint folder of {policy} on {task} (no config.json)")
@@ -253,67 +284,65 @@ def build_bundle(
         raise ValueError(
             f"{out} exists and is not a course bundle (no {MANIFEST}); choose an empty or new folder"
         )
-    t0 = time.time()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    sources: dict[str, str] = {}
-    try:
-        for task in BUNDLE_TASKS:
-            ds = stage / "datasets" / task
-            if task in datasets:
-                require_consistent(datasets[task])
-                shutil.copytree(datasets[task], ds)
-                sources[f"datasets/{task}"] = str(datasets[task])
-            else:
-                record_dataset(task, ds, scale=sc, seed=seed, progress=progress)
-                sources[f"datasets/{task}"] = f"recorded: uaf record --task {task} --scale {sc} --seed {seed}"
-            for policy in BUNDLE_POLICIES:
-                ck = stage / "checkpoints" / task / policy
-                if (task, policy) in checkpoints:
-                    shutil.copytree(checkpoints[(task, policy)], ck)
-                    sources[f"checkpoints/{task}/{policy}"] = str(checkpoints[(task, policy)])
-                else:
-                    run = stage / "train" / task / policy
-                    train_policy(policy, ds, run, scale=sc, seed=seed, progress=progress, verbose=False)
-                    shutil.copytree(run / "final", ck)
-                    sources[f"checkpoints/{task}/{policy}"] = (
-                        f"trained: uaf train --policy {policy} --scale {sc} --seed {seed}"
-                    )
-        shutil.rmtree(stage / "train", ignore_errors=True)
-        results = stage / "results"
-        results.mkdir()
-        shutil.copy2(data / "expert_success.json", results / "expert_success.json")
-        shutil.copy2(data / "paper_table1.csv", results / "paper_table1.csv")
-        for task, names in BUNDLE_EVALUATIONS.items():
-            for name in names:
-                src = data / "course_eval" / task / name
-                if not (src / "trials.jsonl").is_file():
-                    raise ValueError(f"the committed evaluation {src} is missing (trials.jsonl)")
-                dst = results / task / name
-                dst.mkdir(parents=True)
-                for f in _EVAL_FILES:
-                    if (src / f).is_file():
-                        shutil.copy2(src / f, dst / f)
-                if (src / "trajectories").is_dir():
-                    shutil.copytree(src / "trajectories", dst / "trajectories")
-                sources[f"results/{task}/{name}"] = f"data/course_eval/{task}/{name}"
-        manifest = make_manifest(
-            command=command_line(),
-            format=BUNDLE_FORMAT,
-            scale=sc,
-            seeds=seed,
-            wall_time_s=round(time.time() - t0, 1),
-            sim_fingerprint=safe_fingerprint(sc),
-            tasks=list(BUNDLE_TASKS),
-            policies=list(BUNDLE_POLICIES),
-            sources=sources,
-            size_bytes=tree_bytes(stage),
-        )
-        (stage / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        stage.rename(out)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-    return read_bundle(out)
+    return data
+
+
+def _stage_task(
+    stage: Path,
+    task: str,
+    datasets: dict[str, Path],
+    checkpoints: dict[tuple[str, str], Path],
+    sc: str,
+    seed: int,
+    progress: bool,
+) -> dict[str, str]:
+    """Copy (or record and train) one task's dataset and checkpoints into ``stage``; their sources."""
+    from uaf_mini.dataset.integrity import require_consistent
+    from uaf_mini.learn.train import train_policy
+    from uaf_mini.recording.record import record_dataset
+
+    sources = {}
+    ds = stage / "datasets" / task
+    if task in datasets:
+        require_consistent(datasets[task])
+        shutil.copytree(datasets[task], ds)
+        sources[f"datasets/{task}"] = str(datasets[task])
+    else:
+        record_dataset(task, ds, scale=sc, seed=seed, progress=progress)
+        sources[f"datasets/{task}"] = f"recorded: uaf record --task {task} --scale {sc} --seed {seed}"
+    for policy in BUNDLE_POLICIES:
+        ck = stage / "checkpoints" / task / policy
+        if (task, policy) in checkpoints:
+            shutil.copytree(checkpoints[(task, policy)], ck)
+            sources[f"checkpoints/{task}/{policy}"] = str(checkpoints[(task, policy)])
+        else:
+            run = stage / "train" / task / policy
+            train_policy(policy, ds, run, scale=sc, seed=seed, progress=progress, verbose=False)
+            shutil.copytree(run / "final", ck)
+            sources[f"checkpoints/{task}/{policy}"] = (
+                f"trained: uaf train --policy {policy} --scale {sc} --seed {seed}"
+            )
+    return sources
+
+
+def _stage_results(stage: Path, data: Path) -> dict[str, str]:
+    """Copy the committed results the exercises read into ``stage/results``; their sources."""
+    sources = {}
+    results = stage / "results"
+    results.mkdir()
+    shutil.copy2(data / "expert_success.json", results / "expert_success.json")
+    shutil.copy2(data / "paper_table1.csv", results / "paper_table1.csv")
+    for task, names in BUNDLE_EVALUATIONS.items():
+        for name in names:
+            src = data / "course_eval" / task / name
+            if not (src / "trials.jsonl").is_file():
+                raise ValueError(f"the committed evaluation {src} is missing (trials.jsonl)")
+            dst = results / task / name
+            dst.mkdir(parents=True)
+            for f in _EVAL_FILES:
+                if (src / f).is_file():
+                    shutil.copy2(src / f, dst / f)
+            if (src / "trajectories").is_dir():
+                shutil.copytree(src / "trajectories", dst / "trajectories")
+            sources[f"results/{task}/{name}"] = f"data/course_eval/{task}/{name}"
+    return sources

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import os
 import shutil
@@ -30,7 +29,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from uaf_mini.course import BUNDLE_ENV, build_bundle, read_bundle, tree_bytes
+from uaf_mini.course import BUNDLE_ENV, Bundle, build_bundle, read_bundle, tree_bytes
 from uaf_mini.scale import get_scale
 from uaf_mini.utils.files import read_json, reading
 
@@ -190,24 +189,12 @@ def build_handout(
         The manifest written to ``handout.json``.
     """
     from uaf_mini.fingerprint import safe_fingerprint
-    from uaf_mini.utils.arguments import check_folder_arg
+    from uaf_mini.utils.files import write_json_atomic
     from uaf_mini.utils.manifest import command_line, make_manifest
 
     sc = get_scale(scale).name
     out = Path(out).expanduser()
-    check_folder_arg(out, "--out", "the handout")
-    ours = (out / HANDOUT_MANIFEST).is_file() or (out / HANDOUT_MARKER).is_file()
-    if out.exists() and any(out.iterdir()) and not ours:
-        raise ValueError(
-            f"{out} exists and is not a handout folder (no {HANDOUT_MANIFEST}); choose a new or empty one"
-        )
-    if chapters is not None and not chapters:
-        raise ValueError(f"--chapters names no chapter; choose from {', '.join(CHAPTERS)}")
-    if chapters is not None and len(set(chapters)) != len(chapters):
-        twice = sorted({c for c in chapters if chapters.count(c) > 1})
-        raise ValueError(f"--chapters lists {', '.join(twice)} more than once; list each chapter once")
-    if int(seed) < 0:
-        raise ValueError(f"--seed must be 0 or more, got {seed}")
+    _check_handout_args(out, chapters, seed)
     notebooks = exercise_notebooks(chapters)
     _check_sources(dataset, checkpoint, bundle)  # all before anything in out is replaced
     t0 = time.time()
@@ -218,33 +205,8 @@ def build_handout(
     (out / HANDOUT_MANIFEST).unlink(missing_ok=True)
 
     target = out / "bundle"
-    if bundle is not None:
-        src = _read_bundle(bundle)
-        if src.root.resolve() != target.resolve():
-            shutil.rmtree(target, ignore_errors=True)
-            shutil.copytree(src.root, target)
-    else:
-        datasets = {"cube_in_box": dataset} if dataset else None
-        checkpoints = {("cube_in_box", "A"): checkpoint} if checkpoint else None
-        build_bundle(
-            target, scale=sc, datasets=datasets, checkpoints=checkpoints, seed=seed, progress=progress
-        )
-    data = read_bundle(target)
-
-    made: list[Assignment] = []
-    old = os.environ.get(BUNDLE_ENV)
-    os.environ[BUNDLE_ENV] = str(target.resolve())
-    try:
-        for nb in notebooks:
-            log.info(
-                "otter assign %s%s", nb.name, " (running its tests on the solution)" if run_tests else ""
-            )
-            made.append(assign(nb, out, run_tests=run_tests))
-    finally:
-        if old is None:
-            os.environ.pop(BUNDLE_ENV, None)
-        else:
-            os.environ[BUNDLE_ENV] = old
+    data = _put_bundle(target, bundle, dataset, checkpoint, sc, seed, progress)
+    made = _assign_all(notebooks, out, target, run_tests)
 
     files = {}
     for a in made:
@@ -264,8 +226,62 @@ def build_handout(
         files=files,
         total_bytes=sum(files.values()),
     )
-    (out / HANDOUT_MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    write_json_atomic(out / HANDOUT_MANIFEST, manifest, indent=2)
     return manifest
+
+
+def _put_bundle(target: Path, bundle, dataset, checkpoint, sc: str, seed: int, progress: bool) -> Bundle:
+    """Copy ``bundle`` to ``target``, or build one there from ``dataset`` and ``checkpoint``."""
+    if bundle is not None:
+        src = _read_bundle(bundle)
+        if src.root.resolve() != target.resolve():
+            shutil.rmtree(target, ignore_errors=True)
+            shutil.copytree(src.root, target)
+    else:
+        datasets = {"cube_in_box": dataset} if dataset else None
+        checkpoints = {("cube_in_box", "A"): checkpoint} if checkpoint else None
+        build_bundle(
+            target, scale=sc, datasets=datasets, checkpoints=checkpoints, seed=seed, progress=progress
+        )
+    return read_bundle(target)
+
+
+def _check_handout_args(out: Path, chapters: tuple[str, ...] | None, seed: int) -> None:
+    """Refuse an ``out`` that is not a handout folder, an empty or repeated chapter list, a negative seed."""
+    from uaf_mini.utils.arguments import check_folder_arg
+
+    check_folder_arg(out, "--out", "the handout")
+    ours = (out / HANDOUT_MANIFEST).is_file() or (out / HANDOUT_MARKER).is_file()
+    if out.exists() and any(out.iterdir()) and not ours:
+        raise ValueError(
+            f"{out} exists and is not a handout folder (no {HANDOUT_MANIFEST}); choose a new or empty one"
+        )
+    if chapters is not None and not chapters:
+        raise ValueError(f"--chapters names no chapter; choose from {', '.join(CHAPTERS)}")
+    if chapters is not None and len(set(chapters)) != len(chapters):
+        twice = sorted({c for c in chapters if chapters.count(c) > 1})
+        raise ValueError(f"--chapters lists {', '.join(twice)} more than once; list each chapter once")
+    if int(seed) < 0:
+        raise ValueError(f"--seed must be 0 or more, got {seed}")
+
+
+def _assign_all(notebooks: list[Path], out: Path, target: Path, run_tests: bool) -> list[Assignment]:
+    """``otter assign`` every notebook into ``out`` with ``UAF_BUNDLE`` set to the bundle ``target``."""
+    made: list[Assignment] = []
+    old = os.environ.get(BUNDLE_ENV)
+    os.environ[BUNDLE_ENV] = str(target.resolve())
+    try:
+        for nb in notebooks:
+            log.info(
+                "otter assign %s%s", nb.name, " (running its tests on the solution)" if run_tests else ""
+            )
+            made.append(assign(nb, out, run_tests=run_tests))
+    finally:
+        if old is None:
+            os.environ.pop(BUNDLE_ENV, None)
+        else:
+            os.environ[BUNDLE_ENV] = old
+    return made
 
 
 def _read_bundle(folder: str | Path):

@@ -292,9 +292,9 @@ def main(argv: list[str] | None = None) -> int:
                 cpu += preset.steps * rows[n]["cpu_s"] * (1 + val_frac / 3)
         once = ""
         if args.encoder is not None:  # the encoder is trained once per task (and its maps cached)
-            import json
+            from uaf_mini.utils.files import read_json
 
-            enc = json.loads((args.encoder / "encoder.json").read_text())
+            enc = read_json(args.encoder / "encoder.json", "give the folder of a uaf encoder run")
             enc_s = float(enc["wall_time_s"]) + float(enc.get("cache_wall_time_s") or 0.0)
             wall += 2 * enc_s
             cpu += 2 * enc_s * threads

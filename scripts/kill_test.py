@@ -245,7 +245,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     result = run(args.points, first_episode=args.first_episode, work=args.work)
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2))
+        from uaf_mini.utils.files import write_json_atomic
+
+        write_json_atomic(args.json, result, indent=2)
     return 0 if result["survived"] == result["tried"] else 1
 
 

@@ -11,7 +11,6 @@ and with ``--out`` writes them with a manifest.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -27,9 +26,10 @@ def main(argv=None) -> int:
 
     from uaf_mini.evaluation.diagnostics import open_loop_errors
     from uaf_mini.fingerprint import safe_fingerprint
+    from uaf_mini.utils.files import read_json, write_json_atomic
     from uaf_mini.utils.manifest import command_line, make_manifest
 
-    run = json.loads((args.checkpoint.parent / "run.json").read_text())
+    run = read_json(args.checkpoint.parent / "run.json", "give a checkpoint folder of a training run")
     t0 = time.time()
     out = {}
     for name in ("train", "val"):
@@ -49,8 +49,7 @@ def main(argv=None) -> int:
             checkpoint=str(args.checkpoint),
             dataset=str(args.dataset),
         )
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(out, indent=1))
+        write_json_atomic(args.out, out, indent=1)
         print(f"wrote {args.out}")
     return 0
 

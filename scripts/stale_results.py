@@ -20,7 +20,6 @@ by design: they were made on the former cube region and are kept for comparison.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,11 +40,11 @@ class Row:
 
 def _manifest_in(path: Path) -> dict | None:
     """The manifest a JSON file is (``manifest.json``) or carries (a ``manifest`` entry), if any."""
+    from uaf_mini.utils.files import read_json
+
     try:
-        obj = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(obj, dict):
+        obj = read_json(path)
+    except (OSError, ValueError):  # missing, unreadable, not JSON, or not a JSON object
         return None
     manifest = obj if path.name == "manifest.json" else obj.get("manifest")
     return manifest if isinstance(manifest, dict) else None

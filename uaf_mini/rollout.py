@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -30,14 +30,6 @@ from uaf_mini import layout
 
 #: Seconds the scene may settle after an agent reports ``done``.
 SETTLE_S = 1.5
-
-
-class Agent(Protocol):
-    """What :func:`rollout` drives."""
-
-    def reset(self, seed: int | None = None) -> None: ...
-
-    def act(self, observation: dict) -> np.ndarray: ...
 
 
 @dataclass
@@ -144,7 +136,7 @@ def rollout(
 
     Args:
         env: A :class:`uaf_mini.env.G1TaskEnv`.
-        agent: See :class:`Agent`.
+        agent: An agent (see the module docstring).
         seed: Trial seed: object layout and sensor noise (and the operator's
             variability).
         callback: Called as ``callback(obs, action, info)`` for every tick
@@ -213,78 +205,94 @@ def rollout_batch(
         raise ValueError("envs, seeds and agents must have the same length")
     if (agents is None) == (agent_batch is None):
         raise ValueError("pass either agents or agent_batch")
-    cams = agent_cameras(agent_batch) if agent_batch is not None else None
-    obs, infos = [], []
-    for i, env in enumerate(envs):
+    batch_cams = agent_cameras(agent_batch) if agent_batch is not None else None
+
+    def cameras(i: int) -> tuple[str, ...] | None:
+        return batch_cams if agent_batch is not None else agent_cameras(agents[i])
+
+    trials = _start_trials(envs, seeds, agents, agent_batch, cameras)
+    for i, t in enumerate(trials):
+        t.trajectory = Trajectory() if trajectory else None
+        t.frames = [] if video_every else None
+        t.log(None, video_size, cameras(i))
+    tick = 0
+    while any(t.active for t in trials):
         if agent_batch is not None:
-            env.set_rendered_cameras(cams)
+            actions = agent_batch.act_batch([t.obs for t in trials])
         else:
-            env.set_rendered_cameras(agent_cameras(agents[i]))
+            actions = [agents[i].act(t.obs) if t.active else None for i, t in enumerate(trials)]
+        for i, t in enumerate(trials):
+            if not t.active:
+                continue
+            a = np.asarray(actions[i], dtype=np.float32)
+            if callbacks is not None and callbacks[i] is not None:
+                callbacks[i](t.obs, a, t.info)
+            t.step(a)
+            t.log(video_every, video_size, cameras(i))
+            agent_done = agents is not None and bool(getattr(agents[i], "done", False))
+            if agent_done:
+                t.tail += 1
+            if t.terminated or t.truncated or (agent_done and t.tail / t.env.fps >= settle_s):
+                t.active = False
+        tick += 1
+        if on_step is not None:
+            on_step(tick)
+    return [t.result() for t in trials]
+
+
+@dataclass
+class _Trial:
+    """The running state of one trial of :func:`rollout_batch`."""
+
+    env: Any
+    seed: int
+    obs: dict
+    info: dict
+    trajectory: Trajectory | None = None
+    frames: list | None = None
+    steps: int = 0
+    tail: int = 0  # ticks since the agent reported done
+    active: bool = True
+    terminated: bool = False
+    truncated: bool = False
+
+    def step(self, action: np.ndarray) -> None:
+        self.obs, _, self.terminated, self.truncated, self.info = self.env.step(action)
+        self.steps += 1
+
+    def log(self, video_every: int | None, size: tuple[int, int], cameras) -> None:
+        """Log the tick in the trajectory, and keep a frame every ``video_every`` steps (``None``: now)."""
+        if self.trajectory is not None:
+            self.trajectory.add(self.env, self.info)
+        if self.frames is not None and (video_every is None or self.steps % video_every == 0):
+            self.frames.append(_frame(self.env, self.obs, size, cameras))
+
+    def result(self) -> RolloutResult:
+        return RolloutResult(
+            seed=self.seed,
+            steps=self.steps,
+            info=self.info,
+            terminated=bool(self.terminated),
+            truncated=bool(self.truncated),
+            metadata=dict(self.env.episode_meta),
+            trajectory=self.trajectory,
+            frames=self.frames,
+        )
+
+
+def _start_trials(envs, seeds, agents, agent_batch, cameras) -> list[_Trial]:
+    """Reset every environment (rendering only the cameras its agent needs), then the agents."""
+    trials = []
+    for i, env in enumerate(envs):
+        env.set_rendered_cameras(cameras(i))
         o, info = env.reset(seed=int(seeds[i]))
-        obs.append(o)
-        infos.append(info)
+        trials.append(_Trial(env=env, seed=int(seeds[i]), obs=o, info=info))
     if agent_batch is not None:
         agent_batch.reset([int(s) for s in seeds])
     else:
         for agent, s in zip(agents, seeds):
             agent.reset(int(s))
-    trajs = [Trajectory() if trajectory else None for _ in range(n)]
-    frames = [[] if video_every else None for _ in range(n)]
-    for i, env in enumerate(envs):
-        if trajs[i] is not None:
-            trajs[i].add(env, infos[i])
-        if frames[i] is not None:
-            frames[i].append(
-                _frame(env, obs[i], video_size, cams if agent_batch is not None else agent_cameras(agents[i]))
-            )
-    steps = [0] * n
-    tail = [0] * n
-    active = [True] * n
-    term = [False] * n
-    trunc = [False] * n
-    tick = 0
-    while any(active):
-        if agent_batch is not None:
-            actions = agent_batch.act_batch(obs)
-        else:
-            actions = [agents[i].act(obs[i]) if active[i] else None for i in range(n)]
-        for i, env in enumerate(envs):
-            if not active[i]:
-                continue
-            a = np.asarray(actions[i], dtype=np.float32)
-            if callbacks is not None and callbacks[i] is not None:
-                callbacks[i](obs[i], a, infos[i])
-            obs[i], _, term[i], trunc[i], infos[i] = env.step(a)
-            steps[i] += 1
-            if trajs[i] is not None:
-                trajs[i].add(env, infos[i])
-            if frames[i] is not None and steps[i] % video_every == 0:
-                frames[i].append(
-                    _frame(
-                        env, obs[i], video_size, cams if agent_batch is not None else agent_cameras(agents[i])
-                    )
-                )
-            agent_done = agents is not None and bool(getattr(agents[i], "done", False))
-            if agent_done:
-                tail[i] += 1
-            if term[i] or trunc[i] or (agent_done and tail[i] / env.fps >= settle_s):
-                active[i] = False
-        tick += 1
-        if on_step is not None:
-            on_step(tick)
-    return [
-        RolloutResult(
-            seed=int(seeds[i]),
-            steps=steps[i],
-            info=infos[i],
-            terminated=bool(term[i]),
-            truncated=bool(trunc[i]),
-            metadata=dict(envs[i].episode_meta),
-            trajectory=trajs[i],
-            frames=frames[i],
-        )
-        for i in range(n)
-    ]
+    return trials
 
 
 def _frame(env, obs: dict, size: tuple[int, int], cameras: Sequence[str] | None) -> np.ndarray:

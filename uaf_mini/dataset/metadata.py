@@ -12,10 +12,9 @@ evaluation read datasets through it alone.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from uaf_mini.utils.files import read_json, reading
+from uaf_mini.utils.files import read_json, read_jsonl
 
 EPISODE_META_FILE = "meta/uaf_episodes.jsonl"
 SKIPPED_FILE = "meta/uaf_skipped_takes.jsonl"
@@ -37,15 +36,9 @@ def episode_seed(seed: int, take: int) -> int:
 
 def load_skipped_takes(root: str | Path) -> list[dict]:
     """The failed takes a recording skipped, one dict each (take, seed, reason, scores); ``[]`` if none."""
-    path = Path(root) / SKIPPED_FILE
-    if not path.is_file():
-        return []
     out, seen = [], set()
-    for line in path.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:  # a line cut by a crash: that take runs again on resume
-            continue
+    # a line cut by a crash is skipped: that take runs again on resume
+    for rec in read_jsonl(Path(root) / SKIPPED_FILE, damaged="skip"):
         if rec.get("take") not in seen:
             seen.add(rec.get("take"))
             out.append(rec)
@@ -54,16 +47,7 @@ def load_skipped_takes(root: str | Path) -> list[dict]:
 
 def read_episode_meta(root: Path) -> list[dict]:
     """The lines of ``meta/uaf_episodes.jsonl`` (``[]`` if absent); a damaged file is one line naming it."""
-    path = root / EPISODE_META_FILE
-    if not path.is_file():
-        return []
-    out = []
-    with reading(path, "restore it, or record the dataset again"):
-        for line in path.read_text().splitlines():
-            line = line.strip()
-            if line:
-                out.append(json.loads(line))
-    return out
+    return read_jsonl(Path(root) / EPISODE_META_FILE, "restore it, or record the dataset again")
 
 
 def recording_info(root: str | Path) -> dict:

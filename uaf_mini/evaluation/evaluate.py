@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from uaf_mini.scale import TASKS, check_task, get_scale
-from uaf_mini.utils.files import read_json
+from uaf_mini.utils.arguments import check_folder_arg
+from uaf_mini.utils.files import exclusive_lock, read_json, read_jsonl
 
 #: Evaluation seeds are ``EVAL_SEED_BASE + i``: far from the recorded episodes'
 #: seeds (``dataset_seed * 100003 + k``, see :func:`uaf_mini.dataset.metadata.episode_seed`).
@@ -359,18 +360,14 @@ def read_trials(path: str | Path) -> tuple[dict[int, dict], list[str]]:
     Returns:
         ``({trial index: record}, problems)``; ``problems`` is empty for a clean file.
     """
-    path = Path(path)
-    if not path.is_file():
-        return {}, []
-    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    records = read_jsonl(path, damaged="keep")
     out: dict[int, dict] = {}
     problems = []
-    for k, line in enumerate(lines):
+    for k, rec in enumerate(records):
         try:
-            rec = json.loads(line)
             index = int(rec["trial"])
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            where = "the last line" if k == len(lines) - 1 else f"line {k + 1}"
+        except (KeyError, TypeError, ValueError):  # a damaged line (None) too
+            where = "the last line" if k == len(records) - 1 else f"line {k + 1}"
             problems.append(f"{TRIALS_FILE}: {where} is not a whole trial record")
             continue
         if index in out and out[index] != rec:
@@ -393,13 +390,24 @@ def _append(path: Path, records: list[dict]) -> None:
 
 
 def _write_gif(path: Path, frames: list[np.ndarray], fps: float) -> None:
+    import io
+
     from PIL import Image
 
+    from uaf_mini.utils.files import write_bytes_atomic
+
     imgs = [Image.fromarray(f).quantize(colors=128, method=Image.Quantize.MEDIANCUT) for f in frames]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.gif")
-    imgs[0].save(tmp, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0, optimize=True)
-    tmp.replace(path)
+    buf = io.BytesIO()
+    imgs[0].save(
+        buf,
+        format="GIF",
+        save_all=True,
+        append_images=imgs[1:],
+        duration=int(1000 / fps),
+        loop=0,
+        optimize=True,
+    )
+    write_bytes_atomic(path, buf.getvalue())
 
 
 # ------------------------------------------------------------------ the parts of an evaluation
@@ -607,24 +615,13 @@ def evaluate(
         FileNotFoundError: No checkpoint at ``checkpoint``.
         uaf_mini.utils.files.BusyError: Another process is writing ``out_dir``.
     """
-    from uaf_mini.utils.files import exclusive_lock
-
     check_task(task)
     target = describe_target(checkpoint)
     sc = get_scale(scale if scale is not None else target.sensor_info.get("scale"))
     n = int(trials if trials is not None else sc.eval_trials[task])
-    if batch < 1:
-        raise ValueError(f"--batch must be at least 1, got {batch}")
-    if video_every < 1:
-        raise ValueError(f"video_every must be at least 1, got {video_every}")
-    seeds = eval_seeds(n, seed_set)
-    overlap = _dataset_seeds(target) & set(seeds)
-    if overlap:
-        raise ValueError(f"evaluation seeds {sorted(overlap)[:5]} were used to record the training data")
+    seeds = _checked_seeds(target, n, batch, video_every, seed_set)
     env_kw = _env_settings(target, task, sc, cube_region)
     _check_target(target, task, sc.image_size, sc.fps)
-    from uaf_mini.utils.arguments import check_folder_arg
-
     out = check_folder_arg(out_dir, "--out", "the evaluation")
     agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps)
     identity = _identity(target, task, sc, env_kw, seeds, batch, agents)
@@ -633,24 +630,27 @@ def evaluate(
         out / LOCK_FILE, f"another uaf eval (pid {{pid}}) is writing {out}; wait for it or give another --out"
     ):
         done = _open_folder(out, identity, batch)
+        desc = f"eval {target.name} on {task}"
         wall = _run_trials(
-            out,
-            task,
-            env_kw,
-            seeds,
-            batch,
-            agents,
-            done,
-            sc.fps,
-            videos,
-            video_every,
-            progress,
-            desc=f"eval {target.name} on {task}",
+            out, task, env_kw, seeds, batch, agents, done, sc.fps, videos, video_every, progress, desc
         )
         command = command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}"
         return _write_summary(
             out, target, task, sc, env_kw, seed_set, n, batch, agents, list(done.values()), wall, command
         )
+
+
+def _checked_seeds(target: EvalTarget, n: int, batch: int, video_every: int, seed_set: str) -> list[int]:
+    """The trial seeds, after checking the counts and that no seed recorded the training data."""
+    if batch < 1:
+        raise ValueError(f"--batch must be at least 1, got {batch}")
+    if video_every < 1:
+        raise ValueError(f"video_every must be at least 1, got {video_every}")
+    seeds = eval_seeds(n, seed_set)
+    overlap = _dataset_seeds(target) & set(seeds)
+    if overlap:
+        raise ValueError(f"evaluation seeds {sorted(overlap)[:5]} were used to record the training data")
+    return seeds
 
 
 def _env_settings(target: EvalTarget, task: str, sc, cube_region: str | None) -> dict:

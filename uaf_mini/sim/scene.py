@@ -161,6 +161,21 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
         image_size: Largest ``(height, width)`` any renderer will ask for.
     """
     spec = mujoco.MjSpec()
+    _set_options(spec, image_size)
+    wb = spec.worldbody
+    _add_room(wb)
+    if task == "sort_cans":
+        objects, boxes = _add_cans(wb, n_cans)
+    elif task == "cube_in_box":
+        objects, boxes = _add_cube(wb)
+    else:
+        raise ValueError(f"unknown task '{task}'. Available tasks: sort_cans, cube_in_box.")
+    add_g1(spec)
+    return spec, SceneInfo(task=task, objects=objects, boxes=boxes)
+
+
+def _set_options(spec: mujoco.MjSpec, image_size) -> None:
+    """Physics options and the offscreen renderer's settings (fast on a CPU)."""
     spec.compiler.degree = False
     # The physics timestep is set by the environment (uaf_mini.env.PHYSICS_DT and the control rate).
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -179,7 +194,10 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
     spec.visual.quality.numquads = 1
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
-    wb = spec.worldbody
+
+
+def _add_room(wb) -> None:
+    """The light, the floor, the table (top slab and four legs) and the overview camera."""
     wb.add_light(
         name="sun",
         pos=[0.3, 0.2, 2.5],
@@ -191,7 +209,6 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
     _world_geom(
         wb, name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], rgba=[0.42, 0.44, 0.47, 1]
     )
-    # Table: top slab and four legs.
     tx0, tx1 = TABLE_X
     table = wb.add_body(name="table", pos=[(tx0 + tx1) / 2, 0, TABLE_TOP])
     _world_geom(
@@ -217,44 +234,44 @@ def build_spec(task: str, n_cans: int = MAX_CANS, image_size=(96, 128)) -> tuple
     wb.add_camera(
         name="overview", pos=[1.25, 0.55, 1.45], xyaxes=[-0.40, 0.92, 0, -0.45, -0.2, 0.87], fovy=48
     )
-    objects: list[str] = []
-    if task == "sort_cans":
-        boxes = tuple(SORT_BOXES)
-        for colour, (centre, half) in SORT_BOXES.items():
-            _add_box(wb, f"box_{colour}", centre, half, BOX_RGBA[colour])
-        for i, y in enumerate(can_row_y(n_cans)):
-            b = wb.add_body(name=f"can_{i}", pos=[CAN_ROW_X, float(y), TABLE_TOP + CAN_HALF_HEIGHT])
-            b.add_freejoint(name=f"can_{i}_free")
-            _world_geom(
-                b,
-                name=f"can_{i}_geom",
-                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                size=[CAN_RADIUS, CAN_HALF_HEIGHT, 0],
-                mass=CAN_MASS,
-                rgba=CAN_COLOURS["red"],
-                friction=[CAN_FRICTION, 0.02, 0.002],
-                condim=4,
-                priority=1,
-            )
-            objects.append(f"can_{i}")
-        boxes = tuple(f"box_{c}" for c in SORT_BOXES)
-    elif task == "cube_in_box":
-        _add_box(wb, "box", CUBE_BOX[0], CUBE_BOX[1], BOX_RGBA["box"], height=CUBE_BOX_HEIGHT)
-        b = wb.add_body(name="cube", pos=[0.36, 0.12, TABLE_TOP + CUBE_HALF])
-        b.add_freejoint(name="cube_free")
+
+
+def _add_cans(wb, n_cans: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The sort_cans boxes and a row of ``n_cans`` cans; the names of the cans and of the boxes."""
+    for colour, (centre, half) in SORT_BOXES.items():
+        _add_box(wb, f"box_{colour}", centre, half, BOX_RGBA[colour])
+    objects = []
+    for i, y in enumerate(can_row_y(n_cans)):
+        b = wb.add_body(name=f"can_{i}", pos=[CAN_ROW_X, float(y), TABLE_TOP + CAN_HALF_HEIGHT])
+        b.add_freejoint(name=f"can_{i}_free")
         _world_geom(
             b,
-            name="cube_geom",
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[CUBE_HALF] * 3,
-            mass=CUBE_MASS,
-            rgba=CUBE_RGBA,
-            friction=[2.0, 0.05, 0.003],
+            name=f"can_{i}_geom",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[CAN_RADIUS, CAN_HALF_HEIGHT, 0],
+            mass=CAN_MASS,
+            rgba=CAN_COLOURS["red"],
+            friction=[CAN_FRICTION, 0.02, 0.002],
             condim=4,
+            priority=1,
         )
-        objects.append("cube")
-        boxes = ("box",)
-    else:
-        raise ValueError(f"unknown task '{task}'. Available tasks: sort_cans, cube_in_box.")
-    add_g1(spec)
-    return spec, SceneInfo(task=task, objects=tuple(objects), boxes=boxes)
+        objects.append(f"can_{i}")
+    return tuple(objects), tuple(f"box_{c}" for c in SORT_BOXES)
+
+
+def _add_cube(wb) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The cube_in_box box and the cube; the names of the cube and of the box."""
+    _add_box(wb, "box", CUBE_BOX[0], CUBE_BOX[1], BOX_RGBA["box"], height=CUBE_BOX_HEIGHT)
+    b = wb.add_body(name="cube", pos=[0.36, 0.12, TABLE_TOP + CUBE_HALF])
+    b.add_freejoint(name="cube_free")
+    _world_geom(
+        b,
+        name="cube_geom",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[CUBE_HALF] * 3,
+        mass=CUBE_MASS,
+        rgba=CUBE_RGBA,
+        friction=[2.0, 0.05, 0.003],
+        condim=4,
+    )
+    return ("cube",), ("box",)

@@ -4,8 +4,11 @@
   :class:`DamagedFileError` line that names the file and says what to do.
 * :func:`reading` does the same for any loader (weights, configs, parquet): a
   library's exception becomes one line naming the file.
-* :func:`write_text_atomic` and :func:`write_json_atomic` replace a file in one
-  step, so that a crash leaves the old file or the new one, never half of one.
+* :func:`read_jsonl` reads a JSON-lines file (one record a line, appended as
+  work finishes) and is told what to do with a line cut by a crash.
+* :func:`write_text_atomic`, :func:`write_json_atomic` and
+  :func:`write_bytes_atomic` replace a file in one step, so that a crash
+  leaves the old file or the new one, never half of one.
 * :func:`exclusive_lock` holds an advisory ``flock`` that a second writer of the
   same folder fails on at once, with a message naming the holder's pid.
 * :func:`hash_files` is the content hash of a folder's files (a checkpoint's
@@ -61,6 +64,49 @@ def read_json(path: str | Path, fix: str = "restore or delete it") -> dict:
     return doc
 
 
+#: What :func:`read_jsonl` does with a line that is not a whole JSON object.
+JSONL_DAMAGED = ("raise", "skip", "keep")
+
+
+def read_jsonl(path: str | Path, fix: str = "restore or delete it", damaged: str = "raise") -> list:
+    """The JSON objects of a JSON-lines file, one per non-blank line, in order (``[]`` if it is absent).
+
+    Args:
+        path: The file.
+        fix: What the user can do about a damaged line (ends the error line).
+        damaged: What to do with a line that is not a whole JSON object:
+            ``"raise"`` a :class:`DamagedFileError` naming the file and the
+            line; ``"skip"`` it (a line cut by a crash, whose record is made
+            again); ``"keep"`` ``None`` in its place, for a caller that
+            reports which lines are damaged.
+
+    Raises:
+        DamagedFileError: The file cannot be read, or (``damaged="raise"``) a line is damaged.
+    """
+    if damaged not in JSONL_DAMAGED:
+        raise ValueError(f"damaged must be one of {', '.join(JSONL_DAMAGED)}, got {damaged!r}")
+    path = Path(path)
+    if not path.is_file():
+        return []
+    try:
+        lines = [line for line in path.read_text().splitlines() if line.strip()]
+    except (OSError, UnicodeDecodeError) as err:
+        raise DamagedFileError(f"{path} cannot be read ({_one_line(err)}); {fix}") from None
+    out = []
+    for k, line in enumerate(lines):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            rec = None
+        if isinstance(rec, dict):
+            out.append(rec)
+        elif damaged == "keep":
+            out.append(None)
+        elif damaged == "raise":
+            raise DamagedFileError(f"{path}: line {k + 1} of {len(lines)} is not a whole JSON record; {fix}")
+    return out
+
+
 @contextlib.contextmanager
 def reading(path: str | Path, fix: str) -> Iterator[None]:
     """Turn any error raised while loading ``path`` into one line that names it.
@@ -99,11 +145,20 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
     The data is flushed to disk before the rename, so a crash or a power cut
     leaves either the old file or the new one. The parent folder is created.
     """
+    return _replace(path, text, "w")
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
+    """:func:`write_text_atomic` for bytes (an image, an archive)."""
+    return _replace(path, data, "wb")
+
+
+def _replace(path: str | Path, data: str | bytes, mode: str) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
+    with open(tmp, mode) as fh:
+        fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
@@ -185,7 +240,9 @@ __all__ = [
     "exclusive_lock",
     "hash_files",
     "read_json",
+    "read_jsonl",
     "reading",
+    "write_bytes_atomic",
     "write_json_atomic",
     "write_text_atomic",
 ]

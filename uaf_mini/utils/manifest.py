@@ -117,11 +117,6 @@ def write_result(path: str | Path, result: dict, indent: int = 1) -> Path:
         result: The JSON-serialisable result.
         indent: JSON indentation.
     """
-    import json
+    from uaf_mini.utils.files import write_json_atomic
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=indent) + "\n")
-    tmp.replace(path)
-    return path
+    return write_json_atomic(path, result, indent=indent)

@@ -1,7 +1,10 @@
-"""The one scale switch: ``smoke``, ``course`` or ``paper``.
+"""The one scale switch: ``smoke``, ``course`` or ``paper``, each one configuration tree.
 
-Every episode count, image size, control rate, model size and training length
-in the project is read from the :class:`Scale` returned by :func:`get_scale`.
+Every episode count, image size, control rate, model size, training length and
+size of the book's experiments in the project is read from the :class:`Scale`
+returned by :func:`get_scale`: the tree of one scale, whose parts are the
+dataclasses of :mod:`uaf_mini.config` (the ACT preset, the cached-map recipe, the
+encoder and privileged presets, the notebook sizes).
 The environment variable ``UAF_SCALE`` selects it everywhere (CI sets
 ``UAF_SCALE=smoke``); command-line tools also take ``--scale``.
 
@@ -14,16 +17,22 @@ The environment variable ``UAF_SCALE`` selects it everywhere (CI sets
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from uaf_mini.config import ActPreset, EncoderPreset, NotebookSizes, PrivilegedPreset
 
 SCALE_ENV = "UAF_SCALE"
 DEFAULT_SCALE = "course"
 TASKS = ("sort_cans", "cube_in_box")
+#: The fields of :class:`Scale` that are parts of the tree rather than sizes of the environment.
+PARTS = ("act", "act_on_cached_maps", "encoder", "privileged", "notebook")
 
 
 @dataclass(frozen=True)
 class Scale:
-    """Sizes that depend on the scale.
+    """Everything that depends on the scale: one tree, checked when it is built.
 
     Attributes:
         name: ``smoke``, ``course`` or ``paper``.
@@ -35,15 +44,69 @@ class Scale:
         cube_region: Name of the cube's start region in
             :data:`uaf_mini.sim.scene.CUBE_REGIONS` (``workspace``: the whole
             reachable table; ``course``: two small patches, one per hand).
+        act: The ACT preset (model and training, :class:`~uaf_mini.config.ActPreset`).
+        act_on_cached_maps: The fields of ``act`` that change when a policy trains on the
+            cached maps of a frozen encoder (``uaf train --encoder``), see :meth:`act_preset`.
+        encoder: The pretext training of the frozen encoder (``uaf encoder``).
+        privileged: The vision-free diagnostic (``uaf train --policy privileged``).
+        notebook: The sizes of the book's live experiments.
     """
 
     name: str
     image_size: tuple[int, int]
     fps: int
-    episodes: dict[str, int] = field(default_factory=dict)
-    n_cans: int = 6
-    eval_trials: dict[str, int] = field(default_factory=dict)
-    cube_region: str = "workspace"
+    episodes: Mapping[str, int]
+    n_cans: int
+    eval_trials: Mapping[str, int]
+    cube_region: str
+    act: ActPreset
+    act_on_cached_maps: Mapping[str, Any]
+    encoder: EncoderPreset
+    privileged: PrivilegedPreset
+    notebook: NotebookSizes
+
+    def __post_init__(self) -> None:
+        problems = []
+        h_w = tuple(self.image_size)
+        if len(h_w) != 2 or not all(isinstance(v, int) and v >= 1 for v in h_w):
+            problems.append(f"image_size must be two whole numbers >= 1, got {self.image_size!r}")
+        for key in ("fps", "n_cans"):
+            if not isinstance(getattr(self, key), int) or getattr(self, key) < 1:
+                problems.append(f"{key} must be a whole number >= 1, got {getattr(self, key)!r}")
+        for key in ("episodes", "eval_trials"):
+            per_task = getattr(self, key)
+            if set(per_task) != set(TASKS):
+                problems.append(f"{key} must name every task ({', '.join(TASKS)}), got {sorted(per_task)}")
+            elif not all(isinstance(v, int) and v >= 1 for v in per_task.values()):
+                problems.append(f"{key} must be whole numbers >= 1, got {dict(per_task)}")
+        for key, kind in (
+            ("act", ActPreset),
+            ("encoder", EncoderPreset),
+            ("privileged", PrivilegedPreset),
+            ("notebook", NotebookSizes),
+        ):
+            if not isinstance(getattr(self, key), kind):
+                problems.append(f"{key} must be a {kind.__name__}, got {type(getattr(self, key)).__name__}")
+        unknown = set(self.act_on_cached_maps) - {f.name for f in fields(ActPreset)}
+        if unknown:
+            problems.append(f"act_on_cached_maps names unknown ACT preset field(s) {sorted(unknown)}")
+        elif not problems:
+            cached = self.act_preset(cached_maps=True)  # raises for a value out of range
+            if self.encoder.image_downsample != cached.image_downsample:
+                problems.append(
+                    f"encoder.image_downsample ({self.encoder.image_downsample}) must equal the cached-map "
+                    f"preset's image_downsample ({cached.image_downsample}), whose maps the policy reads"
+                )
+        if problems:
+            raise ValueError(f"invalid scale {self.name!r}: " + "; ".join(problems) + "; fix its tree")
+
+    def act_preset(self, cached_maps: bool = False) -> ActPreset:
+        """The ACT preset; with ``cached_maps``, the one for training on a frozen encoder's cached maps."""
+        return replace(self.act, **self.act_on_cached_maps) if cached_maps else self.act
+
+    def sizes(self) -> dict[str, Any]:
+        """The environment and recording sizes: every field but the :data:`PARTS`."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in PARTS}
 
 
 SCALES: dict[str, Scale] = {
@@ -55,6 +118,43 @@ SCALES: dict[str, Scale] = {
         n_cans=2,
         eval_trials={"sort_cans": 1, "cube_in_box": 2},
         cube_region="course",
+        act=ActPreset(
+            chunk_size=5,
+            n_action_steps=5,
+            temporal_ensemble_coeff=None,
+            dim_model=32,
+            n_heads=2,
+            dim_feedforward=64,
+            n_encoder_layers=1,
+            n_decoder_layers=1,
+            n_vae_encoder_layers=1,
+            latent_dim=8,
+            kl_weight=10.0,
+            dropout=0.0,
+            optimizer_lr=1e-3,
+            optimizer_lr_backbone=1e-4,
+            optimizer_weight_decay=1e-4,
+            batch_size=4,
+            steps=30,
+            pretrained_backbone=False,
+            log_every=5,
+            val_every=15,
+            val_batches=2,
+            checkpoint_every=15,
+            val_fraction=0.2,
+        ),
+        act_on_cached_maps={},
+        encoder=EncoderPreset(steps=6, batch_size=4, image_downsample=1, checkpoint_every=3, val_frames=8),
+        privileged=PrivilegedPreset(),
+        notebook=NotebookSizes(
+            g1_layouts=3,
+            g1_demos=1,
+            recording_cube_episodes=1,
+            recording_sort_episodes=2,
+            recording_mode_trials=8,
+            masking_train_steps=40,
+            encoder_demo_steps=None,
+        ),
     ),
     "course": Scale(
         name="course",
@@ -64,6 +164,56 @@ SCALES: dict[str, Scale] = {
         n_cans=4,
         eval_trials={"sort_cans": 5, "cube_in_box": 10},
         cube_region="course",
+        # 2 s of actions at 10 fps (= the paper's 60 steps at 30 fps); the ensembling
+        # coefficient is scaled by 3 so the weights fall off equally fast per second; a
+        # narrow transformer and half-size images because the ResNet18 dominates CPU time;
+        # lr 1e-4 for the backbone too, and trained BatchNorm, because it starts from
+        # scratch here (no ImageNet weights offline); 3000 steps of batch 8 (1200 were far
+        # too few, see the book's evaluation chapter for the closed-loop figures).
+        act=ActPreset(
+            chunk_size=20,
+            n_action_steps=1,
+            temporal_ensemble_coeff=0.015,
+            dim_model=128,
+            n_heads=4,
+            dim_feedforward=512,
+            n_encoder_layers=2,
+            n_decoder_layers=1,
+            n_vae_encoder_layers=2,
+            latent_dim=16,
+            kl_weight=10.0,
+            dropout=0.1,
+            optimizer_lr=1e-4,
+            optimizer_lr_backbone=1e-4,
+            optimizer_weight_decay=1e-4,
+            batch_size=8,
+            steps=3000,
+            pretrained_backbone=False,
+            log_every=25,
+            val_every=250,
+            val_batches=4,
+            checkpoint_every=500,
+            image_downsample=2,
+        ),
+        # On a frozen encoder's cached maps a step costs only the transformer side (on the
+        # course machine, a step of batch 32 on cached maps takes about a quarter of an
+        # end-to-end step of batch 8), so the same minutes buy four times the batch and more
+        # steps. 4000 steps of batch 32 (128 000 samples, against 24 000 end to end) were
+        # chosen in closed loop on the selection seeds (uaf eval --seed-set selection) from
+        # the checkpoints of one 10 000-step run of A on cube_in_box: success rose to 4000
+        # steps and fell after it (the evaluation chapter shows the curve).
+        act_on_cached_maps={"batch_size": 32, "steps": 4000, "checkpoint_every": 1000},
+        encoder=EncoderPreset(steps=900, batch_size=32),
+        privileged=PrivilegedPreset(),
+        notebook=NotebookSizes(
+            g1_layouts=8,
+            g1_demos=3,
+            recording_cube_episodes=2,
+            recording_sort_episodes=3,
+            recording_mode_trials=16,
+            masking_train_steps=None,
+            encoder_demo_steps=100,
+        ),
     ),
     "paper": Scale(
         name="paper",
@@ -72,6 +222,46 @@ SCALES: dict[str, Scale] = {
         episodes={"sort_cans": 20, "cube_in_box": 242},
         n_cans=6,
         eval_trials={"sort_cans": 10, "cube_in_box": 15},
+        cube_region="workspace",
+        # The paper's settings, see uaf_mini.learn.policy.
+        act=ActPreset(
+            chunk_size=60,
+            n_action_steps=1,
+            temporal_ensemble_coeff=0.005,
+            dim_model=512,
+            n_heads=8,
+            dim_feedforward=3200,
+            n_encoder_layers=4,
+            n_decoder_layers=7,
+            n_vae_encoder_layers=4,
+            latent_dim=32,
+            kl_weight=10.0,
+            dropout=0.1,
+            optimizer_lr=5e-5,
+            optimizer_lr_backbone=1e-5,
+            optimizer_weight_decay=1e-4,
+            batch_size=12,
+            steps=80_000,
+            pretrained_backbone=True,
+            log_every=100,
+            val_every=2000,
+            val_batches=20,
+            checkpoint_every=5000,
+        ),
+        act_on_cached_maps={},
+        encoder=EncoderPreset(
+            steps=20_000, batch_size=64, lr=3e-4, image_downsample=1, checkpoint_every=1000
+        ),
+        privileged=PrivilegedPreset(),
+        notebook=NotebookSizes(
+            g1_layouts=20,
+            g1_demos=6,
+            recording_cube_episodes=3,
+            recording_sort_episodes=4,
+            recording_mode_trials=24,
+            masking_train_steps=None,
+            encoder_demo_steps=100,
+        ),
     ),
 }
 

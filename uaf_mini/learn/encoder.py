@@ -47,14 +47,15 @@ import math
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from uaf_mini import layout
-from uaf_mini.scale import Scale, get_scale
+from uaf_mini.config import EncoderPreset
+from uaf_mini.scale import SCALES, Scale, get_scale
 from uaf_mini.utils.files import read_json, reading
 
 logger = logging.getLogger(__name__)
@@ -78,53 +79,14 @@ ENCODER_FILES = (
 ALL_CAMERAS_POLICY = "SWA"
 
 
-@dataclass(frozen=True)
-class EncoderPreset:
-    """Settings of the pretext training.
-
-    Attributes:
-        steps: Gradient steps.
-        batch_size: Camera frames per step (each a random camera of a random training frame).
-        lr: AdamW learning rate.
-        weight_decay: AdamW weight decay.
-        shift: Random-shift augmentation in pixels (pad and crop back; 0: off).
-        val_fraction: Fraction of episodes held out (the same split rule as policy training).
-        image_downsample: Frames are area-downsampled by this factor, as the policy sees them.
-        checkpoint_every: Steps between resumable states.
-        val_frames: Held-out frames (per camera) used for the validation errors.
-    """
-
-    steps: int
-    batch_size: int
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
-    shift: int = 2
-    val_fraction: float = 0.1
-    image_downsample: int = 2
-    checkpoint_every: int = 100
-    val_frames: int = 256
-
-    def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch_size < 2:
-            raise ValueError(
-                f"encoder preset needs steps >= 1 and batch_size >= 2 (BatchNorm), got {self.steps}, "
-                f"{self.batch_size}"
-            )
-        if self.image_downsample < 1 or self.shift < 0:
-            raise ValueError("image_downsample must be >= 1 and shift >= 0")
-
-
-ENCODER_PRESETS: dict[str, EncoderPreset] = {
-    "smoke": EncoderPreset(steps=6, batch_size=4, image_downsample=1, checkpoint_every=3, val_frames=8),
-    "course": EncoderPreset(steps=900, batch_size=32),
-    "paper": EncoderPreset(steps=20_000, batch_size=64, lr=3e-4, image_downsample=1, checkpoint_every=1000),
-}
+#: The encoder preset of every scale (a view of ``get_scale(name).encoder``).
+ENCODER_PRESETS: dict[str, EncoderPreset] = {name: sc.encoder for name, sc in SCALES.items()}
 
 
 def get_encoder_preset(scale: str | Scale | None = None, **overrides) -> EncoderPreset:
     """The encoder preset of a scale, with optional field overrides (``None`` keeps a field)."""
     sc = scale if isinstance(scale, Scale) else get_scale(scale)
-    return replace(ENCODER_PRESETS[sc.name], **{k: v for k, v in overrides.items() if v is not None})
+    return replace(sc.encoder, **{k: v for k, v in overrides.items() if v is not None})
 
 
 # ------------------------------------------------------------- targets
@@ -741,14 +703,21 @@ def add_cli(subparsers) -> None:
     p.add_argument("--out", required=True, help="encoder folder (must be absent or empty unless --resume)")
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")
     p.add_argument("--seed", type=non_negative_int, default=0)
+    defaults = {
+        k: ", ".join(f"{n} {getattr(sc.encoder, k)}" for n, sc in SCALES.items())
+        for k in ("steps", "batch_size")
+    }
     p.add_argument(
-        "--steps", type=positive_int, default=None, help="gradient steps (default: the scale's preset)"
+        "--steps",
+        type=positive_int,
+        default=None,
+        help=f"gradient steps (default: the scale's encoder preset, {defaults['steps']})",
     )
     p.add_argument(
         "--batch-size",
         type=int_at_least(2),
         default=None,
-        help="frames per step, at least 2 for BatchNorm (default: the preset's)",
+        help=f"frames per step, at least 2 for BatchNorm (default: the scale's, {defaults['batch_size']})",
     )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -30,7 +30,7 @@ Presets:
     backbone lr 1e-5, weight decay 1e-4, batch 12, 80 000 steps (the step count
     of the paper's loss logs and Table I), ResNet18 with ImageNet weights.
 ``course``
-    A CPU-sized version for the 2-core course machine (see :data:`uaf_mini.learn.presets.PRESETS` and
+    A CPU-sized version for the 2-core course machine (see :data:`uaf_mini.scale.SCALES` and
     the book chapter *The augmented ACT* for the reasoning).
 ``smoke``
     Tiny, for CI: it only checks that everything runs.
@@ -53,7 +53,7 @@ import torch
 from uaf_mini import layout
 from uaf_mini.ablation.masking import as_config, policy_features, policy_image_size
 from uaf_mini.ablation.naming import SensorConfig
-from uaf_mini.learn.presets import ActPreset, get_preset
+from uaf_mini.learn.presets import ActPreset, build_act_config, get_preset
 from uaf_mini.scale import Scale, get_scale
 
 #: File written next to lerobot's files in every checkpoint folder.
@@ -166,8 +166,6 @@ def act_config(
     Returns:
         An ``ACTConfig`` whose inputs are the masked features.
     """
-    from lerobot.policies.act import ACTConfig
-
     cfg = as_config(cfg)
     sc = scale if isinstance(scale, Scale) else get_scale(scale)
     p = (
@@ -178,29 +176,12 @@ def act_config(
     if features is None:
         features = layout.dataset_features(sc.image_size)
     inp, out = policy_features(cfg, features, policy_image_size(features, p.image_downsample))
-    return ACTConfig(
+    return build_act_config(
+        p,
+        pretrained_backbone_weights=resolve_backbone_weights(p.pretrained_backbone, allow_download),
         input_features=inp,
         output_features=out,
         device=device,
-        push_to_hub=False,
-        chunk_size=p.chunk_size,
-        n_action_steps=p.n_action_steps,
-        temporal_ensemble_coeff=p.temporal_ensemble_coeff,
-        vision_backbone="resnet18",
-        pretrained_backbone_weights=resolve_backbone_weights(p.pretrained_backbone, allow_download),
-        dim_model=p.dim_model,
-        n_heads=p.n_heads,
-        dim_feedforward=p.dim_feedforward,
-        n_encoder_layers=p.n_encoder_layers,
-        n_decoder_layers=p.n_decoder_layers,
-        use_vae=True,
-        n_vae_encoder_layers=p.n_vae_encoder_layers,
-        latent_dim=p.latent_dim,
-        kl_weight=p.kl_weight,
-        dropout=p.dropout,
-        optimizer_lr=p.lr,
-        optimizer_lr_backbone=p.lr_backbone,
-        optimizer_weight_decay=p.weight_decay,
     )
 
 

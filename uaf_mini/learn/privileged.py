@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,32 +27,14 @@ import torch
 
 from uaf_mini import layout
 from uaf_mini.ablation.naming import parse
+from uaf_mini.config import PrivilegedPreset
+from uaf_mini.scale import get_scale
 
 MARKER_FILE = "uaf_privileged.json"
 ENV_STATE_KEY = "observation.environment_state"
 ENV_STATE_NAMES = ("cube_x", "cube_y", "cube_yaw")
 #: The proprioceptive part: the state of policy A (joint positions and the camera pan/tilt).
 STATE_CONFIG = "A"
-
-
-@dataclass(frozen=True)
-class PrivilegedPreset:
-    """Settings of the privileged run (a small ACT; no backbone)."""
-
-    chunk_size: int = 20
-    n_action_steps: int = 10
-    dim_model: int = 128
-    n_heads: int = 4
-    dim_feedforward: int = 512
-    n_encoder_layers: int = 2
-    n_decoder_layers: int = 1
-    n_vae_encoder_layers: int = 2
-    latent_dim: int = 16
-    kl_weight: float = 10.0
-    lr: float = 1e-4
-    batch_size: int = 32
-    steps: int = 3000
-    val_fraction: float = 0.1
 
 
 def pose_of_episode(meta: dict) -> np.ndarray:
@@ -130,7 +112,7 @@ def train_privileged(
     from uaf_mini.ablation.masking import split_episodes
     from uaf_mini.dataset.metadata import recording_info
 
-    p = preset or PrivilegedPreset()
+    p = preset or get_scale().privileged
     if steps is not None:
         p = replace(p, steps=int(steps))
     root, out = Path(dataset_root), Path(out_dir)

@@ -54,7 +54,14 @@ from uaf_mini.learn.policy import (
     token_count,
     write_sensor_file,
 )
-from uaf_mini.learn.presets import ActPreset, get_preset
+from uaf_mini.learn.presets import (
+    PRESET_FLAGS,
+    ActPreset,
+    add_preset_flags,
+    flag_help,
+    get_preset,
+    upgrade_preset_dict,
+)
 from uaf_mini.scale import get_scale
 from uaf_mini.utils.files import DamagedFileError, read_json, reading
 
@@ -348,6 +355,8 @@ def _check_run_dir(run_dir: Path, resume: bool, identity: dict) -> dict | None:
         info = read_json(run_json, f"restore it, or start the run again in another --out than {run_dir}")
         if "preset_fixed" not in info and "preset" in info:  # runs written before preset_fixed existed
             info["preset_fixed"] = {k: v for k, v in info["preset"].items() if k not in RESUMABLE_FIELDS}
+        if isinstance(info.get("preset_fixed"), dict):  # runs written before the fields took lerobot's names
+            info["preset_fixed"] = upgrade_preset_dict(info["preset_fixed"])
         diff = {k: (info.get(k), v) for k, v in identity.items() if info.get(k) != v}
         if "preset_fixed" in diff:
             a, b = diff.pop("preset_fixed")
@@ -911,7 +920,7 @@ def _privileged_cli(args) -> int:
 
     given = [f for f, v in (("--encoder", args.encoder), ("--threads", args.threads)) if v is not None]
     given += [f for f, v in (("--device", args.device), ("--scale", args.scale)) if v is not None]
-    given += ["--" + n.replace("_", "-") for n in _PRESET_FLAGS if getattr(args, n, None) is not None]
+    given += ["--" + n.replace("_", "-") for n in PRESET_FLAGS if getattr(args, n, None) is not None]
     if given:
         raise ValueError(
             f"{', '.join(given)}: not a setting of the privileged diagnostic (it trains a fixed small ACT on "
@@ -971,7 +980,7 @@ def _run_cli(args) -> int:
         from uaf_mini.learn.encoder import read_info
 
         read_info(args.encoder)
-    overrides = {name: getattr(args, name) for name in _PRESET_FLAGS if getattr(args, name, None) is not None}
+    overrides = {name: getattr(args, name) for name in PRESET_FLAGS if getattr(args, name, None) is not None}
     for name in names:
         run_dir = out if len(names) == 1 else out / as_config(name).name
         train_policy(
@@ -989,66 +998,6 @@ def _run_cli(args) -> int:
             encoder=args.encoder,
         )
     return 0
-
-
-#: Preset fields with a ``uaf train`` flag of their own (``steps`` is ``--steps``).
-_PRESET_FLAGS = tuple(n for n in ActPreset.__dataclass_fields__ if n != "steps")
-
-
-def _parse_bool(text: str) -> bool:
-    t = str(text).strip().lower()
-    if t in ("1", "true", "yes", "on"):
-        return True
-    if t in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
-
-
-def _parse_optional_float(text: str) -> float | str:
-    """A temporal-ensembling coefficient (a finite number >= 0) or ``off``."""
-    t = str(text).strip().lower()
-    if t in ("none", "off"):
-        return "off"
-    try:
-        value = float(t)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or 'off', got {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0 or 'off', got {text!r}")
-    return value
-
-
-def _flag_type(name: str, annotation):
-    """The ``argparse`` type of a preset flag: its kind, and the range it must lie in."""
-    from uaf_mini.utils.arguments import float_in, non_negative_int, positive_int
-
-    ranges = {
-        "lr": float_in(0.0, low_open=True),
-        "lr_backbone": float_in(0.0),
-        "weight_decay": float_in(0.0),
-        "kl_weight": float_in(0.0),
-        "dropout": float_in(0.0, 1.0),
-        "grad_clip": float_in(0.0, low_open=True),
-        "val_fraction": float_in(0.0, 1.0),
-        "val_batches": non_negative_int,  # 0: no validation loss
-    }
-    if name in ranges:
-        return ranges[name]
-    a = str(annotation)
-    if a == "bool":
-        return _parse_bool
-    if "None" in a and "float" in a:
-        return _parse_optional_float
-    if a == "int":
-        return positive_int
-    if a == "float":
-        return float_in(0.0)
-    return str
-
-
-def _flag_metavar(annotation) -> str:
-    a = str(annotation)
-    return {"bool": "BOOL", "int": "N", "float": "X", "str": "TEXT"}.get(a, "X|off")
 
 
 def add_cli(subparsers) -> None:
@@ -1077,7 +1026,7 @@ def add_cli(subparsers) -> None:
     p.add_argument("--out", required=True, help="run folder (must not exist unless --resume)")
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")
     p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--steps", type=positive_int, default=None, help="gradient steps (default: the preset's)")
+    p.add_argument("--steps", type=positive_int, default=None, help=flag_help("steps"))
     p.add_argument(
         "--threads", type=positive_int, default=None, help="torch threads (default: all cores, max 8)"
     )
@@ -1093,18 +1042,9 @@ def add_cli(subparsers) -> None:
         help="a trained encoder folder (uaf encoder): its frozen backbone and cached maps are used",
     )
     g = p.add_argument_group(
-        "preset fields", "override any field of the scale's ACT preset (uaf_mini.learn.presets.PRESETS)"
+        "preset fields", "override any field of the scale's ACT preset (uaf_mini.scale.Scale.act)"
     )
-    for name in _PRESET_FLAGS:
-        f = ActPreset.__dataclass_fields__[name]
-        g.add_argument(
-            "--" + name.replace("_", "-"),
-            dest=name,
-            type=_flag_type(name, f.type),
-            default=None,
-            metavar=_flag_metavar(f.type),
-            choices=("batchnorm", "frozen") if name == "backbone_norm" else None,
-        )
+    add_preset_flags(g)
     p.add_argument("--resume", action="store_true", help="continue from the newest checkpoint in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_cli)

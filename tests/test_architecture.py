@@ -21,7 +21,7 @@ spec.loader.exec_module(import_graph)
 
 #: Each layer: the modules (and packages) in it, and the layers it may import.
 LAYERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
-    "base": (("uaf_mini.layout", "uaf_mini.scale", "uaf_mini.utils"), ()),
+    "base": (("uaf_mini.layout", "uaf_mini.config", "uaf_mini.scale", "uaf_mini.utils"), ()),
     "ablation": (("uaf_mini.ablation",), ("base",)),
     "sim": (("uaf_mini.sim", "uaf_mini.env", "uaf_mini.rollout"), ("base",)),
     "teleop": (("uaf_mini.teleop",), ("base", "sim")),

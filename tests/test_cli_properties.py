@@ -438,9 +438,9 @@ _INT_FIELDS = sorted(
     if str(f.type) == "int" and n not in ("steps", "val_batches")
 )
 _FLOAT_RANGES = {
-    "lr": (0.0, math.inf, True),
-    "lr_backbone": (0.0, math.inf, False),
-    "weight_decay": (0.0, math.inf, False),
+    "optimizer_lr": (0.0, math.inf, True),
+    "optimizer_lr_backbone": (0.0, math.inf, False),
+    "optimizer_weight_decay": (0.0, math.inf, False),
     "kl_weight": (0.0, math.inf, False),
     "dropout": (0.0, 1.0, False),
     "grad_clip": (0.0, math.inf, True),
@@ -483,7 +483,7 @@ def train_cases(w: World) -> dict[str, st.SearchStrategy]:
                 ["--seed", "3"],
                 ["--policy", "WA"],
                 ["--chunk-size", "4", "--n-action-steps", "4"],
-                ["--lr", "0.5"],
+                ["--optimizer-lr", "0.5"],
             ]
         ).map(lambda f: Bad({**resume, **{f[i]: [f[i + 1]] for i in range(0, len(f), 2)}}, "cannot resume")),
         "resume_fewer_steps": st.just(Bad({**resume, "--steps": ["1"]}, "--steps")),

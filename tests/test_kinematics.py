@@ -74,7 +74,7 @@ def test_every_preset_is_valid_and_bad_fields_are_refused():
         assert get_preset(name) == p
     with pytest.raises(ValueError, match="n_action_steps"):
         get_preset("course", n_action_steps=50)
-    with pytest.raises(ValueError, match="temporal ensembling needs n_action_steps = 1"):
+    with pytest.raises(ValueError, match="`n_action_steps` must be 1 when using temporal ensembling"):
         get_preset("smoke", temporal_ensemble_coeff=0.01)
     with pytest.raises(ValueError, match="multiple of n_heads"):
         get_preset("course", dim_model=130)
@@ -82,11 +82,11 @@ def test_every_preset_is_valid_and_bad_fields_are_refused():
         get_preset("course", chunks=3)
     # Out-of-range training settings are refused by the preset itself, not only by the CLI.
     for field, value, words in [
-        ("lr", -1e-4, "lr must be a finite number > 0"),
-        ("lr", 0.0, "lr must be a finite number > 0"),
+        ("optimizer_lr", -1e-4, "optimizer_lr must be a finite number > 0"),
+        ("optimizer_lr", 0.0, "optimizer_lr must be a finite number > 0"),
         ("kl_weight", -1.0, "kl_weight must be a finite number >= 0"),
         ("grad_clip", 0.0, "grad_clip must be a finite number > 0"),
-        ("weight_decay", float("nan"), "weight_decay must be a finite number >= 0"),
+        ("optimizer_weight_decay", float("nan"), "optimizer_weight_decay must be a finite number >= 0"),
         ("dropout", 1.0, r"dropout must be in \[0, 1\)"),
         ("n_vae_encoder_layers", 0, "n_vae_encoder_layers must be at least 1"),
     ]:

@@ -52,7 +52,12 @@ def test_overfit_loss_falls_by_a_large_factor(overfit_dataset, tmp_path):
         seed=0,
         steps=50,
         overrides=dict(
-            batch_size=8, val_fraction=0.0, log_every=10, checkpoint_every=1000, lr=1e-3, lr_backbone=1e-4
+            batch_size=8,
+            val_fraction=0.0,
+            log_every=10,
+            checkpoint_every=1000,
+            optimizer_lr=1e-3,
+            optimizer_lr_backbone=1e-4,
         ),
         threads=1,
         progress=False,
@@ -374,7 +379,7 @@ def test_resume_with_another_preset_is_refused(full_run, master_dataset):
             progress=False,
             verbose=False,
         )
-    with pytest.raises(ValueError, match="preset.lr"):
+    with pytest.raises(ValueError, match="preset.optimizer_lr"):
         train.train_policy(
             "A_L-P",
             master_dataset,
@@ -383,7 +388,7 @@ def test_resume_with_another_preset_is_refused(full_run, master_dataset):
             seed=3,
             steps=8,
             resume=True,
-            overrides=dict(QUICK, lr=5e-4),
+            overrides=dict(QUICK, optimizer_lr=5e-4),
             threads=1,
             progress=False,
             verbose=False,

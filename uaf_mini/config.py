@@ -306,6 +306,10 @@ class NotebookSizes:
             ACT preset's).
         encoder_demo_steps: Steps of the encoder and cached-map demonstration of *The augmented
             ACT* (``None``: the presets').
+        cost_scale: Scale whose preset the cost table of *The augmented ACT* measures (the
+            smoke models are too small to say anything).
+        cost_train_steps: Training steps timed per configuration for that table.
+        cost_latency_calls: Inference calls timed per configuration for that table.
     """
 
     g1_layouts: int = bounded(1)
@@ -315,6 +319,9 @@ class NotebookSizes:
     recording_mode_trials: int = bounded(1)
     masking_train_steps: int | None = bounded(1)
     encoder_demo_steps: int | None = bounded(1)
+    cost_scale: str = field(default="course")
+    cost_train_steps: int = bounded(1, default=5)
+    cost_latency_calls: int = bounded(1, default=20)
 
     def __post_init__(self) -> None:
         problems = range_problems(self)

@@ -26,6 +26,8 @@ from uaf_mini.config import ActPreset, EncoderPreset, NotebookSizes, PrivilegedP
 SCALE_ENV = "UAF_SCALE"
 DEFAULT_SCALE = "course"
 TASKS = ("sort_cans", "cube_in_box")
+#: The scales, smallest first (the keys of :data:`SCALES`).
+SCALE_NAMES = ("smoke", "course", "paper")
 #: The fields of :class:`Scale` that are parts of the tree rather than sizes of the environment.
 PARTS = ("act", "act_on_cached_maps", "encoder", "privileged", "notebook")
 
@@ -79,6 +81,10 @@ class Scale:
                 problems.append(f"{key} must name every task ({', '.join(TASKS)}), got {sorted(per_task)}")
             elif not all(isinstance(v, int) and v >= 1 for v in per_task.values()):
                 problems.append(f"{key} must be whole numbers >= 1, got {dict(per_task)}")
+        if self.name not in SCALE_NAMES:
+            problems.append(f"name must be one of {', '.join(SCALE_NAMES)}, got {self.name!r}")
+        if getattr(self.notebook, "cost_scale", None) not in SCALE_NAMES:
+            problems.append(f"notebook.cost_scale must name a scale ({', '.join(SCALE_NAMES)})")
         for key, kind in (
             ("act", ActPreset),
             ("encoder", EncoderPreset),
@@ -154,6 +160,9 @@ SCALES: dict[str, Scale] = {
             recording_mode_trials=8,
             masking_train_steps=40,
             encoder_demo_steps=None,
+            cost_scale="course",
+            cost_train_steps=1,
+            cost_latency_calls=3,
         ),
     ),
     "course": Scale(
@@ -213,6 +222,9 @@ SCALES: dict[str, Scale] = {
             recording_mode_trials=16,
             masking_train_steps=None,
             encoder_demo_steps=100,
+            cost_scale="course",
+            cost_train_steps=5,
+            cost_latency_calls=20,
         ),
     ),
     "paper": Scale(
@@ -261,6 +273,9 @@ SCALES: dict[str, Scale] = {
             recording_mode_trials=24,
             masking_train_steps=None,
             encoder_demo_steps=100,
+            cost_scale="paper",
+            cost_train_steps=5,
+            cost_latency_calls=20,
         ),
     ),
 }

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from uaf_mini.learn.policy import set_torch_threads
-from uaf_mini.learn.presets import ActPreset, get_preset
+from uaf_mini.learn.presets import ActPreset, get_preset, upgrade_preset_dict
 from uaf_mini.utils.files import read_json, reading
 
 logger = logging.getLogger(__name__)
@@ -311,6 +311,8 @@ def check_run_dir(run_dir: Path, resume: bool, identity: Mapping) -> dict | None
         info = read_json(run_json, f"restore it, or start the run again in another --out than {run_dir}")
         if "preset_fixed" not in info and isinstance(info.get("preset"), dict):  # runs written before it
             info["preset_fixed"] = {k: v for k, v in info["preset"].items() if k != "steps"}
+        if isinstance(info.get("preset_fixed"), dict):  # runs written before the fields took lerobot's names
+            info["preset_fixed"] = upgrade_preset_dict(info["preset_fixed"])
         check_identity(info, identity, run_dir)
         return info
     if run_dir.exists() and any(run_dir.iterdir()):

@@ -37,9 +37,9 @@ import torch
 
 from uaf_mini import layout
 from uaf_mini.ablation.naming import parse
+from uaf_mini.config import PRIVILEGED, ActPreset
 from uaf_mini.learn import engine
 from uaf_mini.learn.policy import ENV_STATE_KEY, act_config, build_policy, gradient_step, make_optimizer
-from uaf_mini.learn.presets import ActPreset
 
 logger = logging.getLogger(__name__)
 
@@ -50,39 +50,16 @@ STATE_CONFIG = "A"
 #: The policy name of the run (``uaf train --policy privileged``).
 POLICY = "privileged"
 
-#: The privileged run's ACT and training settings: a small ACT without backbone, the same at every
-#: scale (a fixed diagnostic that trains in minutes on the course CPU). Temporal ensembling off,
-#: chunks of 20 executed 10 at a time; 4 CVAE encoder layers (lerobot's default). The held-out
-#: episodes are validated whole, in batches of :data:`VAL_BATCH`, after the last step (and every
-#: ``val_every`` steps), so ``val_batches`` does not apply.
-PRIVILEGED_PRESET = ActPreset(
-    chunk_size=20,
-    n_action_steps=10,
-    temporal_ensemble_coeff=None,
-    dim_model=128,
-    n_heads=4,
-    dim_feedforward=512,
-    n_encoder_layers=2,
-    n_decoder_layers=1,
-    n_vae_encoder_layers=4,
-    latent_dim=16,
-    kl_weight=10.0,
-    dropout=0.1,
-    lr=1e-4,
-    lr_backbone=1e-5,
-    weight_decay=1e-4,
-    batch_size=32,
-    steps=3000,
-    pretrained_backbone=False,
-    grad_clip=10.0,
-    log_every=25,
-    val_every=3000,
-    checkpoint_every=500,
-    val_fraction=0.1,
-    backbone_norm="frozen",
-)
+#: The privileged run's settings: the scale tree's ``privileged`` part, the same at every scale.
+PRIVILEGED_PRESET = PRIVILEGED
 #: Preset fields without meaning for a policy that sees no image (``uaf train`` refuses their flags).
-NOT_APPLICABLE = ("pretrained_backbone", "lr_backbone", "image_downsample", "backbone_norm", "val_batches")
+NOT_APPLICABLE = (
+    "pretrained_backbone",
+    "optimizer_lr_backbone",
+    "image_downsample",
+    "backbone_norm",
+    "val_batches",
+)
 #: Held-out frames per forward pass of the validation.
 VAL_BATCH = 256
 

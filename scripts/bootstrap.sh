@@ -25,17 +25,22 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 
+# Sourced (`source scripts/bootstrap.sh`), the script only defines its functions (tests/test_bootstrap.py).
+SOURCED=0
+[[ "${BASH_SOURCE[0]}" != "$0" ]] && SOURCED=1
 MODE="${1:-}"
-case "$MODE" in
-  book | test | env) ;;
-  *)
-    echo "usage: bash scripts/bootstrap.sh {book|test|env}" >&2
-    echo "  book  build the executed book (HTML under _build/html)" >&2
-    echo "  test  run every test: pytest tests, every notebook (nbmake), the strict book build" >&2
-    echo "  env   only create/refresh the virtual environment" >&2
-    exit 2
-    ;;
-esac
+if [[ $SOURCED == 0 ]]; then
+  case "$MODE" in
+    book | test | env) ;;
+    *)
+      echo "usage: bash scripts/bootstrap.sh {book|test|env}" >&2
+      echo "  book  build the executed book (HTML under _build/html)" >&2
+      echo "  test  run every test: pytest tests, every notebook (nbmake), the strict book build" >&2
+      echo "  env   only create/refresh the virtual environment" >&2
+      exit 2
+      ;;
+  esac
+fi
 
 VENV="${UAF_VENV:-$ROOT/.venv}"
 # EGL/OSMesa for headless MuJoCo rendering; FFmpeg's shared libraries so that
@@ -258,6 +263,7 @@ EOF
 }
 
 # --------------------------------------------------------------------------- main
+[[ $SOURCED == 1 ]] && return 0
 ensure_system_packages
 ensure_venv
 export PATH="$VENV/bin:$PATH"

@@ -8,7 +8,13 @@ import pytest
 
 from uaf_mini import layout
 from uaf_mini.sim import robot, scene
-from uaf_mini.sim.sensors import NO_READING, VALID_FLOOR, PressureConfig, pressure_from_force
+from uaf_mini.sim.sensors import (
+    NO_READING,
+    VALID_FLOOR,
+    PressureConfig,
+    PressureSensor,
+    pressure_from_force,
+)
 
 
 @pytest.fixture(scope="module", params=["sort_cans", "cube_in_box"])
@@ -65,9 +71,21 @@ def test_six_dataset_cameras_and_overview(model):
 
 
 def test_pads_for_pressure(model):
+    """Each hand has a touching pad on the tip of each of its three fingers, four taxels each."""
     for side in layout.SIDES:
         for f in robot.PAD_FINGERS:
-            model.geom(f"{side}_{f}_pad")
+            pad = model.geom(f"{side}_{f}_pad")
+            assert model.body(pad.bodyid[0]).name == f"{side}_hand_{f}_distal"
+            assert pad.type[0] == mujoco.mjtGeom.mjGEOM_SPHERE
+            assert pad.contype[0] or pad.conaffinity[0], "a pad that collides with nothing feels nothing"
+            assert pad.condim[0] >= 3  # it takes friction, so that it can hold what it presses
+    sensor = PressureSensor(model)
+    for side in layout.SIDES:
+        taxels = [sensor.taxels_local[g] for g in sensor.pad_geoms[side]]
+        assert sum(len(t) for t in taxels) == layout.N_PRESSURE
+        for gid, t in zip(sensor.pad_geoms[side], taxels):  # the taxels lie on the pad's surface
+            dist = np.linalg.norm(t - model.geom_pos[gid], axis=1)
+            np.testing.assert_allclose(dist, model.geom_size[gid][0], rtol=1e-9)
 
 
 def test_pressure_statistics_match_the_dex3_model():

@@ -22,7 +22,7 @@ Usage::
     python scripts/kill_test.py --points 60 --first-episode   # also kill during the first save
 
 It prints one line per kill point and, at the end, how many points it tried
-and how many survived. ``tests/test_record.py`` runs a short version.
+and how many survived. ``tests/test_kill.py`` runs a short version.
 """
 
 from __future__ import annotations

@@ -113,6 +113,7 @@ def test_rerun_is_a_no_op_and_other_settings_are_refused(trained, cube):
         )
 
 
+@pytest.mark.slow
 def test_interrupted_encoder_resumes_to_the_same_weights(cube, tmp_path, monkeypatch):
     whole = train_encoder(
         cube, tmp_path / "whole", scale="smoke", preset=TINY, progress=False, verbose=False, build_cache=False

@@ -297,6 +297,7 @@ def _assert_trains(root: Path) -> None:
         assert batch["action"].shape == (n_frames, 3, 30)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(data=st.data())
 def test_check_dataset_on_damaged_copies(tiny, data):

@@ -217,6 +217,7 @@ def test_one_writer_per_folder(tmp_path):
     assert not (tmp_path / ".ds.uaf-lock").exists()
 
 
+@pytest.mark.slow
 def test_two_recorders_started_together(tmp_path):
     import subprocess
     import sys
@@ -263,6 +264,7 @@ def test_fps_zero_is_refused_not_replaced(tmp_path):
     assert not (tmp_path / "ds").exists()
 
 
+@pytest.mark.slow
 def test_opening_a_dataset_prints_no_errors(cube_ds):
     """With FFmpeg's shared libraries installed (scripts/bootstrap.sh), torchcodec loads and stays quiet."""
     import subprocess

@@ -1,8 +1,9 @@
-"""Reliability: crash-safe recording (journal, cut-back repair, kill test) and one-line errors of the CLI.
+"""Reliability: crash-safe recording (journal, cut-back repair) and one-line errors of the CLI.
 
-The kill test (``scripts/kill_test.py``) kills ``uaf record`` with SIGKILL at
-file operations of an episode save; here a short version with three kill
-points runs, the full one is a script (its tally is in the README).
+The commands run in this process through :func:`uaf_mini.cli.main`, which is what the ``uaf``
+entry point calls, with their output captured (``tests/test_integrity.py`` and
+``tests/test_record.py`` run the entry point in child processes). The kill test (SIGKILL during
+an episode save) is in ``tests/test_kill.py``.
 """
 
 from __future__ import annotations
@@ -10,12 +11,12 @@ from __future__ import annotations
 import importlib.util
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
+from uaf_mini.cli import main
 from uaf_mini.dataset.integrity import check_dataset
 from uaf_mini.dataset.metadata import EPISODE_META_FILE
 from uaf_mini.recording.journal import JOURNAL, EpisodeJournal, cut_back, recover
@@ -39,14 +40,17 @@ def two_episodes(tmp_path_factory):
     return root
 
 
-def _uaf(*args, timeout=600):
-    return subprocess.run(
-        [sys.executable, "-m", "uaf_mini.cli", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=timeout,
-    )
+@pytest.fixture
+def uaf(capsys):
+    """Run ``uaf <args>`` in this process; returns its exit status and what it printed."""
+
+    def run(*args):
+        capsys.readouterr()  # drop what came before
+        status = main([str(a) for a in args])
+        out = capsys.readouterr()
+        return SimpleNamespace(returncode=status, stdout=out.out, stderr=out.err)
+
+    return run
 
 
 def test_journal_rolls_back_every_change_of_an_interrupted_save(two_episodes, tmp_path):
@@ -85,7 +89,7 @@ def test_committed_journal_leaves_nothing(two_episodes, tmp_path):
     assert recover(root) is None
 
 
-def test_resume_cuts_back_a_dataset_with_a_lost_episode_file(two_episodes, tmp_path):
+def test_resume_cuts_back_a_dataset_with_a_lost_episode_file(two_episodes, tmp_path, uaf):
     """The reproduction of the issue: the last episodes-metadata file lost, the log one line short."""
     root = tmp_path / "ds"
     shutil.copytree(two_episodes, root)
@@ -93,7 +97,7 @@ def test_resume_cuts_back_a_dataset_with_a_lost_episode_file(two_episodes, tmp_p
     lines = (root / EPISODE_META_FILE).read_text().splitlines()
     (root / EPISODE_META_FILE).write_text(lines[0] + "\n")
     assert not check_dataset(root).ok
-    proc = _uaf(
+    proc = uaf(
         "record", "--task", "cube_in_box", "--scale", "smoke", "--seed", 5, "--episodes", 2,
         "--image-size", *SIZE, "--root", root, "--resume",
     )  # fmt: skip
@@ -122,7 +126,7 @@ def test_cut_back_of_an_empty_episodes_file(two_episodes, tmp_path):
 
 
 @pytest.mark.parametrize("damage", ["empty", "deleted"])
-def test_resume_on_a_dataset_without_readable_info_is_one_line(two_episodes, tmp_path, damage):
+def test_resume_on_a_dataset_without_readable_info_is_one_line(two_episodes, tmp_path, damage, uaf):
     root = tmp_path / "ds"
     shutil.copytree(two_episodes, root)
     info = root / "meta" / "info.json"
@@ -131,18 +135,11 @@ def test_resume_on_a_dataset_without_readable_info_is_one_line(two_episodes, tmp
     else:
         info.unlink()
     args = ["--scale", "smoke", "--seed", 5, "--episodes", 2, "--image-size", *SIZE, "--root", root]
-    proc = _uaf("record", "--task", "cube_in_box", *args, "--resume")
+    proc = uaf("record", "--task", "cube_in_box", *args, "--resume")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
     assert ("info.json is unreadable" in lines[0]) if damage == "empty" else ("holds no dataset" in lines[0])
-
-
-def test_kill_at_file_operations_of_an_episode_save(tmp_path):
-    """The short kill test: SIGKILL at three file operations of the second episode's save."""
-    result = _kill_test().run(points=3, work=tmp_path)
-    assert result["tried"] == 3
-    assert result["survived"] == 3, result["failures"]
 
 
 # ------------------------------------------------------------------ one-line errors of uaf train
@@ -160,63 +157,57 @@ def _one_line_error(proc, *needles):
         assert n in lines[0], lines[0]
 
 
-def test_train_out_is_a_file(dataset, tmp_path):
+def test_train_out_is_a_file(dataset, tmp_path, uaf):
     f = tmp_path / "afile"
     f.write_text("mine")
-    proc = _uaf("train", "--policy", "A", "--dataset", dataset, "--scale", "smoke", "--out", f)
+    proc = uaf("train", "--policy", "A", "--dataset", dataset, "--scale", "smoke", "--out", f)
     _one_line_error(proc, "is a file")
     assert f.read_text() == "mine"
 
 
 @pytest.mark.parametrize("value", ["0", "-3"])
-def test_train_batch_size_out_of_range_leaves_nothing(dataset, tmp_path, value):
+def test_train_batch_size_out_of_range_leaves_nothing(dataset, tmp_path, value, uaf):
     out = tmp_path / "run"
     args = ["--dataset", dataset, "--scale", "smoke", "--out", out, "--batch-size", value]
-    proc = _uaf("train", "--policy", "A", *args)
+    proc = uaf("train", "--policy", "A", *args)
     _one_line_error(proc, "--batch-size: must be at least 1")
     assert not out.exists()
 
 
-def test_train_into_a_location_that_cannot_be_written(dataset):
+def test_train_into_a_location_that_cannot_be_written(dataset, uaf):
     # /proc refuses new folders even to root (file permissions do not stop root)
     out = "/proc/uaf_run/x"
-    proc = _uaf("train", "--policy", "A", "--dataset", dataset, "--scale", "smoke", "--out", out)
+    proc = uaf("train", "--policy", "A", "--dataset", dataset, "--scale", "smoke", "--out", out)
     _one_line_error(proc, "uaf train: error:")
 
 
-def test_record_into_a_location_that_cannot_be_written():
-    proc = _uaf("record", "--task", "cube_in_box", "--scale", "smoke", "--root", "/proc/uaf_ds")
+def test_record_into_a_location_that_cannot_be_written(uaf):
+    proc = uaf("record", "--task", "cube_in_box", "--scale", "smoke", "--root", "/proc/uaf_ds")
     _one_line_error(proc, "uaf record: error:")
 
 
-def test_train_refuses_an_incomplete_dataset(dataset, tmp_path):
+def test_train_refuses_an_incomplete_dataset(dataset, tmp_path, uaf):
     root = tmp_path / "ds"
     shutil.copytree(dataset, root)
     (root / "data" / "chunk-000" / "file-001.parquet").unlink()
-    proc = _uaf("train", "--policy", "A", "--dataset", root, "--scale", "smoke", "--out", tmp_path / "run")
+    proc = uaf("train", "--policy", "A", "--dataset", root, "--scale", "smoke", "--out", tmp_path / "run")
     _one_line_error(proc, "incomplete", "file-001.parquet")
 
 
-def test_train_warns_when_the_dataset_was_recorded_at_another_scale(dataset, tmp_path):
-    # the fixture dataset was recorded at the smoke scale
-    proc = _uaf(
-        "train",
-        "--policy",
-        "A",
-        "--dataset",
-        dataset,
-        "--scale",
-        "course",
-        "--steps",
-        1,
-        "--out",
-        tmp_path / "r",
-    )
+def test_train_warns_when_the_dataset_was_recorded_at_another_scale(dataset, tmp_path, uaf):
+    # the fixture dataset was recorded at the smoke scale; one step on one thread is enough
+    msg = "was recorded at scale 'smoke' but is trained with the 'course' preset"
+    with pytest.warns(UserWarning, match=msg):
+        proc = uaf(
+            "train", "--policy", "A", "--dataset", dataset, "--scale", "course", "--steps", 1,
+            "--threads", 1, "--out", tmp_path / "r", "--no-progress",
+        )  # fmt: skip
+    assert (tmp_path / "r" / "final").is_dir()  # a warning: the run went on to the end
     assert proc.returncode == 0, proc.stderr
-    assert "was recorded at scale 'smoke' but is trained with the 'course' preset" in proc.stderr
+    assert msg in proc.stderr
 
 
-def test_a_policy_list_is_checked_before_the_first_policy_trains(tmp_path):
+def test_a_policy_list_is_checked_before_the_first_policy_trains(tmp_path, uaf):
     from uaf_mini.dataset.synthetic import make_synthetic_master_dataset
 
     root = make_synthetic_master_dataset(tmp_path / "ds", n_episodes=2, frames_per_episode=8, image_size=SIZE)
@@ -224,24 +215,24 @@ def test_a_policy_list_is_checked_before_the_first_policy_trains(tmp_path):
     del info["features"]["observation.images.cam_left_high"]  # a dataset without one static camera
     (root / "meta" / "info.json").write_text(json.dumps(info))
     out = tmp_path / "runs"
-    proc = _uaf("train", "--policy", "A,S", "--dataset", root, "--scale", "smoke", "--out", out)
+    proc = uaf("train", "--policy", "A,S", "--dataset", root, "--scale", "smoke", "--out", out)
     _one_line_error(proc, "cam_left_high")
     assert not out.exists(), "A must not have been trained before S was found impossible"
 
 
-def test_eval_out_is_a_file(tmp_path):
+def test_eval_out_is_a_file(tmp_path, uaf):
     f = tmp_path / "afile"
     f.write_text("mine")
-    proc = _uaf("eval", "--checkpoint", "expert", "--task", "cube_in_box", "--scale", "smoke", "--out", f)
+    proc = uaf("eval", "--checkpoint", "expert", "--task", "cube_in_box", "--scale", "smoke", "--out", f)
     _one_line_error(proc, "is a file")
     assert f.read_text() == "mine"
 
 
-def test_record_root_a_symlink_to_a_file(tmp_path):
+def test_record_root_a_symlink_to_a_file(tmp_path, uaf):
     f = tmp_path / "afile"
     f.write_text("mine")
     link = tmp_path / "link"
     link.symlink_to(f)
-    proc = _uaf("record", "--task", "cube_in_box", "--scale", "smoke", "--root", link)
+    proc = uaf("record", "--task", "cube_in_box", "--scale", "smoke", "--root", link)
     _one_line_error(proc, "is a file")
     assert f.read_text() == "mine"

@@ -32,6 +32,7 @@ import os
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +60,8 @@ MAX_TAKES_PER_EPISODE = 4
 #: PNG encoding runs in lerobot's background writer threads, overlapping the
 #: simulation (MuJoCo releases the GIL while it steps and renders).
 IMAGE_WRITER_THREADS = 2
+#: Where a sharded recording (``--workers N``) keeps its shards until they are merged.
+SHARDS_DIR = ".shards"
 
 
 def take_failure(out: dict) -> str | None:
@@ -78,11 +81,11 @@ def take_failure(out: dict) -> str | None:
     return f"expert success {float(out['success']):.2f} < 1 ({'; '.join(missed) or 'unscored'})"
 
 
-def _next_take(root: Path, seed: int, episodes: list[dict]) -> int:
-    """The first take not yet decided: after every saved episode and every skipped take."""
+def _next_take(root: Path, seed: int, episodes: list[dict], first: int = 0) -> int:
+    """The first take not yet decided (``first`` at least): after every saved episode and skipped take."""
     takes = [int(r["seed"]) - int(seed) * 100003 for r in episodes]
     takes += [int(r["take"]) for r in load_skipped_takes(root)]
-    return max(takes, default=-1) + 1
+    return max(takes, default=first - 1) + 1
 
 
 def _prune_skipped(root: Path, done: int) -> None:
@@ -175,10 +178,63 @@ def _check_root(root: Path, resume: bool) -> None:
             f"{root} already holds a dataset. Pass --resume to add the missing episodes, "
             "or choose another --root (nothing was changed)."
         )
+    if (root / SHARDS_DIR).is_dir():
+        raise FileExistsError(
+            f"{root} holds an unfinished sharded recording ({SHARDS_DIR}). Pass --resume to finish it, "
+            "or choose another --root (nothing was changed)."
+        )
     if root.exists() and any(root.iterdir()):
         raise FileExistsError(
             f"{root} exists and is not empty. Choose an empty or new --root (nothing was changed)."
         )
+
+
+@dataclass(frozen=True)
+class RecordingSettings:
+    """What one recording run records: the arguments of :func:`record_dataset`, resolved and checked.
+
+    Attributes:
+        task: ``sort_cans`` or ``cube_in_box``.
+        root: The dataset folder.
+        n_episodes: Episodes wanted.
+        scale: Name of the scale.
+        seed: Dataset seed.
+        image_size: ``(height, width)`` of the six cameras.
+        fps: Recording rate.
+        use_videos: Store cameras as video instead of PNG.
+        repo_id: lerobot repo id stored in the dataset.
+        progress: Show a progress bar.
+        env_options: Extra options for :func:`uaf_mini.make_env` (JSON-able).
+        keep_failed: Write failed takes into the dataset too.
+        command: The command line, stored in ``meta/uaf_recording.json``.
+        first_take: The first take to record (a shard of a sharded recording starts later).
+        stop_take: ``None``: record takes until ``n_episodes`` succeeded, giving up after
+            :data:`MAX_TAKES_PER_EPISODE` takes per episode. A number: record every take
+            before it, whatever the outcome (a shard's fixed range of takes).
+    """
+
+    task: str
+    root: Path
+    n_episodes: int
+    scale: str
+    seed: int
+    image_size: tuple[int, int]
+    fps: int
+    use_videos: bool
+    repo_id: str
+    progress: bool
+    env_options: dict
+    keep_failed: bool
+    command: str | None
+    first_take: int = 0
+    stop_take: int | None = None
+
+    @property
+    def take_limit(self) -> int:
+        """The take before which the recording stops."""
+        if self.stop_take is not None:
+            return self.stop_take
+        return self.first_take + MAX_TAKES_PER_EPISODE * self.n_episodes
 
 
 def record_dataset(
@@ -196,6 +252,7 @@ def record_dataset(
     env_options: dict | None = None,
     keep_failed: bool = False,
     command: str | None = None,
+    workers: int | None = None,
 ) -> Path:
     """Record (or finish recording) a master dataset.
 
@@ -216,6 +273,10 @@ def record_dataset(
         keep_failed: Write failed takes into the dataset too (by default they
             are skipped and listed in ``meta/uaf_skipped_takes.jsonl``).
         command: The command line, stored in ``meta/uaf_recording.json``.
+        workers: Worker processes that record shards of the takes in parallel
+            (:mod:`uaf_mini.recording.shards`); ``None`` or 1 records in this
+            process. A resumed sharded recording keeps its number of workers
+            unless one is given.
 
     Returns:
         The dataset folder.
@@ -226,45 +287,270 @@ def record_dataset(
             ``resume`` is not set.
         FileNotFoundError: If ``resume`` is set and ``root`` holds no dataset.
     """
-    from tqdm import tqdm
+    settings = _settings(
+        task, root, episodes, scale, seed, image_size, fps, use_videos, repo_id, progress,
+        env_options, keep_failed, command,
+    )  # fmt: skip
+    if workers is not None and int(workers) < 1:
+        raise ValueError(f"--workers must be at least 1, got {workers}")
+    if resume and episodes is not None and _is_dataset(settings.root):
+        _check_not_fewer(settings.root, settings.n_episodes)
+    settings.root.parent.mkdir(parents=True, exist_ok=True)
+    from uaf_mini.recording import shards
+
+    with writer_lock(settings.root), quiet_datasets():
+        shards.remove_leftovers(settings.root)
+        if shards.is_sharded(settings.root, resume, workers):
+            return shards.record_sharded(settings, resume, workers, episodes_given=episodes is not None)
+        return _record(settings, resume)
+
+
+def _settings(
+    task, root, episodes, scale, seed, image_size, fps, use_videos, repo_id, progress,
+    env_options, keep_failed, command,
+) -> RecordingSettings:  # fmt: skip
+    """Check the arguments of :func:`record_dataset` (one line for a bad one) and resolve the defaults."""
+    from uaf_mini.utils.arguments import check_folder_arg
 
     check_task(task)
     sc = get_scale(scale)
     root = Path(root)
-    from uaf_mini.utils.arguments import check_folder_arg
-
     check_folder_arg(root, "--root", "the dataset")
     n_episodes = int(episodes if episodes is not None else sc.episodes[task])
     if n_episodes < 1:
         raise ValueError(f"--episodes must be at least 1, got {n_episodes}")
     if int(seed) < 0:
         raise ValueError(f"--seed must be 0 or more, got {seed}")
-    if resume and episodes is not None and _is_dataset(root):
-        saved = _episodes_kept(root)
-        if saved is not None and saved > n_episodes:
-            raise ValueError(
-                f"{root} already holds {saved} episodes; --episodes {n_episodes} is fewer. Pass --episodes "
-                f"{saved} or more to add episodes, or choose another --root (nothing was changed)."
-            )
-    root.parent.mkdir(parents=True, exist_ok=True)
-    with writer_lock(root), quiet_datasets():
-        return _record(
-            task,
-            root,
-            n_episodes,
-            sc,
-            seed,
-            resume,
-            image_size,
-            fps,
-            use_videos,
-            repo_id,
-            progress,
-            env_options,
-            tqdm,
-            keep_failed,
-            command,
+    return RecordingSettings(
+        task=task,
+        root=root,
+        n_episodes=n_episodes,
+        scale=sc.name,
+        seed=int(seed),
+        image_size=image_size if image_size is not None else sc.image_size,
+        fps=fps if fps is not None else sc.fps,
+        use_videos=bool(use_videos),
+        repo_id=repo_id or f"uaf_mini/{task}_master",
+        progress=bool(progress),
+        env_options=dict(env_options or {}),
+        keep_failed=bool(keep_failed),
+        command=command,
+    )
+
+
+def _check_not_fewer(root: Path, n_episodes: int) -> None:
+    saved = _episodes_kept(root)
+    if saved is not None and saved > n_episodes:
+        raise ValueError(
+            f"{root} already holds {saved} episodes; --episodes {n_episodes} is fewer. Pass --episodes "
+            f"{saved} or more to add episodes, or choose another --root (nothing was changed)."
         )
+
+
+def make_recording_env(s: RecordingSettings, **options):
+    """The environment a recording with settings ``s`` runs in (a bad size fails here, before any file)."""
+    from uaf_mini.env import make_env
+
+    return make_env(s.task, image_size=s.image_size, fps=s.fps, scale=s.scale, **{**s.env_options, **options})
+
+
+def recording_identity(s: RecordingSettings, env) -> dict:
+    """What a resume must match; also written (with the scale, repo id and version) into RECORDING_FILE."""
+    return {
+        "task": s.task,
+        "seed": s.seed,
+        "image_size": list(env.image_size),
+        "fps": env.fps,
+        "n_cans": env.n_cans,
+        "use_videos": s.use_videos,
+        "env_options": to_jsonable(s.env_options),
+        "cube_region": to_jsonable(env.cube_region) if s.task == "cube_in_box" else None,
+        "keep_failed": s.keep_failed,
+        "sim_fingerprint": _fingerprint(s.scale),
+    }
+
+
+def _record(s: RecordingSettings, resume: bool) -> Path:
+    """Record into ``s.root``: check it, open (or repair and reopen) the dataset, record the takes."""
+    _check_root(s.root, resume)
+    # Build the environment first: a bad image size fails before any file is written.
+    env = make_recording_env(s)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    identity = recording_identity(s, env)
+    if resume:
+        resume = _repair_for_resume(s.root, identity)
+    if resume:
+        ds = open_master_dataset(s.root, s.repo_id, create=False)
+        done = int(ds.meta.total_episodes)
+        _align_episode_meta(s, done, env)
+        _prune_skipped(s.root, done)
+    else:
+        ds = _create_dataset(s, env, identity)
+        done = 0
+    t0 = time.time()
+    _record_takes(s, env, ds, done)
+    _write_recording_time(s.root, time.time() - t0)
+    return s.root
+
+
+def _repair_for_resume(root: Path, identity: dict) -> bool:
+    """Check that a resume records what the dataset holds, then make the folder consistent.
+
+    Rolls back an interrupted episode save (the journal), else cuts a damaged
+    dataset back to its consistent episodes; both say what they did.
+
+    Returns:
+        Whether there is a dataset to continue (``False``: it was rolled back to no episode).
+    """
+    info = recording_info(root)
+    for key, want in identity.items():
+        if key in info and info[key] != want:
+            raise ValueError(
+                f"cannot resume: the dataset in {root} was recorded with {key}={info[key]}, "
+                f"not {want}. Use the same settings or another --root."
+            )
+    what = recover(root)
+    if what:
+        log.warning("uaf record --resume: %s", what)
+    if _saved_episodes(root) == 0:
+        return False  # rolled back to a dataset without episodes: start it again
+    what = cut_back(root)
+    if what:
+        log.warning("uaf record --resume: %s", what)
+    return True
+
+
+def _create_dataset(s: RecordingSettings, env, identity: dict):
+    """A new, empty master dataset in ``s.root``, with its ``uaf_recording.json``."""
+    root = s.root
+    if _is_dataset(root):
+        shutil.rmtree(root)  # this recorder's own dataset, holding no episode
+    if root.exists():
+        root.rmdir()  # empty (checked before); lerobot creates it itself
+    root.parent.mkdir(parents=True, exist_ok=True)
+    ds = open_master_dataset(
+        root, s.repo_id, create=True, fps=env.fps, image_size=env.image_size, use_videos=s.use_videos
+    )
+    (root / RECORDING_FILE).write_text(
+        json.dumps(
+            {
+                **identity,
+                "scale": s.scale,
+                "repo_id": s.repo_id,
+                "uaf_mini_version": _version(),
+                "command": s.command,
+                "machine": _machine(),
+                "libraries": _libraries(),
+            },
+            indent=2,
+        )
+    )
+    (root / SKIPPED_FILE).unlink(missing_ok=True)
+    return ds
+
+
+def _record_takes(s: RecordingSettings, env, ds, done: int) -> None:
+    """Record takes until ``s.n_episodes`` episodes are saved (or a shard's takes are done).
+
+    A crash or Ctrl-C keeps every saved episode: the unfinished one is dropped
+    and the files are closed before the error goes on.
+    """
+    from tqdm import tqdm
+
+    bar = tqdm(total=s.n_episodes, initial=done, desc=f"record {s.task}", unit="ep", disable=not s.progress)
+    journal = EpisodeJournal(s.root)
+    take = _next_take(s.root, s.seed, read_episode_meta(s.root)[:done], s.first_take)
+    k = done
+    try:
+        while k < s.n_episodes:
+            if take >= s.take_limit:
+                if s.stop_take is not None:
+                    break  # a shard's takes are all decided
+                raise RuntimeError(
+                    f"the operator failed {len(load_skipped_takes(s.root))} takes (listed in "
+                    f"{s.root / SKIPPED_FILE}) and only {k} of {s.n_episodes} episodes succeeded within "
+                    f"{s.take_limit} takes; check the scene settings, or record with --keep-failed"
+                )
+            journal.begin(k)  # from here until commit(), a kill is rolled back by the next --resume
+            saved, out = _record_take(s, env, ds, journal, k, take)
+            if saved:
+                bar.update(1)
+                bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
+                k += 1
+            else:
+                bar.set_postfix(skipped=len(load_skipped_takes(s.root)), steps=out["steps"])
+            take += 1
+            if saved and k < s.n_episodes:
+                ds = open_master_dataset(s.root, s.repo_id, create=False)
+    except BaseException:
+        _close_after_error(s.root, ds, bar, env)
+        raise
+    bar.close()
+    env.close()
+
+
+def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int, take: int):
+    """Record take ``take`` as episode ``k``; save it, or skip it if the operator failed.
+
+    Returns:
+        ``(saved, out)``: whether the episode was saved, and what the operator's run returned.
+    """
+    from uaf_mini.teleop.operator import run_demonstration
+
+    task_string = TASK_STRINGS[s.task]
+    seed = episode_seed(s.seed, take)
+
+    def store(obs, action, info):
+        frame = {key: obs[key] for key in obs}
+        frame[layout.ACTION_KEY] = np.asarray(action, dtype=np.float32)
+        frame["task"] = task_string
+        ds.add_frame(frame)
+
+    out = run_demonstration(env, seed, callback=store)  # all six cameras rendered
+    hide_map_bars()  # lerobot's loaders switch the datasets bars back on
+    reason = None if s.keep_failed else take_failure(out)
+    if reason is not None:  # a failed take: discarded as a person would, and listed
+        ds.clear_episode_buffer()
+        journal.commit()  # nothing was saved
+        _append_skipped(
+            s.root,
+            {
+                "take": take,
+                "seed": seed,
+                "before_episode": k,
+                "reason": reason,
+                "expert_success": out["success"],
+                "subtasks": out["subtasks"],
+            },
+        )
+        log.info("uaf record: skipped take %d (seed %d): %s", take, seed, reason)
+        return False, out
+    ds.save_episode()
+    ds.finalize()
+    _remove_empty_dirs(s.root / "images")
+    _append_episode_meta(s.root, _episode_record(k, seed, s.task, out))
+    journal.commit()
+    return True, out
+
+
+def _close_after_error(root: Path, ds, bar, env) -> None:
+    """Keep every saved episode after an error: drop the unfinished one, close the files.
+
+    A failure here must not hide the error that brought us here: it is reported on stderr.
+    """
+    try:
+        if ds.has_pending_frames():
+            ds.clear_episode_buffer()
+        ds.finalize()
+        recover(root)  # back to the last complete episode, whatever the save had written
+    except Exception as cleanup:  # reported, then the original error is raised
+        print(
+            f"uaf record: while closing the dataset after an error: {type(cleanup).__name__}: {cleanup}",
+            file=sys.stderr,
+        )
+    finally:
+        bar.close()
+        env.close()
 
 
 def open_master_dataset(
@@ -306,180 +592,6 @@ def open_master_dataset(
         video_backend="pyav",
         image_writer_threads=IMAGE_WRITER_THREADS,
     )
-
-
-def _record(
-    task,
-    root,
-    n_episodes,
-    sc,
-    seed,
-    resume,
-    image_size,
-    fps,
-    use_videos,
-    repo_id,
-    progress,
-    env_options,
-    tqdm,
-    keep_failed=False,
-    command=None,
-) -> Path:
-    _check_root(root, resume)
-    # Build the environment first: a bad image size fails before any file is written.
-    from uaf_mini.env import make_env
-    from uaf_mini.teleop.operator import run_demonstration
-
-    env = make_env(
-        task,
-        image_size=image_size if image_size is not None else sc.image_size,
-        fps=fps if fps is not None else sc.fps,
-        scale=sc.name,
-        **(env_options or {}),
-    )
-    repo_id = repo_id or f"uaf_mini/{task}_master"
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-
-    env_options = to_jsonable(dict(env_options or {}))
-    # What a resume must match; also written (with the scale, repo id and version) into RECORDING_FILE.
-    identity = {
-        "task": task,
-        "seed": int(seed),
-        "image_size": list(env.image_size),
-        "fps": env.fps,
-        "n_cans": env.n_cans,
-        "use_videos": bool(use_videos),
-        "env_options": env_options,
-        "cube_region": to_jsonable(env.cube_region) if task == "cube_in_box" else None,
-        "keep_failed": bool(keep_failed),
-        "sim_fingerprint": _fingerprint(sc.name),
-    }
-    if resume:
-        info = recording_info(root)
-        for key, want in identity.items():
-            if key in info and info[key] != want:
-                raise ValueError(
-                    f"cannot resume: the dataset in {root} was recorded with {key}={info[key]}, "
-                    f"not {want}. Use the same settings or another --root."
-                )
-        # First make the folder consistent: roll back an interrupted episode save (the journal),
-        # else cut a damaged dataset back to its consistent episodes. Both say what they did.
-        what = recover(root)
-        if what:
-            log.warning("uaf record --resume: %s", what)
-        if _saved_episodes(root) == 0:
-            resume = False  # rolled back to a dataset without episodes: start it again
-        else:
-            what = cut_back(root)
-            if what:
-                log.warning("uaf record --resume: %s", what)
-    if resume:
-        ds = open_master_dataset(root, repo_id, create=False)
-        done = int(ds.meta.total_episodes)
-        _align_episode_meta(root, done, task, seed, env, run_demonstration, env_options, keep_failed)
-        _prune_skipped(root, done)
-    else:
-        if resume is False and _is_dataset(root):
-            shutil.rmtree(root)  # this recorder's own dataset, holding no episode
-        if root.exists():
-            root.rmdir()  # empty (checked above); lerobot creates it itself
-        root.parent.mkdir(parents=True, exist_ok=True)
-        ds = open_master_dataset(
-            root, repo_id, create=True, fps=env.fps, image_size=env.image_size, use_videos=use_videos
-        )
-        (root / RECORDING_FILE).write_text(
-            json.dumps(
-                {
-                    **identity,
-                    "scale": sc.name,
-                    "repo_id": repo_id,
-                    "uaf_mini_version": _version(),
-                    "command": command,
-                    "machine": _machine(),
-                    "libraries": _libraries(),
-                },
-                indent=2,
-            )
-        )
-        done = 0
-        (root / SKIPPED_FILE).unlink(missing_ok=True)
-    task_string = TASK_STRINGS[task]
-    bar = tqdm(total=n_episodes, initial=done, desc=f"record {task}", unit="ep", disable=not progress)
-    t0 = time.time()
-    journal = EpisodeJournal(root)
-    take = _next_take(root, seed, read_episode_meta(root)[:done])
-    max_takes = MAX_TAKES_PER_EPISODE * n_episodes
-    k = done
-    try:
-        while k < n_episodes:
-            if take >= max_takes:
-                raise RuntimeError(
-                    f"the operator failed {len(load_skipped_takes(root))} takes (listed in "
-                    f"{root / SKIPPED_FILE}) and only {k} of {n_episodes} episodes succeeded within "
-                    f"{max_takes} takes; check the scene settings, or record with --keep-failed"
-                )
-            journal.begin(k)  # from here until commit(), a kill is rolled back by the next --resume
-            s = episode_seed(seed, take)
-
-            def store(obs, action, info, _ds=ds):
-                frame = {key: obs[key] for key in obs}
-                frame[layout.ACTION_KEY] = np.asarray(action, dtype=np.float32)
-                frame["task"] = task_string
-                _ds.add_frame(frame)
-
-            out = run_demonstration(env, s, callback=store)  # all six cameras rendered
-            hide_map_bars()  # lerobot's loaders switch the datasets bars back on
-            reason = None if keep_failed else take_failure(out)
-            if reason is not None:  # a failed take: discarded as a person would, and listed
-                ds.clear_episode_buffer()
-                journal.commit()  # nothing was saved
-                _append_skipped(
-                    root,
-                    {
-                        "take": take,
-                        "seed": s,
-                        "before_episode": k,
-                        "reason": reason,
-                        "expert_success": out["success"],
-                        "subtasks": out["subtasks"],
-                    },
-                )
-                log.info("uaf record: skipped take %d (seed %d): %s", take, s, reason)
-                take += 1
-                bar.set_postfix(skipped=len(load_skipped_takes(root)), steps=out["steps"])
-                continue
-            ds.save_episode()
-            ds.finalize()
-            _remove_empty_dirs(root / "images")
-            _append_episode_meta(root, _episode_record(k, s, task, out))
-            journal.commit()
-            bar.update(1)
-            bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
-            k += 1
-            take += 1
-            if k < n_episodes:
-                ds = open_master_dataset(root, repo_id, create=False)
-    except BaseException:
-        # Keep every saved episode: drop the unfinished one, close the files.
-        # A failure here must not hide the error that brought us here.
-        try:
-            if ds.has_pending_frames():
-                ds.clear_episode_buffer()
-            ds.finalize()
-            recover(root)  # back to the last complete episode, whatever the save had written
-        except Exception as cleanup:  # reported, then the original error is raised
-            print(
-                f"uaf record: while closing the dataset after an error: {type(cleanup).__name__}: {cleanup}",
-                file=sys.stderr,
-            )
-        finally:
-            bar.close()
-            env.close()
-        raise
-    bar.close()
-    env.close()
-    _write_recording_time(root, time.time() - t0)
-    return root
 
 
 @contextlib.contextmanager
@@ -546,16 +658,7 @@ def _write_recording_time(root: Path, seconds: float) -> None:
     os.replace(tmp, path)
 
 
-def _align_episode_meta(
-    root: Path,
-    done: int,
-    task: str,
-    seed: int,
-    env,
-    run_demonstration,
-    env_options: dict | None = None,
-    keep_failed: bool = False,
-) -> None:
+def _align_episode_meta(s: RecordingSettings, done: int, env) -> None:
     """Make ``uaf_episodes.jsonl`` list exactly the ``done`` saved episodes.
 
     A damaged dataset cut back without its log can leave the metadata short;
@@ -563,23 +666,27 @@ def _align_episode_meta(
     that follow the last listed one without rendering, skipping failed takes
     by the same rule as the recording.
     """
-    records = read_episode_meta(root)[:done]
+    from uaf_mini.teleop.operator import run_demonstration
+
+    records = read_episode_meta(s.root)[:done]
     if len(records) < done:
-        opts = {k: v for k, v in (env_options or {}).items() if k not in ("image_size", "fps", "n_cans")}
+        opts = to_jsonable(
+            {k: v for k, v in s.env_options.items() if k not in ("image_size", "fps", "n_cans")}
+        )
         replay = type(env)(
-            task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans, render_cameras=False, **opts
+            s.task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans, render_cameras=False, **opts
         )
         # after the last listed episode; the replay re-decides the failed takes between them
-        take = max((int(r["seed"]) - int(seed) * 100003 for r in records), default=-1) + 1
+        take = max(int(r["seed"]) - s.seed * 100003 for r in records) + 1 if records else s.first_take
         while len(records) < done:
-            s = episode_seed(seed, take)
-            out = run_demonstration(replay, s)
+            seed = episode_seed(s.seed, take)
+            out = run_demonstration(replay, seed)
             take += 1
-            if not keep_failed and take_failure(out) is not None:
+            if not s.keep_failed and take_failure(out) is not None:
                 continue
-            records.append(_episode_record(len(records), s, task, out))
+            records.append(_episode_record(len(records), seed, s.task, out))
         replay.close()
-    path = root / EPISODE_META_FILE
+    path = s.root / EPISODE_META_FILE
     tmp = path.with_suffix(".tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
     tmp.replace(path)
@@ -636,6 +743,13 @@ def add_cli(subparsers) -> None:
         help="also write takes the operator failed (by default they are skipped and listed in "
         f"{SKIPPED_FILE})",
     )
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="record shards of the takes in this many processes, then merge them (default 1; "
+        "on --resume of a sharded recording: as it was started)",
+    )
     p.set_defaults(func=_cli_record)
 
 
@@ -653,6 +767,7 @@ def _cli_record(args: argparse.Namespace) -> int:
         fps=args.fps,
         use_videos=args.video,
         keep_failed=args.keep_failed,
+        workers=args.workers,
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
     )
     meta = load_episode_metadata(root)

@@ -1,20 +1,30 @@
-"""Recording throughput benchmark: control steps per second, split by stage.
+"""Recording throughput benchmark: control steps per second, one worker against several.
 
-Records ``--episodes`` cube_in_box (or ``--task``) episodes with all six
-cameras at the course image size into a temporary LeRobotDataset and prints
-control steps per second and the time per step spent in physics, sensors,
-rendering, the operator (IK and planning) and writing (add_frame, save_episode,
-finalize). Target: at least 40 control steps per second with six 96x128
-cameras on a 2-core CPU. Figures are from one run; the machine may be shared,
-so compare stages as shares of the same run.
+By default it records the same ``--episodes`` cube_in_box (or ``--task``)
+episodes, all six cameras at the course image size, twice with ``uaf record``
+in a child process, as a user would run it: once on the sequential path
+(``--workers 1``) and once in shards on ``--workers`` processes (default 2),
+merge included. It prints the control steps per second of both (frames of
+the saved episodes over the command's wall time, start-up and imports
+included) and their ratio. Target: at least 40 control steps per second with
+six 96x128 cameras on a 2-core CPU.
 
-    python scripts/bench_record.py --episodes 3
+``--stages`` instead times one sequential recording stage by stage: physics,
+sensors, rendering, the operator (IK and planning) and writing (add_frame,
+save_episode, finalize). Figures are from one run; the machine may be shared,
+so compare figures of the same run.
+
+    python scripts/bench_record.py --episodes 8
+    python scripts/bench_record.py --stages --episodes 3
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -24,12 +34,59 @@ from pathlib import Path
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="cube_in_box")
-    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=8)
+    ap.add_argument("--workers", type=int, default=2, help="workers of the sharded run (default 2)")
     ap.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"))
     ap.add_argument("--video", action="store_true", help="encode AV1 video instead of PNG")
+    ap.add_argument("--stages", action="store_true", help="time one sequential recording stage by stage")
     args = ap.parse_args(argv)
+    if args.episodes < 1 or args.workers < 2:
+        ap.error("--episodes must be at least 1 and --workers at least 2")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    return stages(args) if args.stages else workers(args)
 
+
+def _uaf_record(root: Path, args, workers: int) -> tuple[float, int]:
+    """Run ``uaf record`` in a child process; its wall time and the frames it saved."""
+    cmd = [sys.executable, "-m", "uaf_mini.cli", "record", "--task", args.task, "--root", str(root)]
+    cmd += ["--scale", "course", "--episodes", str(args.episodes), "--workers", str(workers)]
+    cmd += (["--image-size", *map(str, args.image_size)] if args.image_size else []) + (
+        ["--video"] if args.video else []
+    )
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"bench_record: uaf record --workers {workers} failed: {done.stderr.strip()[-500:]}")
+    return wall, int(json.loads((root / "meta" / "info.json").read_text())["total_frames"])
+
+
+def workers(args) -> int:
+    """Sequential against sharded recording of the same episodes, in one run."""
+    tmp = Path(tempfile.mkdtemp(prefix="uaf_bench_"))
+    try:
+        seq_s, seq_steps = _uaf_record(tmp / "seq", args, 1)
+        par_s, par_steps = _uaf_record(tmp / "par", args, args.workers)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if seq_steps != par_steps:
+        raise SystemExit(f"bench_record: the two runs saved {seq_steps} and {par_steps} frames")
+    seq, par = seq_steps / seq_s, par_steps / par_s
+    print(
+        f"task {args.task}, {args.episodes} episodes, {seq_steps} control steps, 6 cameras at "
+        f"{'x'.join(map(str, args.image_size)) if args.image_size else 'the course size'}, "
+        f"{'video' if args.video else 'png'} storage, {os.cpu_count()} CPU cores"
+    )
+    print(f"sequential (--workers 1): {seq:6.1f} control steps/s  ({seq_s:.1f} s)")
+    print(
+        f"sharded (--workers {args.workers}):   {par:6.1f} control steps/s  ({par_s:.1f} s, merge included)"
+    )
+    print(f"ratio sharded / sequential: {par / seq:.2f}  (target >= 40 control steps/s)")
+    return 0
+
+
+def stages(args) -> int:
+    """One sequential recording, timed stage by stage."""
     import uaf_mini
     from uaf_mini import layout
     from uaf_mini.dataset.metadata import TASK_STRINGS, episode_seed
@@ -100,8 +157,6 @@ def main(argv=None) -> int:
     print(f"render per camera frame: {1000 * parts['render'] / (6 * steps):.2f} ms")
     size_mb = sum(p.stat().st_size for p in root.rglob("*") if p.is_file()) / 1e6
     print(f"dataset size: {size_mb:.1f} MB ({size_mb / steps * 1000:.1f} kB per step)")
-    import shutil
-
     shutil.rmtree(tmp, ignore_errors=True)
     return 0
 

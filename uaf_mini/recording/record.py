@@ -288,8 +288,9 @@ def record_dataset(
         FileNotFoundError: If ``resume`` is set and ``root`` holds no dataset.
     """
     settings = _settings(
-        task, root, episodes, scale, seed, image_size, fps, use_videos, repo_id, progress,
-        env_options, keep_failed, command,
+        task, root, episodes=episodes, scale=scale, seed=seed, image_size=image_size, fps=fps,
+        use_videos=use_videos, repo_id=repo_id, progress=progress, env_options=env_options,
+        keep_failed=keep_failed, command=command,
     )  # fmt: skip
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
@@ -302,14 +303,20 @@ def record_dataset(
         shards.remove_leftovers(settings.root)
         if shards.is_sharded(settings.root, resume, workers):
             return shards.record_sharded(settings, resume, workers, episodes_given=episodes is not None)
+        if resume and workers is not None and int(workers) > 1:
+            log.info("uaf record --resume: %s is not a sharded recording; it goes on with one worker", root)
         return _record(settings, resume)
 
 
 def _settings(
-    task, root, episodes, scale, seed, image_size, fps, use_videos, repo_id, progress,
-    env_options, keep_failed, command,
+    task: str, root: str | Path, *, episodes: int | None, scale: str | None, seed: int,
+    image_size: tuple[int, int] | None, fps: int | None, use_videos: bool, repo_id: str | None,
+    progress: bool, env_options: dict | None, keep_failed: bool, command: str | None,
 ) -> RecordingSettings:  # fmt: skip
-    """Check the arguments of :func:`record_dataset` (one line for a bad one) and resolve the defaults."""
+    """Check the arguments of :func:`record_dataset` (one line for a bad one) and resolve the defaults.
+
+    The arguments are those of :func:`record_dataset`, by keyword.
+    """
     from uaf_mini.utils.arguments import check_folder_arg
 
     check_task(task)

@@ -278,8 +278,9 @@ def _run_shards(s: RecordingSettings, plan: dict, todo: list[int], workers: int)
                 (s.root / SHARDS_DIR / f"{k:03d}.pid").unlink(missing_ok=True)
                 if proc.exitcode != 0:
                     failed.append(_failure_line(s.root, k, plan["shards"][k], proc.exitcode))
-            bar.n = count()
-            bar.refresh()
+            if count() != bar.n:
+                bar.n = count()
+                bar.refresh()
     except BaseException:
         _stop_workers(running)
         raise
@@ -301,7 +302,8 @@ def _failure_line(root: Path, k: int, takes: list[int], exitcode: int) -> str:
     else:
         why = f"exit status {exitcode}"
     err.unlink(missing_ok=True)
-    return f"shard {k} (takes {takes[0]}-{takes[1] - 1}) stopped: {why}"
+    which = f"take {takes[0]}" if takes[1] - takes[0] == 1 else f"takes {takes[0]}-{takes[1] - 1}"
+    return f"shard {k} ({which}) stopped: {why}"
 
 
 def _stop_workers(running: dict) -> None:

@@ -283,6 +283,8 @@ def _run_shards(s: RecordingSettings, plan: dict, todo: list[int], workers: int)
                 bar.refresh()
     except BaseException:
         _stop_workers(running)
+        for k in running:
+            (s.root / SHARDS_DIR / f"{k:03d}.pid").unlink(missing_ok=True)
         raise
     finally:
         bar.close()
@@ -307,7 +309,14 @@ def _failure_line(root: Path, k: int, takes: list[int], exitcode: int) -> str:
 
 
 def _stop_workers(running: dict) -> None:
-    """After Ctrl-C or an error here: let every worker drop its episode in progress and close its files."""
+    """After Ctrl-C or an error here: let every worker drop its episode in progress and close its files.
+
+    A Ctrl-C at the terminal reaches the workers too; those still running after a few
+    seconds get one SIGINT of their own, and are killed only if they do not end within a minute.
+    """
+    deadline = time.time() + 5
+    for proc in running.values():
+        proc.join(max(0.0, deadline - time.time()))
     for proc in running.values():
         if proc.exitcode is None:
             with contextlib.suppress(OSError):

@@ -32,7 +32,6 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -49,19 +48,24 @@ from uaf_mini.dataset.metadata import (
     read_episode_meta,
     recording_info,
 )
+from uaf_mini.recording import shards
 from uaf_mini.recording.journal import EpisodeJournal, cut_back, recover
+from uaf_mini.recording.takes import (
+    MAX_TAKES_PER_EPISODE,  # noqa: F401 (part of this module's API)
+    SHARDS_DIR,
+    RecordingSettings,
+)
+from uaf_mini.recording.takes import is_dataset as _is_dataset
+from uaf_mini.recording.takes import next_take as _next_take
+from uaf_mini.recording.takes import saved_episodes as _saved_episodes
 from uaf_mini.scale import TASKS, check_task, get_scale
 from uaf_mini.utils.files import BusyError, exclusive_lock, to_jsonable
 
 log = logging.getLogger(__name__)
 
-#: At most this many takes per requested episode before the recorder gives up.
-MAX_TAKES_PER_EPISODE = 4
 #: PNG encoding runs in lerobot's background writer threads, overlapping the
 #: simulation (MuJoCo releases the GIL while it steps and renders).
 IMAGE_WRITER_THREADS = 2
-#: Where a sharded recording (``--workers N``) keeps its shards until they are merged.
-SHARDS_DIR = ".shards"
 
 
 def take_failure(out: dict) -> str | None:
@@ -79,13 +83,6 @@ def take_failure(out: dict) -> str | None:
         if score < 1.0
     ]
     return f"expert success {float(out['success']):.2f} < 1 ({'; '.join(missed) or 'unscored'})"
-
-
-def _next_take(root: Path, seed: int, episodes: list[dict], first: int = 0) -> int:
-    """The first take not yet decided (``first`` at least): after every saved episode and skipped take."""
-    takes = [int(r["seed"]) - int(seed) * 100003 for r in episodes]
-    takes += [int(r["take"]) for r in load_skipped_takes(root)]
-    return max(takes, default=first - 1) + 1
 
 
 def _prune_skipped(root: Path, done: int) -> None:
@@ -108,10 +105,6 @@ def _append_skipped(root: Path, record: dict) -> None:
         fh.write(json.dumps(to_jsonable(record)) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
-
-
-def _is_dataset(root: Path) -> bool:
-    return (root / "meta" / "info.json").is_file()
 
 
 def _append_episode_meta(root: Path, record: dict) -> None:
@@ -137,14 +130,6 @@ def _episode_record(index: int, seed: int, task: str, out: dict) -> dict:
             **{k: v for k, v in out["metadata"].items() if k != "seed"},
         }
     )
-
-
-def _saved_episodes(root: Path) -> int | None:
-    """``total_episodes`` of ``info.json``, or ``None`` if it cannot be read."""
-    try:
-        return int(json.loads((root / "meta" / "info.json").read_text()).get("total_episodes", 0))
-    except (OSError, ValueError):
-        return None
 
 
 def _episodes_kept(root: Path) -> int | None:
@@ -187,54 +172,6 @@ def _check_root(root: Path, resume: bool) -> None:
         raise FileExistsError(
             f"{root} exists and is not empty. Choose an empty or new --root (nothing was changed)."
         )
-
-
-@dataclass(frozen=True)
-class RecordingSettings:
-    """What one recording run records: the arguments of :func:`record_dataset`, resolved and checked.
-
-    Attributes:
-        task: ``sort_cans`` or ``cube_in_box``.
-        root: The dataset folder.
-        n_episodes: Episodes wanted.
-        scale: Name of the scale.
-        seed: Dataset seed.
-        image_size: ``(height, width)`` of the six cameras.
-        fps: Recording rate.
-        use_videos: Store cameras as video instead of PNG.
-        repo_id: lerobot repo id stored in the dataset.
-        progress: Show a progress bar.
-        env_options: Extra options for :func:`uaf_mini.make_env` (JSON-able).
-        keep_failed: Write failed takes into the dataset too.
-        command: The command line, stored in ``meta/uaf_recording.json``.
-        first_take: The first take to record (a shard of a sharded recording starts later).
-        stop_take: ``None``: record takes until ``n_episodes`` succeeded, giving up after
-            :data:`MAX_TAKES_PER_EPISODE` takes per episode. A number: record every take
-            before it, whatever the outcome (a shard's fixed range of takes).
-    """
-
-    task: str
-    root: Path
-    n_episodes: int
-    scale: str
-    seed: int
-    image_size: tuple[int, int]
-    fps: int
-    use_videos: bool
-    repo_id: str
-    progress: bool
-    env_options: dict
-    keep_failed: bool
-    command: str | None
-    first_take: int = 0
-    stop_take: int | None = None
-
-    @property
-    def take_limit(self) -> int:
-        """The take before which the recording stops."""
-        if self.stop_take is not None:
-            return self.stop_take
-        return self.first_take + MAX_TAKES_PER_EPISODE * self.n_episodes
 
 
 def record_dataset(
@@ -297,12 +234,10 @@ def record_dataset(
     if resume and episodes is not None and _is_dataset(settings.root):
         _check_not_fewer(settings.root, settings.n_episodes)
     settings.root.parent.mkdir(parents=True, exist_ok=True)
-    from uaf_mini.recording import shards
-
     with writer_lock(settings.root), quiet_datasets():
         shards.remove_leftovers(settings.root)
         if shards.is_sharded(settings.root, resume, workers):
-            return shards.record_sharded(settings, resume, workers, episodes_given=episodes is not None)
+            return _record_in_shards(settings, resume, workers, episodes_given=episodes is not None)
         if resume and workers is not None and int(workers) > 1:
             log.info("uaf record --resume: %s is not a sharded recording; it goes on with one worker", root)
         return _record(settings, resume)
@@ -398,6 +333,35 @@ def _record(s: RecordingSettings, resume: bool) -> Path:
     _record_takes(s, env, ds, done)
     _write_recording_time(s.root, time.time() - t0)
     return s.root
+
+
+def _record_in_shards(s: RecordingSettings, resume: bool, workers: int | None, episodes_given: bool) -> Path:
+    """Record (or resume) ``s`` in shards (:mod:`.shards`) on worker processes running :func:`_shard_main`."""
+    t0 = time.time()
+    if not resume:
+        _check_root(s.root, resume=False)
+        make_recording_env(s, render_cameras=False).close()  # a bad size fails before any file
+    shards.record_sharded(s, resume, workers, episodes_given, worker=_shard_main)
+    _write_recording_time(s.root, time.time() - t0)
+    return s.root
+
+
+def _shard_main(fields: dict) -> None:
+    """A worker process: record one shard with the sequential recorder (resuming what it holds)."""
+    fields = {**fields, "root": Path(fields["root"]), "image_size": tuple(fields["image_size"])}
+    s = RecordingSettings(**fields)
+    err = shards.error_file(s.root)
+    err.unlink(missing_ok=True)
+    try:
+        if not _is_dataset(s.root):
+            shutil.rmtree(s.root, ignore_errors=True)  # a dataset lerobot never finished creating
+        with writer_lock(s.root), quiet_datasets():
+            _record(s, resume=_is_dataset(s.root))
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except BaseException as e:
+        err.write_text(f"{type(e).__name__}: {' '.join(str(e).split())}\n")
+        sys.exit(1)
 
 
 def _repair_for_resume(root: Path, identity: dict) -> bool:

@@ -22,7 +22,7 @@ sharded recorder decides the same takes, in **rounds**:
    if it is still short of ``N``, another round assigns the next ``N - S``
    takes (with few failures the later rounds are short: a take or two).
 3. The recorder gives up, as the sequential one does, once
-   :data:`~uaf_mini.recording.record.MAX_TAKES_PER_EPISODE` takes per
+   :data:`~uaf_mini.recording.takes.MAX_TAKES_PER_EPISODE` takes per
    episode are used.
 
 So the shards together hold exactly the sequential recording's episodes and
@@ -56,8 +56,8 @@ import multiprocessing
 import os
 import shutil
 import signal
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -68,9 +68,9 @@ from uaf_mini.dataset.metadata import (
     load_skipped_takes,
     read_episode_meta,
 )
-from uaf_mini.recording import record
+from uaf_mini.recording import takes
 from uaf_mini.recording.journal import JOURNAL
-from uaf_mini.recording.record import SHARDS_DIR, RecordingSettings
+from uaf_mini.recording.takes import SHARDS_DIR, RecordingSettings
 
 log = logging.getLogger(__name__)
 
@@ -102,33 +102,29 @@ def remove_leftovers(root: Path) -> None:
     shutil.rmtree(root / _GONE, ignore_errors=True)  # shards already merged, not yet all deleted
 
 
-def record_sharded(s: RecordingSettings, resume: bool, workers: int | None, episodes_given: bool) -> Path:
+def record_sharded(
+    s: RecordingSettings, resume: bool, workers: int | None, episodes_given: bool, worker: Callable
+) -> None:
     """Record ``s`` in shards on ``workers`` processes, or resume a sharded recording; merge the shards.
 
     Args:
-        s: The recording's settings.
+        s: The recording's settings (for a new recording, ``s.root`` is checked to be new or empty).
         resume: Continue the sharded recording in ``s.root``.
         workers: Worker processes (default on resume: the plan's).
         episodes_given: Whether ``s.n_episodes`` was asked for (on resume the plan's count is the default).
-
-    Returns:
-        The dataset folder.
+        worker: What a worker process runs: a module-level function of a shard's settings (as a
+            dict), that records the shard, resuming what its folder holds, and exits 0 once it is done.
     """
-    t0 = time.time()
     if resume:
         plan = _load_plan(s.root)
         s = _check_plan(plan, s, episodes_given)
         workers = int(workers or plan["workers"])
     else:
-        record._check_root(s.root, resume=False)
-        record.make_recording_env(s, render_cameras=False).close()  # a bad size fails before any file
         plan = _new_plan(s, int(workers))
     if not (s.root / SHARDS_DIR / _MERGED_DONE).is_file():
-        _record_rounds(s, plan, workers)
+        _record_rounds(s, plan, workers, worker)
         _merge(s, plan, workers)
     _finish_merge(s.root)
-    record._write_recording_time(s.root, time.time() - t0)
-    return s.root
 
 
 # ------------------------------------------------------------------ the plan
@@ -212,22 +208,22 @@ def _shard_episodes(shard: Path) -> int:
 
 def _shard_done(s: RecordingSettings, shard: Path, start: int, stop: int) -> bool:
     """Every take of the shard is decided and its dataset is consistent (no save left half done)."""
-    if not record._is_dataset(shard) or (shard / JOURNAL).exists():
+    if not takes.is_dataset(shard) or (shard / JOURNAL).exists():
         return False
     episodes = read_episode_meta(shard)
-    if record._saved_episodes(shard) != len(episodes):
+    if takes.saved_episodes(shard) != len(episodes):
         return False
-    return record._next_take(shard, s.seed, episodes, start) >= stop
+    return takes.next_take(shard, s.seed, episodes, start) >= stop
 
 
-def _record_rounds(s: RecordingSettings, plan: dict, workers: int) -> None:
+def _record_rounds(s: RecordingSettings, plan: dict, workers: int, worker: Callable) -> None:
     """Finish the planned shards, then plan and record rounds until ``s.n_episodes`` episodes are saved."""
-    limit = record.MAX_TAKES_PER_EPISODE * s.n_episodes
+    limit = takes.MAX_TAKES_PER_EPISODE * s.n_episodes
     while True:
         ranges = plan["shards"]
         todo = [k for k, (a, b) in enumerate(ranges) if not _shard_done(s, _shard_root(s.root, k), a, b)]
         if todo:
-            _run_shards(s, plan, todo, workers)
+            _run_shards(s, plan, todo, workers, worker)
         saved = sum(_shard_episodes(_shard_root(s.root, k)) for k in range(len(ranges)))
         if saved >= s.n_episodes:
             return
@@ -247,7 +243,7 @@ def _shard_settings(s: RecordingSettings, root: Path, start: int, stop: int) -> 
     return replace(s, root=root, n_episodes=stop - start, first_take=start, stop_take=stop, progress=False)
 
 
-def _run_shards(s: RecordingSettings, plan: dict, todo: list[int], workers: int) -> None:
+def _run_shards(s: RecordingSettings, plan: dict, todo: list[int], workers: int, worker: Callable) -> None:
     """Record the shards ``todo`` on up to ``workers`` processes at a time, with one progress bar.
 
     A worker that stops early does not stop the others; once all have ended,
@@ -266,7 +262,7 @@ def _run_shards(s: RecordingSettings, plan: dict, todo: list[int], workers: int)
             while pending and len(running) < workers:
                 k = pending.pop(0)
                 a, b = plan["shards"][k]
-                proc = ctx.Process(target=_shard_main, args=(asdict(_shard_settings(s, shards[k], a, b)),))
+                proc = ctx.Process(target=worker, args=(asdict(_shard_settings(s, shards[k], a, b)),))
                 proc.start()
                 (s.root / SHARDS_DIR / f"{k:03d}.pid").write_text(str(proc.pid))
                 running[k] = proc
@@ -294,9 +290,14 @@ def _run_shards(s: RecordingSettings, plan: dict, todo: list[int], workers: int)
         )
 
 
+def error_file(shard: Path) -> Path:
+    """Where a worker writes the one-line error that stopped the shard in folder ``shard``."""
+    return shard.with_suffix(".error")
+
+
 def _failure_line(root: Path, k: int, takes: list[int], exitcode: int) -> str:
     """What stopped shard ``k``: the signal that killed it, or the error it reported."""
-    err = root / SHARDS_DIR / f"{k:03d}.error"
+    err = error_file(_shard_root(root, k))
     if exitcode < 0:
         why = f"killed by {signal.Signals(-exitcode).name}"
     elif err.is_file() and err.read_text().strip():
@@ -326,24 +327,6 @@ def _stop_workers(running: dict) -> None:
         if proc.exitcode is None:
             proc.kill()
             proc.join()
-
-
-def _shard_main(fields: dict) -> None:
-    """A worker process: record one shard with the sequential recorder (resuming what it holds)."""
-    fields = {**fields, "root": Path(fields["root"]), "image_size": tuple(fields["image_size"])}
-    s = RecordingSettings(**fields)
-    err = s.root.with_suffix(".error")
-    err.unlink(missing_ok=True)
-    try:
-        if not record._is_dataset(s.root):
-            shutil.rmtree(s.root, ignore_errors=True)  # a dataset lerobot never finished creating
-        with record.writer_lock(s.root), record.quiet_datasets():
-            record._record(s, resume=record._is_dataset(s.root))
-    except KeyboardInterrupt:
-        sys.exit(130)
-    except BaseException as e:
-        err.write_text(f"{type(e).__name__}: {' '.join(str(e).split())}\n")
-        sys.exit(1)
 
 
 # ------------------------------------------------------------------ the merge

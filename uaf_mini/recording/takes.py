@@ -1,0 +1,87 @@
+"""What a recording records, and which takes a dataset folder has decided.
+
+The settings of one recording run (:class:`RecordingSettings`) and the few
+reads of a folder's state that both the recorder (:mod:`.record`) and the
+sharded recording (:mod:`.shards`) need.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from uaf_mini.dataset.metadata import load_skipped_takes
+
+#: At most this many takes per requested episode before the recorder gives up.
+MAX_TAKES_PER_EPISODE = 4
+#: Where a sharded recording (``--workers N``) keeps its shards until they are merged.
+SHARDS_DIR = ".shards"
+
+
+@dataclass(frozen=True)
+class RecordingSettings:
+    """What one recording run records: the arguments of :func:`record_dataset`, resolved and checked.
+
+    Attributes:
+        task: ``sort_cans`` or ``cube_in_box``.
+        root: The dataset folder.
+        n_episodes: Episodes wanted.
+        scale: Name of the scale.
+        seed: Dataset seed.
+        image_size: ``(height, width)`` of the six cameras.
+        fps: Recording rate.
+        use_videos: Store cameras as video instead of PNG.
+        repo_id: lerobot repo id stored in the dataset.
+        progress: Show a progress bar.
+        env_options: Extra options for :func:`uaf_mini.make_env` (JSON-able).
+        keep_failed: Write failed takes into the dataset too.
+        command: The command line, stored in ``meta/uaf_recording.json``.
+        first_take: The first take to record (a shard of a sharded recording starts later).
+        stop_take: ``None``: record takes until ``n_episodes`` succeeded, giving up after
+            :data:`MAX_TAKES_PER_EPISODE` takes per episode. A number: record every take
+            before it, whatever the outcome (a shard's fixed range of takes).
+    """
+
+    task: str
+    root: Path
+    n_episodes: int
+    scale: str
+    seed: int
+    image_size: tuple[int, int]
+    fps: int
+    use_videos: bool
+    repo_id: str
+    progress: bool
+    env_options: dict
+    keep_failed: bool
+    command: str | None
+    first_take: int = 0
+    stop_take: int | None = None
+
+    @property
+    def take_limit(self) -> int:
+        """The take before which the recording stops."""
+        if self.stop_take is not None:
+            return self.stop_take
+        return self.first_take + MAX_TAKES_PER_EPISODE * self.n_episodes
+
+
+def next_take(root: Path, seed: int, episodes: list[dict], first: int = 0) -> int:
+    """The first take not yet decided (``first`` at least): after every saved episode and skipped take."""
+    takes = [int(r["seed"]) - int(seed) * 100003 for r in episodes]
+    takes += [int(r["take"]) for r in load_skipped_takes(root)]
+    return max(takes, default=first - 1) + 1
+
+
+def is_dataset(root: Path) -> bool:
+    """Whether ``root`` holds a dataset (its ``meta/info.json``)."""
+    return (root / "meta" / "info.json").is_file()
+
+
+def saved_episodes(root: Path) -> int | None:
+    """``total_episodes`` of ``info.json``, or ``None`` if it cannot be read."""
+    try:
+        return int(json.loads((root / "meta" / "info.json").read_text()).get("total_episodes", 0))
+    except (OSError, ValueError):
+        return None

@@ -22,4 +22,6 @@ chapters:
   - file: book/evaluation
     sections:
       - file: book/exercises/evaluation
+  - file: book/course_results
   - file: book/instructors
+  - file: book/course_history

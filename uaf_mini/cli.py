@@ -1,4 +1,4 @@
-"""The ``uaf`` command line: ``uaf record``, ``train``, ``encoder``, ``eval``, ``check`` and ``handout``.
+"""The ``uaf`` command line: ``uaf record``, ``train``, ``encoder``, ``eval``, ``check``, ``handout`` and ``sweep``.
 
 Bad input is refused with one line, ``uaf <command>: error: <what is wrong and what to do>``,
 before anything is recorded, trained or overwritten; ``uaf --debug <command> ...`` shows the
@@ -19,6 +19,7 @@ AFTER_INTERRUPT = {
     "eval": "The finished trials are kept; rerun the same command to continue.",
     "check": "Nothing was changed.",
     "handout": "Rerun the same command to build the handout again.",
+    "sweep": "Published cells are kept and finished steps are resumed; rerun the same command to continue.",
 }
 
 
@@ -32,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     from uaf_mini import check
     from uaf_mini.course import handout
     from uaf_mini.evaluation import evaluate
+    from uaf_mini.experiments import sweep
     from uaf_mini.learn import encoder, train
     from uaf_mini.recording import record
 
@@ -41,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_cli(sub)
     check.add_cli(sub)
     handout.add_cli(sub)
+    sweep.add_cli(sub)
     return parser
 
 

@@ -1,0 +1,379 @@
+"""The one list of experiments: every cell the project makes, and the ``uaf`` commands that make it.
+
+A *cell* is one evaluation of one policy on one task: the task, the configuration (a policy name of
+:mod:`uaf_mini.ablation.naming`, or ``expert``/``privileged``), the recipe (end to end, or on the
+frozen encoder's cached maps), preset overrides, the training seed, the number of demonstrations,
+the training steps, the checkpoint evaluated, the evaluation seed set and the trial count. Cells
+whose training is the same share one training run (``run``), and every cell of a task shares the
+task's master dataset and encoder: these prerequisites are made once, not per cell.
+
+:data:`CELLS` holds the course results committed under ``data/course_eval/`` (as
+``scripts/course_results.sh`` makes them) and the Table I campaign (every row of
+``data/paper_table1.csv`` with training seeds 0, 1 and 2 on the encoder recipe). A bad cell is
+refused when it is defined, with one line naming the cell and the field.
+"""
+
+from __future__ import annotations
+
+import csv
+import fnmatch
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+from uaf_mini.ablation.naming import canonical
+from uaf_mini.learn.presets import ActPreset, get_preset
+from uaf_mini.scale import SCALES, TASKS, get_scale
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: How a policy is trained: ``end_to_end`` (the scale's ACT preset on the images), ``encoder`` (the
+#: task's frozen encoder, ``uaf encoder``, and the preset on its cached maps), ``privileged`` (the
+#: vision-free diagnostic) or ``expert`` (no training: the operator itself).
+RECIPES = ("end_to_end", "encoder", "privileged", "expert")
+SEED_SETS = ("evaluation", "selection")
+CUBE_REGIONS = ("held_out",)  # besides the scale's own region (None)
+#: Preset fields a cell may override (``steps`` has its own field).
+OVERRIDABLE = tuple(n for n in ActPreset.__dataclass_fields__ if n != "steps")
+
+
+class CellError(ValueError):
+    """A cell definition that cannot be run (the message names the cell and the field)."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One experiment: a training (shared by cells with the same ``run``) and one evaluation.
+
+    Attributes:
+        name: Stable name; the output folder is ``<results root>/<task>/<name>``.
+        task: ``sort_cans`` or ``cube_in_box``.
+        policy: A policy name of the grammar (``A``, ``WA-P``, ...), ``expert`` or ``privileged``.
+        trials: Evaluation trials.
+        recipe: One of :data:`RECIPES` (``expert``/``privileged`` follow from the policy).
+        seed: Training seed.
+        demos: Demonstrations: the first ``demos`` episodes of the task's master dataset
+            (``None``: all of the scale's episodes).
+        steps: Training steps (``None``: the recipe's preset).
+        checkpoint: Step of the checkpoint evaluated (``None``: the final one).
+        overrides: Preset fields set otherwise, as ``(field, value)`` pairs.
+        seed_set: ``evaluation`` (reported results) or ``selection`` (choosing a setting).
+        cube_region: ``None`` (the scale's region) or ``held_out``.
+        video: Whether the evaluation writes its two GIFs.
+        scale: ``smoke``, ``course`` or ``paper``.
+        run: Name of the training run (default: the cell's name); cells sharing a run must
+            describe the same training.
+    """
+
+    name: str
+    task: str
+    policy: str
+    trials: int
+    recipe: str = "end_to_end"
+    seed: int = 0
+    demos: int | None = None
+    steps: int | None = None
+    checkpoint: int | None = None
+    overrides: tuple[tuple[str, object], ...] = ()
+    seed_set: str = "evaluation"
+    cube_region: str | None = None
+    video: bool = True
+    scale: str = "course"
+    run: str = ""
+    groups: tuple[str, ...] = field(default=(), compare=False)
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> CellError:
+            return CellError(f"cell {self.name!r}: {name}: {why}")
+
+        if not isinstance(self.name, str) or not self.name or "/" in self.name or self.name.startswith("."):
+            raise bad("name", "give a non-empty name without '/' that does not start with '.'")
+        if self.task not in TASKS:
+            raise bad("task", f"unknown task {self.task!r}; use one of {', '.join(TASKS)}")
+        if self.scale not in SCALES:
+            raise bad("scale", f"unknown scale {self.scale!r}; use one of {', '.join(SCALES)}")
+        if self.policy in ("expert", "privileged"):
+            object.__setattr__(self, "recipe", self.policy)
+        else:
+            try:
+                object.__setattr__(self, "policy", canonical(self.policy))
+            except ValueError as err:
+                raise bad("policy", str(err)) from None
+            if self.recipe not in RECIPES[:2]:
+                raise bad("recipe", f"unknown recipe {self.recipe!r}; use end_to_end or encoder")
+        for name in ("trials", "seed", "demos", "steps", "checkpoint"):
+            v = getattr(self, name)
+            if v is None and name in ("demos", "steps", "checkpoint"):
+                continue
+            if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "seed" else 1):
+                why = "a non-negative integer" if name == "seed" else "a positive integer"
+                raise bad(name, f"{v!r} is not {why}")
+        full = get_scale(self.scale).episodes[self.task]
+        if self.demos is not None and self.demos > full:
+            raise bad("demos", f"{self.demos} exceeds the {full} episodes of the {self.scale} master dataset")
+        if self.recipe == "expert" and (self.steps or self.checkpoint or self.overrides or self.demos):
+            raise bad("policy", "the operator (expert) is not trained: give no steps, checkpoint, demos or overrides")
+        if self.checkpoint is not None and self.checkpoint > self.train_steps:
+            raise bad("checkpoint", f"step {self.checkpoint} is past the run's {self.train_steps} steps")
+        for pair in self.overrides:
+            if not (isinstance(pair, tuple) and len(pair) == 2 and pair[0] in OVERRIDABLE):
+                raise bad("overrides", f"{pair!r} is not a (field, value) pair of a preset field")
+        if self.recipe in ("expert", "privileged") and self.overrides:
+            raise bad("overrides", f"the {self.recipe} recipe has no ACT preset to override")
+        if self.seed_set not in SEED_SETS:
+            raise bad("seed_set", f"unknown seed set {self.seed_set!r}; use one of {', '.join(SEED_SETS)}")
+        if self.cube_region is not None and (self.task != "cube_in_box" or self.cube_region not in CUBE_REGIONS):
+            raise bad("cube_region", f"{self.cube_region!r}: only cube_in_box takes a region, held_out")
+        if not self.run:
+            object.__setattr__(self, "run", self.name)
+
+    # -- what the cell trains ---------------------------------------------------------------
+    @property
+    def trained(self) -> bool:
+        """Whether the cell needs a training run (every recipe but the operator's)."""
+        return self.recipe != "expert"
+
+    @property
+    def train_steps(self) -> int:
+        """The steps of the cell's training run (its own, or the recipe's preset)."""
+        if self.steps is not None:
+            return self.steps
+        if self.recipe in ("expert", "privileged"):
+            return 0
+        return get_preset(self.scale, cached_maps=self.recipe == "encoder").steps
+
+    def training(self) -> tuple:
+        """What decides the training run; cells sharing a ``run`` must agree on it."""
+        return (self.task, self.scale, self.policy, self.recipe, self.seed, self.demos, self.steps, self.overrides)
+
+    def identity(self) -> tuple:
+        """The experiment itself: every field but the names and groups (two cells must differ in it)."""
+        return tuple(getattr(self, f.name) for f in fields(self) if f.name not in ("name", "run", "groups"))
+
+    # -- where it lives -----------------------------------------------------------------------
+    def out(self, results: str | Path | None = None) -> Path:
+        """The cell's published folder (default results root: ``data/<scale>_eval``)."""
+        return Path(results if results is not None else ROOT / "data" / f"{self.scale}_eval") / self.task / self.name
+
+    def dataset(self, work: Path) -> Path:
+        """The master dataset (or its first ``demos`` episodes, recorded with the same seed)."""
+        return work / (self.task if self.demos is None else f"{self.task}@{self.demos}demos")
+
+    def encoder(self, work: Path) -> Path:
+        return work / "encoder" / self.dataset(work).name
+
+    def run_dir(self, work: Path) -> Path:
+        return work / "train" / self.task / self.run
+
+    def eval_dir(self, work: Path) -> Path:
+        return work / "eval" / self.task / self.name
+
+    def checkpoint_dir(self, work: Path) -> Path:
+        if self.checkpoint is None or self.checkpoint == self.train_steps:
+            return self.run_dir(work) / "final"
+        return self.run_dir(work) / "checkpoints" / f"{self.checkpoint:06d}"
+
+    # -- how it is made ---------------------------------------------------------------------
+    def record_command(self, work: Path) -> list[str]:
+        cmd = ["uaf", "record", "--task", self.task, "--scale", self.scale, "--root", str(self.dataset(work))]
+        return cmd + ([] if self.demos is None else ["--episodes", str(self.demos)])
+
+    def encoder_command(self, work: Path) -> list[str]:
+        ds, enc = self.dataset(work), self.encoder(work)
+        return ["uaf", "encoder", "--dataset", str(ds), "--out", str(enc), "--scale", self.scale, "--no-progress"]
+
+    def train_command(self, work: Path) -> list[str]:
+        cmd = ["uaf", "train", "--policy", self.policy, "--dataset", str(self.dataset(work))]
+        if self.recipe != "privileged":
+            cmd += ["--scale", self.scale]
+        cmd += ["--seed", str(self.seed), "--out", str(self.run_dir(work)), "--no-progress"]
+        if self.steps is not None:
+            cmd += ["--steps", str(self.steps)]
+        if self.recipe == "encoder":
+            cmd += ["--encoder", str(self.encoder(work))]
+        for name, value in self.overrides:
+            cmd += ["--" + name.replace("_", "-"), str(value)]
+        return cmd
+
+    def eval_command(self, work: Path) -> list[str]:
+        ck = "expert" if self.recipe == "expert" else str(self.checkpoint_dir(work))
+        cmd = ["uaf", "eval", "--checkpoint", ck, "--task", self.task, "--scale", self.scale]
+        cmd += ["--trials", str(self.trials), "--out", str(self.eval_dir(work)), "--no-progress"]
+        if self.seed_set != "evaluation":
+            cmd += ["--seed-set", self.seed_set]
+        if self.cube_region:
+            cmd += ["--cube-region", self.cube_region]
+        if not self.video:
+            cmd.append("--no-video")
+        return cmd
+
+    def commands(self, work: str | Path | None = None) -> list[list[str]]:
+        """Every ``uaf`` command that makes the cell from nothing, in order (``work``: default ``runs/<scale>``)."""
+        work = Path(work) if work is not None else Path("runs") / self.scale
+        cmds = []
+        if self.trained:
+            cmds.append(self.record_command(work))
+            if self.recipe == "encoder":
+                cmds.append(self.encoder_command(work))
+            cmds.append(self.train_command(work))
+        return cmds + [self.eval_command(work)]
+
+
+def validate(cells: list[Cell]) -> list[Cell]:
+    """Check a list of cells as a whole: unique names per task and agreeing shared runs.
+
+    Raises:
+        CellError: One line naming the cell and the field at fault.
+    """
+    seen: dict[tuple, Cell] = {}
+    runs: dict[tuple, Cell] = {}
+    for c in cells:
+        if not isinstance(c, Cell):
+            raise CellError(f"{c!r} is not a Cell")
+        key = (c.scale, c.task, c.name)
+        if key in seen:
+            raise CellError(f"cell {c.name!r}: name: defined twice for {c.task} at {c.scale} scale; rename one")
+        seen[key] = c
+        if c.trained:
+            rk = (c.scale, c.task, c.run)
+            other = runs.setdefault(rk, c)
+            if other.training() != c.training():
+                raise CellError(
+                    f"cell {c.name!r}: run: shares run {c.run!r} with cell {other.name!r} but trains differently; "
+                    "give it its own run name"
+                )
+    same = {}
+    for c in cells:
+        twin = same.setdefault(c.identity(), c)
+        if twin is not c:
+            raise CellError(f"cell {c.name!r}: name: the same experiment as cell {twin.name!r}; keep one")
+    return cells
+
+
+# --- today's committed course results (scripts/course_results.sh) --------------------------------
+def _course_cells() -> list[Cell]:
+    g = ("course",)
+    cube, cans = "cube_in_box", "sort_cans"
+    k = get_preset("course", cached_maps=True).steps
+    cells = [
+        Cell("expert", cube, "expert", 50, groups=g),
+        Cell("expert@held_out", cube, "expert", 50, cube_region="held_out", groups=g),
+        Cell("privileged", cube, "privileged", 50, groups=g),
+        Cell("privileged@held_out", cube, "privileged", 50, cube_region="held_out", run="privileged", groups=g),
+    ]
+    enc = dict(task=cube, policy="A", recipe="encoder", steps=10000, run="A_enc", groups=g)
+    for step in (2000, 3000, 4000, 5000, 6000, 8000, 10000):
+        cells.append(Cell(f"A_enc@{step}_selection", trials=20, checkpoint=step, seed_set="selection", video=False, **enc))
+    cells += [
+        Cell("A_enc", trials=50, checkpoint=k, **enc),
+        Cell("A_enc@held_out", trials=50, checkpoint=k, cube_region="held_out", **enc),
+        Cell("A_enc@2000", trials=20, checkpoint=2000, **enc),
+        Cell("A_enc@5000", trials=20, checkpoint=5000, **enc),
+        Cell("A_enc@10000", trials=50, **enc),
+        Cell("WA-P_enc", cube, "WA-P", 50, recipe="encoder", groups=g),
+    ]
+    e2e = dict(task=cube, policy="A", run="A", groups=g)
+    cells += [
+        Cell("A", trials=50, **e2e),
+        Cell("A@held_out", trials=50, cube_region="held_out", **e2e),
+        Cell("A@1000", trials=20, checkpoint=1000, **e2e),
+        Cell("A@2000", trials=20, checkpoint=2000, **e2e),
+        Cell("WA-P", cube, "WA-P", 50, groups=g),
+    ]
+    nat = dict(task=cube, policy="A", overrides=(("image_downsample", 1),), run="A_native", groups=g)
+    cells += [
+        Cell("A_native", trials=50, **nat),
+        Cell("A_native@1000", trials=20, checkpoint=1000, **nat),
+        Cell("A_native@2000", trials=20, checkpoint=2000, **nat),
+        Cell("expert", cans, "expert", 20, groups=g),
+        Cell("A_enc", cans, "A", 20, recipe="encoder", groups=g),
+        Cell("WA-P_enc", cans, "WA-P", 20, recipe="encoder", groups=g),
+        Cell("A", cans, "A", 20, groups=g),
+        Cell("WA-P", cans, "WA-P", 20, groups=g),
+    ]
+    return cells
+
+
+#: Trials per Table I cell of the campaign.
+TABLE_I_TRIALS = {"cube_in_box": 50, "sort_cans": 30}
+TABLE_I_SEEDS = (0, 1, 2)
+
+
+def table_i_rows(path: str | Path = ROOT / "data" / "paper_table1.csv") -> list[tuple[str, str]]:
+    """The ``(task, policy)`` rows of the paper's Table I, in the file's order."""
+    with open(path, newline="") as f:
+        rows = csv.DictReader(line for line in f if not line.startswith("#"))
+        return [(r["task"], r["policy"]) for r in rows]
+
+
+def _table_i_cells(course: list[Cell]) -> list[Cell]:
+    """Every Table I row x training seeds 0, 1, 2 on the encoder recipe, seed 0 first.
+
+    A campaign cell that is the same experiment as a course cell (same training, same evaluation)
+    is that cell, under the course name, so it is made once.
+    """
+    known = {c.identity(): c for c in course}
+    cells = []
+    for seed in TABLE_I_SEEDS:
+        for task, policy in table_i_rows():
+            c = Cell(
+                f"T1_{policy}_s{seed}", task, policy, TABLE_I_TRIALS[task], recipe="encoder", seed=seed, groups=("table-i",)
+            )
+            twin = known.get(c.identity())
+            cells.append(replace(twin, groups=twin.groups + ("table-i",)) if twin else c)
+    return cells
+
+
+def _build() -> list[Cell]:
+    course = _course_cells()
+    campaign = _table_i_cells(course)
+    shared = {c.name for c in campaign} & {c.name for c in course}
+    merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]
+    return validate(merged + [c for c in campaign if c.name not in shared])
+
+
+#: The single list of experiments.
+CELLS: list[Cell] = _build()
+
+
+def select(
+    cells: list[Cell] | None = None,
+    patterns: list[str] | None = None,
+    task: str | None = None,
+    scale: str | None = None,
+    seeds: list[int] | None = None,
+) -> list[Cell]:
+    """The cells matching every given filter.
+
+    Args:
+        cells: The cells to choose from (default: :data:`CELLS`).
+        patterns: Globs matched against ``<task>/<name>``, the name alone, or a group
+            (``course``, ``table-i``); a cell matching any of them is kept.
+        task: Keep only this task's cells.
+        scale: Keep only the cells of this scale.
+        seeds: Keep only cells with one of these training seeds.
+
+    Raises:
+        ValueError: A pattern or task that matches nothing, with what there is.
+    """
+    cells = list(CELLS if cells is None else cells)
+    if task is not None and task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; use one of {', '.join(TASKS)}")
+    if scale is not None and scale not in SCALES:
+        raise ValueError(f"unknown scale {scale!r}; use one of {', '.join(SCALES)}")
+    out = []
+    for c in cells:
+        if task and c.task != task or scale and c.scale != scale or seeds is not None and c.seed not in seeds:
+            continue
+        if patterns and not any(
+            fnmatch.fnmatchcase(f"{c.task}/{c.name}", p) or fnmatch.fnmatchcase(c.name, p) or p in c.groups
+            for p in patterns
+        ):
+            continue
+        out.append(c)
+    for p in patterns or []:
+        if not any(fnmatch.fnmatchcase(f"{c.task}/{c.name}", p) or fnmatch.fnmatchcase(c.name, p) or p in c.groups for c in cells):
+            raise ValueError(f"--cells {p!r} matches no cell; uaf sweep --dry-run lists them")
+    return out
+
+
+__all__ = ["CELLS", "Cell", "CellError", "RECIPES", "select", "table_i_rows", "validate"]

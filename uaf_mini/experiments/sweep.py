@@ -1,0 +1,367 @@
+"""``uaf sweep``: make the missing or stale cells of the registry, each step a Ray task.
+
+A cell is *current* when its published folder holds ``summary.json`` and the simulator fingerprint
+of its manifest matches today's code (:func:`uaf_mini.fingerprint.stale_reason`, the rule of
+``scripts/stale_results.py``); current cells are skipped. The others are made step by step, each
+step one Ray task that depends on the steps before it: the task's master dataset and encoder (one
+per task, shared by its cells), the training run (one per ``run``, shared by the cells that
+evaluate its checkpoints), then the cell's evaluation, which is published into the results root by
+a rename, so a published folder is always complete.
+
+Every step works in its own folder under the work root (``runs/<scale>``), resumes there
+(``--resume``; ``uaf eval`` continues by itself), and holds an exclusive lock on that folder while
+it runs, so two sweeps never run the same step: the second waits, then finds it done. Each step's
+start and end are appended to ``<work>/sweep.jsonl``. A killed sweep is resumed by running it again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from uaf_mini.experiments.registry import ROOT, Cell, select
+
+#: Where ``uaf`` runs, so that the commands' relative paths mean what they say.
+CWD_ENV = "UAF_SWEEP_CWD"
+
+
+# --- is it current? ---------------------------------------------------------------------------
+def _manifest(folder: Path) -> dict | None:
+    for name in ("manifest.json", "summary.json"):
+        try:
+            obj = json.loads((folder / name).read_text())
+        except (OSError, ValueError):
+            continue
+        m = obj if name == "manifest.json" else obj.get("manifest")
+        if isinstance(m, dict):
+            return m
+    return None
+
+
+def stale_reason(folder: Path, task: str) -> str | None:
+    """Why the result in ``folder`` is missing or stale, or ``None`` when it is current."""
+    from uaf_mini.fingerprint import stale_reason as sim_stale
+
+    if not (folder / "summary.json").is_file():
+        return "not made yet"
+    m = _manifest(folder)
+    if m is None:
+        return "it has no manifest"
+    stored = m.get("sim_fingerprint")
+    return sim_stale(stored if isinstance(stored, dict) else None, task=task)
+
+
+# --- the steps --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Step:
+    """One unit of work of a sweep: a command that makes ``folder``, done when ``done`` says so."""
+
+    kind: str  # record | encoder | train | eval
+    key: str  # unique within a sweep, e.g. "train cube_in_box/A"
+    folder: str
+    command: tuple[str, ...]
+    cell: Cell
+    work: str
+
+    def done(self) -> bool:
+        f = Path(self.folder)
+        if self.kind == "record":
+            log = f / "meta" / "uaf_episodes.jsonl"
+            want = self.cell.demos or _episodes(self.cell)
+            return log.is_file() and len(log.read_text().splitlines()) >= want
+        if self.kind == "encoder":
+            return (f / "encoder.json").is_file() and (f / "features" / "cam_right_active.npy").is_file()
+        return (f / "summary.json").is_file()
+
+
+def _episodes(cell: Cell) -> int:
+    from uaf_mini.scale import get_scale
+
+    return get_scale(cell.scale).episodes[cell.task]
+
+
+def plan(cells: list[Cell], work: Path) -> tuple[list[Step], dict[str, list[str]]]:
+    """The steps that make ``cells`` (shared ones once) and, per cell, the keys of its steps."""
+    steps: dict[str, Step] = {}
+    chain: dict[str, list[str]] = {}
+    for c in cells:
+        keys = []
+
+        def add(kind: str, name: str, folder: Path, cmd: list[str]) -> None:
+            key = f"{kind} {name}"
+            steps.setdefault(key, Step(kind, key, str(folder), tuple(cmd), c, str(work)))
+            keys.append(key)
+
+        if c.trained:
+            add("record", c.dataset(work).name, c.dataset(work), c.record_command(work))
+            if c.recipe == "encoder":
+                add("encoder", c.encoder(work).name, c.encoder(work), c.encoder_command(work))
+            add("train", f"{c.task}/{c.run}", c.run_dir(work), c.train_command(work))
+        add("eval", f"{c.task}/{c.name}", c.eval_dir(work), c.eval_command(work))
+        chain[f"{c.task}/{c.name}"] = keys
+    return list(steps.values()), chain
+
+
+def _journal(work: Path, **event) -> None:
+    work.mkdir(parents=True, exist_ok=True)
+    with open(work / "sweep.jsonl", "a") as f:  # one short line per write: appends do not interleave
+        f.write(json.dumps({"time": round(time.time(), 3), **event}) + "\n")
+
+
+def _kill_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    import ctypes
+    import signal
+
+    ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def run_step(step: Step, cpus: int, gpu: bool) -> str:
+    """Make one step unless it is done, under the lock of its folder; returns what happened."""
+    folder, work = Path(step.folder), Path(step.work)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    lock = open(folder.parent / f".{folder.name}.lock", "a")
+    fcntl.flock(lock, fcntl.LOCK_EX)  # a second sweep waits here, then finds the step done
+    try:
+        if step.done():
+            return "done"
+        cmd = list(step.command)
+        if folder.exists():
+            if step.kind == "train" and step.cell.recipe == "privileged":  # it does not resume
+                shutil.move(str(folder), f"{folder}.unfinished-{int(time.time())}")
+            elif step.kind != "eval":
+                cmd.append("--resume")
+        if step.kind in ("train", "encoder", "eval"):
+            cmd += ["--device", "cuda" if gpu else "cpu"] if step.kind != "encoder" else []
+        if step.kind == "train":
+            cmd += ["--threads", str(cpus)]
+        _journal(work, step=step.key, event="start", command=" ".join(cmd))
+        env = dict(os.environ, OMP_NUM_THREADS=str(cpus))
+        argv = [sys.executable, "-m", "uaf_mini.cli", *cmd[1:]]
+        log = folder.parent / f".{folder.name}.log"
+        with open(log, "a") as out:
+            rc = subprocess.run(
+                argv,
+                cwd=os.environ.get(CWD_ENV) or None,
+                env=env,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                pass_fds=(lock.fileno(),),  # the lock lives as long as the command
+                preexec_fn=_kill_with_parent,
+            ).returncode
+        if rc != 0 or not step.done():
+            _journal(work, step=step.key, event="fail", rc=rc)
+            tail = log.read_text().strip().splitlines()[-1:] or ["(no output)"]
+            raise RuntimeError(f"{step.key}: {' '.join(cmd)} exited with {rc}: {tail[0]} (log: {log})")
+        _journal(work, step=step.key, event="done")
+        return "made"
+    finally:
+        lock.close()
+
+
+# --- publishing --------------------------------------------------------------------------------
+EVAL_FILES = ("summary.json", "eval.json", "trials.jsonl", "trials.csv")
+
+
+def _relative(folder: Path) -> None:
+    """Name files relative to the checkout in the published copies, not by this machine's paths."""
+    prefix = str(Path(os.environ.get(CWD_ENV) or os.getcwd()).resolve()) + "/"
+    for p in folder.rglob("*"):
+        if p.suffix in (".json", ".jsonl", ".csv") and p.is_file():
+            text = p.read_text()
+            if prefix in text:
+                p.write_text(text.replace(prefix, ""))
+
+
+def _swap_in(tmp: Path, dest: Path) -> None:
+    """Put the complete folder ``tmp`` at ``dest``; a former ``dest`` is kept beside it until then."""
+    old = dest.with_name(f".{dest.name}.old")
+    if old.exists():
+        shutil.rmtree(old)
+    if dest.exists():
+        os.replace(dest, old)
+    os.replace(tmp, dest)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def publish(cell: Cell, work: Path, results: Path) -> Path:
+    """Copy a finished evaluation (and its training's record) into the results root, atomically."""
+    src, dest = cell.eval_dir(work), cell.out(results)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f".{dest.name}.new")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    for f in EVAL_FILES:
+        shutil.copy2(src / f, tmp / f)
+    manifest = json.loads((src / "summary.json").read_text()).get("manifest")
+    if manifest:
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    for sub in ("trajectories", "videos"):
+        if (src / sub).is_dir():
+            shutil.copytree(src / sub, tmp / sub)
+    _relative(tmp)
+    _swap_in(tmp, dest)
+    run = cell.run_dir(work)
+    if cell.trained and (run / "summary.json").is_file():
+        tdest = dest.parent / "train" / cell.run
+        ttmp = tdest.with_name(f".{tdest.name}.new")
+        shutil.rmtree(ttmp, ignore_errors=True)
+        ttmp.mkdir(parents=True)
+        for f in ("run.json", "summary.json", "log.csv"):
+            if (run / f).is_file():
+                shutil.copy2(run / f, ttmp / f)
+        m = json.loads((run / "summary.json").read_text()).get("manifest")
+        if m:
+            (ttmp / "manifest.json").write_text(json.dumps(m, indent=1) + "\n")
+        _relative(ttmp)
+        _swap_in(ttmp, tdest)
+    return dest
+
+
+# --- the sweep -----------------------------------------------------------------------------------
+def _ray_init(address: str | None, cpus: int | None):
+    import ray
+
+    address = address or os.environ.get("RAY_ADDRESS")
+    if address:
+        ray.init(address=address, log_to_driver=False)
+    else:  # a local instance of its own, that stops with the sweep
+        ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False)
+    return ray
+
+
+def sweep(
+    cells: list[Cell],
+    results: Path,
+    work: Path,
+    cpus_per_cell: int,
+    address: str | None = None,
+    dry_run: bool = False,
+    out=sys.stdout,
+) -> int:
+    """Make every cell of ``cells`` that is missing or stale; returns 0, or 1 if a cell failed."""
+    todo, current = [], []
+    for c in cells:
+        why = stale_reason(c.out(results), c.task)
+        (todo if why else current).append((c, why))
+    print(f"[sweep] {len(cells)} cells: {len(current)} current (skipped), {len(todo)} to make", file=out)
+    steps, chain = plan([c for c, _ in todo], work)
+    if dry_run:
+        for c, why in todo:
+            print(f"{c.task}/{c.name}: {why}", file=out)
+            for key in chain[f"{c.task}/{c.name}"]:
+                s = next(s for s in steps if s.key == key)
+                print(f"    {'(done) ' if s.done() else ''}{' '.join(s.command)}", file=out)
+        return 0
+    if not todo:
+        return 0
+    os.environ.setdefault(CWD_ENV, os.getcwd())  # the Ray workers run the commands from here
+    ray = _ray_init(address, None)
+    try:
+        gpu = ray.cluster_resources().get("GPU", 0) > 0
+        remote = ray.remote(max_retries=0)(run_step_after)
+        started = time.time()
+        refs: dict[str, object] = {}
+        by_key = {s.key: s for s in steps}
+        cell_refs = {}
+        for c, _ in todo:
+            keys = chain[f"{c.task}/{c.name}"]
+            for i, key in enumerate(keys):
+                if key not in refs:
+                    s = by_key[key]
+                    deps = [refs[k] for k in keys[:i]]
+                    use_gpu = gpu and s.kind != "record"
+                    opts = dict(num_cpus=cpus_per_cell, num_gpus=1 if use_gpu else 0)
+                    refs[key] = remote.options(**opts).remote(s, cpus_per_cell, use_gpu, *deps)
+            cell_refs[refs[keys[-1]]] = c
+        failed, done = [], 0
+        pending = list(cell_refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            c = cell_refs[ready[0]]
+            try:
+                ray.get(ready[0])
+                publish(c, work, results)
+                done += 1
+                _journal(work, step=f"publish {c.task}/{c.name}", event="done")
+                print(
+                    f"[sweep] published {c.task}/{c.name}: {done} done, {running(work, started)} steps running, "
+                    f"{len(pending)} cells remaining, {len(failed)} failed",
+                    file=out,
+                    flush=True,
+                )
+            except Exception as err:  # one failed cell does not stop the others
+                failed.append(c)
+                text = str(err).strip().splitlines()
+                print(f"[sweep] FAILED {c.task}/{c.name}: {text[-1] if text else err}", file=out, flush=True)
+        print(f"[sweep] {done} made, {len(failed)} failed, {len(current)} were current", file=out)
+        return 1 if failed else 0
+    finally:
+        ray.shutdown()
+
+
+def running(work: Path, since: float) -> int:
+    """How many steps started since ``since`` have not ended yet (from ``sweep.jsonl``)."""
+    open_steps: set[str] = set()
+    try:
+        lines = (work / "sweep.jsonl").read_text().splitlines()
+    except OSError:
+        return 0
+    for line in lines:
+        try:
+            e = json.loads(line)
+        except ValueError:  # a line cut by a crash
+            continue
+        if e.get("time", 0) >= since:
+            (open_steps.add if e.get("event") == "start" else open_steps.discard)(e.get("step"))
+    return len(open_steps)
+
+
+def run_step_after(step: Step, cpus: int, gpu: bool, *deps) -> str:  # noqa: ARG001 - deps order the DAG
+    return run_step(step, cpus, gpu)
+
+
+def add_cli(sub) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="make the registry's missing or stale cells, each step a Ray task",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--cells", nargs="+", default=None, help="globs or names (task/name, name, or a group: course, table-i)")
+    p.add_argument("--task", default=None, help="only this task's cells")
+    p.add_argument("--scale", default=None, help="only the cells of this scale")
+    p.add_argument("--seeds", default=None, help="only these training seeds, a comma list (0,1,2)")
+    p.add_argument("--results", type=Path, default=None, help="results root (default: data/<scale>_eval)")
+    p.add_argument("--work", type=Path, default=None, help="work root for datasets and runs (default: runs/<scale>)")
+    p.add_argument("--cpus-per-cell", type=int, default=min(2, os.cpu_count() or 1), help="CPUs per Ray task")
+    p.add_argument("--address", default=None, help="a Ray cluster to join (default: $RAY_ADDRESS, else a local one)")
+    p.add_argument("--dry-run", action="store_true", help="print the cells that would run, with their commands")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args) -> int:
+    seeds = None
+    if args.seeds:
+        try:
+            seeds = [int(s) for s in args.seeds.split(",")]
+        except ValueError:
+            raise ValueError(f"--seeds {args.seeds!r}: give a comma list of integers such as 0,1,2") from None
+    if args.cpus_per_cell < 1:
+        raise ValueError(f"--cpus-per-cell {args.cpus_per_cell}: give a positive number of CPUs")
+    cells = select(patterns=args.cells, task=args.task, scale=args.scale, seeds=seeds)
+    if not cells:
+        raise ValueError("no cell matches the selection; uaf sweep --dry-run lists them")
+    scales = {c.scale for c in cells}
+    if len(scales) > 1 and (args.results or args.work):
+        raise ValueError("the selection spans scales; pick one with --scale when giving --results or --work")
+    scale = scales.pop() if len(scales) == 1 else "course"
+    results = args.results or ROOT / "data" / f"{scale}_eval"
+    work = args.work or Path("runs") / scale
+    return sweep(cells, results.absolute(), work, args.cpus_per_cell, args.address, args.dry_run)

@@ -97,7 +97,8 @@ class Cell:
             try:
                 object.__setattr__(self, "policy", canonical(self.policy))
             except ValueError as err:
-                raise bad("policy", str(err)) from None
+                first = str(err).strip().splitlines()[0].rstrip(":; ")
+                raise bad("policy", f"{first} (uaf train --help shows the policy-name grammar)") from None
             if self.recipe not in RECIPES[:2]:
                 raise bad("recipe", f"unknown recipe {self.recipe!r}; use end_to_end or encoder")
         for name in ("trials", "seed", "demos", "steps", "checkpoint"):

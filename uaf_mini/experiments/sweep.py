@@ -244,9 +244,20 @@ def sweep(
     cpus_per_cell: int,
     address: str | None = None,
     dry_run: bool = False,
-    out=sys.stdout,
+    out=None,
 ) -> int:
-    """Make every cell of ``cells`` that is missing or stale; returns 0, or 1 if a cell failed."""
+    """Make every cell of ``cells`` that is missing or stale; returns 0, or 1 if a cell failed.
+
+    Args:
+        cells: The cells to consider (:func:`uaf_mini.experiments.registry.select`).
+        results: The results root the cells are published into.
+        work: The work root of datasets, encoders, training runs and evaluations.
+        cpus_per_cell: CPUs each Ray task asks for (and the torch threads of a training).
+        address: A Ray cluster to join (default: ``$RAY_ADDRESS``, else a local instance).
+        dry_run: Only print what would run, with the commands.
+        out: Where progress goes (default: standard output).
+    """
+    out = out or sys.stdout
     todo, current = [], []
     for c in cells:
         why = stale_reason(c.out(results), c.task)

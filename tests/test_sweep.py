@@ -1,0 +1,175 @@
+"""``uaf sweep`` and its registry: cells, selection, and a real sweep on a local Ray instance (smoke scale).
+
+The sweep test kills a sweep with SIGKILL after its first cell is published, runs it again, and
+checks that every cell is made exactly once; then it marks one published cell stale and checks
+that only that one is re-made.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from uaf_mini.cli import main
+from uaf_mini.experiments.registry import CELLS, Cell, CellError, select, table_i_rows, validate
+from uaf_mini.experiments.sweep import plan, stale_reason
+
+ROOT = Path(__file__).resolve().parents[1]
+
+DRIVER = """
+import sys
+from pathlib import Path
+from uaf_mini.experiments.registry import Cell, validate
+from uaf_mini.experiments.sweep import sweep
+root = Path(sys.argv[1])
+cells = validate([
+    Cell("expert", "cube_in_box", "expert", 1, scale="smoke", video=False),
+    Cell("A", "cube_in_box", "A", 1, steps=2, scale="smoke", video=False),
+    Cell("A@held_out", "cube_in_box", "A", 1, steps=2, scale="smoke", video=False, run="A", cube_region="held_out"),
+])
+sys.exit(sweep(cells, root / "results", root / "work", 1))
+"""
+
+
+def test_the_registry_holds_the_course_results_and_the_table_i_campaign():
+    course = {(c.task, c.name) for c in CELLS if "course" in c.groups}
+    committed = {
+        (p.parent.name, p.name)
+        for p in (ROOT / "data" / "course_eval").glob("*/*")
+        if p.parent.name in ("cube_in_box", "sort_cans") and (p / "summary.json").is_file()
+        and p.name not in ("train", "encoder", "dataset")
+    }
+    assert course == committed
+    campaign = [c for c in CELLS if "table-i" in c.groups]
+    assert len(campaign) == 15 * 3 and len(table_i_rows()) == 15
+    assert [c.seed for c in campaign[:15]] == [0] * 15  # seed 0 first
+    assert {c.trials for c in campaign if c.task == "cube_in_box"} == {50}
+    assert {c.trials for c in campaign if c.task == "sort_cans"} == {30}
+    # the campaign's WA-P seed 0 on the cube is the course cell WA-P_enc, made once
+    assert any(c.name == "WA-P_enc" and c.task == "cube_in_box" for c in campaign)
+
+
+def test_a_course_cell_names_the_commands_that_made_it():
+    cell = next(c for c in CELLS if c.task == "cube_in_box" and c.name == "A_enc")
+    made = json.loads((ROOT / "data/course_eval/cube_in_box/A_enc/manifest.json").read_text())["command"]
+    assert " ".join(cell.eval_command(Path("runs/course"))) == made
+    train = json.loads((ROOT / "data/course_eval/cube_in_box/train/A_enc/manifest.json").read_text())["command"]
+    assert set(cell.train_command(Path("runs/course"))) - {"uaf"} <= set(train.split()) | {"--no-progress"}
+
+
+def test_shared_prerequisites_are_planned_once():
+    cells = select(patterns=["table-i"], task="cube_in_box", seeds=[0, 1])
+    steps, chain = plan(cells, Path("w"))
+    kinds = [s.kind for s in steps]
+    assert kinds.count("record") == 1 and kinds.count("encoder") == 1
+    assert kinds.count("train") == kinds.count("eval") == len(cells) == 14
+    assert all(chain[k][0] == "record cube_in_box" for k in chain)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(task="stack_cups"), "cell 'x': task: unknown task 'stack_cups'"),
+        (dict(policy="Q"), "cell 'x': policy:"),
+        (dict(recipe="magic"), "cell 'x': recipe: unknown recipe 'magic'"),
+        (dict(trials=0), "cell 'x': trials: 0 is not a positive integer"),
+        (dict(steps=-3), "cell 'x': steps: -3 is not a positive integer"),
+        (dict(demos=10_000), "cell 'x': demos: 10000 exceeds"),
+        (dict(steps=100, checkpoint=200), "cell 'x': checkpoint: step 200 is past the run's 100 steps"),
+        (dict(overrides=(("no_such_field", 1),)), "cell 'x': overrides:"),
+        (dict(cube_region="moon"), "cell 'x': cube_region:"),
+    ],
+)
+def test_a_bad_cell_is_refused_with_one_line_naming_the_field(kwargs, message):
+    args = dict(name="x", task="cube_in_box", policy="A", trials=5) | kwargs
+    with pytest.raises(CellError) as err:
+        Cell(**args)
+    assert str(err.value).startswith(message) and "\n" not in str(err.value)
+
+
+def test_duplicate_names_and_twins_are_refused():
+    a = Cell("x", "cube_in_box", "A", 5)
+    with pytest.raises(CellError, match="cell 'x': name: defined twice"):
+        validate([a, Cell("x", "cube_in_box", "WA-P", 5)])
+    with pytest.raises(CellError, match="cell 'y': name: the same experiment as cell 'x'"):
+        validate([a, Cell("y", "cube_in_box", "A", 5)])
+    with pytest.raises(CellError, match="cell 'y': run: shares run 'x' with cell 'x' but trains differently"):
+        validate([a, Cell("y", "cube_in_box", "A", 5, seed=1, run="x")])
+
+
+def test_dry_run_lists_the_cells_to_make_with_their_commands(capsys):
+    assert main(["sweep", "--cells", "T1_WA-P_s*", "--task", "sort_cans", "--seeds", "1,2", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "sort_cans/T1_WA-P_s1: not made yet" in out and "sort_cans/T1_WA-P_s2: not made yet" in out
+    assert "T1_WA-P_s0" not in out and "cube_in_box" not in out
+    assert "uaf train --policy WA-P --dataset runs/course/sort_cans --scale course --seed 2" in out
+    # the committed course cells are current and skipped
+    assert main(["sweep", "--cells", "course", "--dry-run"]) == 0
+    assert "0 to make" in capsys.readouterr().out
+
+
+def test_bad_selection_gets_one_line(capsys):
+    assert main(["sweep", "--cells", "nothing*", "--dry-run"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "uaf sweep: error: --cells 'nothing*' matches no cell; uaf sweep --dry-run lists them"
+    )
+    assert main(["sweep", "--seeds", "one", "--dry-run"]) == 2
+
+
+def _journal(root: Path) -> list[dict]:
+    return [json.loads(line) for line in (root / "work" / "sweep.jsonl").read_text().splitlines()]
+
+
+def _run(root: Path, env: dict) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-c", DRIVER, str(root)], cwd=root, env=env, stdout=subprocess.PIPE, text=True,
+        start_new_session=True,
+    )
+
+
+def test_a_killed_sweep_resumes_and_makes_each_cell_once(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), UAF_SCALE="smoke", RAY_ADDRESS="")
+    results = tmp_path / "results" / "cube_in_box"
+    proc = _run(tmp_path, env)
+    deadline = time.time() + 600
+    while not any(results.glob("*/summary.json")) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.5)
+    assert proc.poll() is None, "the sweep ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = {p.parent.name for p in results.glob("*/summary.json")}
+    assert first and len(first) < 3
+    time.sleep(3)  # Ray's own processes go with the killed sweep
+    again = _run(tmp_path, env)
+    out, _ = again.communicate(timeout=900)
+    assert again.returncode == 0, out
+    assert f"{len(first)} current (skipped), {3 - len(first)} to make" in out
+    assert {p.parent.name for p in results.glob("*/summary.json")} == {"expert", "A", "A@held_out"}
+    for name in ("expert", "A", "A@held_out"):
+        assert stale_reason(results / name, "cube_in_box") is None
+        assert len((results / name / "trials.jsonl").read_text().splitlines()) == 1
+    events = _journal(tmp_path)
+    done = [e["step"] for e in events if e["event"] == "done" and not e["step"].startswith("publish")]
+    assert sorted(done) == sorted(set(done))  # no step was finished twice
+    assert {"record cube_in_box", "train cube_in_box/A", "eval cube_in_box/expert"} <= set(done)
+    # a stale cell is re-made and a current one is skipped
+    manifest = results / "A" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    m["sim_fingerprint"]["model"]["cube_in_box"] = "0" * 16
+    manifest.write_text(json.dumps(m))
+    assert "model" in stale_reason(results / "A", "cube_in_box")
+    expert_made = (results / "expert" / "summary.json").stat().st_mtime_ns
+    n = len(events)
+    third = _run(tmp_path, env)
+    out, _ = third.communicate(timeout=900)
+    assert third.returncode == 0 and "2 current (skipped), 1 to make" in out, out
+    assert stale_reason(results / "A", "cube_in_box") is None
+    assert (results / "expert" / "summary.json").stat().st_mtime_ns == expert_made
+    assert [e["step"] for e in _journal(tmp_path)[n:]] == ["publish cube_in_box/A"]

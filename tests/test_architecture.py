@@ -38,10 +38,15 @@ LAYERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
         ("uaf_mini.course",),
         ("base", "ablation", "fingerprint", "dataset", "learn", "recording", "evaluation"),
     ),
+    "experiments": (
+        ("uaf_mini.experiments",),
+        tuple(["base", "ablation", "sim", "teleop", "fingerprint"])
+        + ("dataset", "learn", "recording", "evaluation", "analysis", "course"),
+    ),
     "app": (
         ("uaf_mini.cli", "uaf_mini.check"),
         tuple(["base", "ablation", "sim", "teleop", "fingerprint"])
-        + ("dataset", "learn", "recording", "evaluation", "analysis", "course"),
+        + ("dataset", "learn", "recording", "evaluation", "analysis", "course", "experiments"),
     ),
 }
 

@@ -32,7 +32,8 @@ root = Path(sys.argv[1])
 cells = validate([
     Cell("expert", "cube_in_box", "expert", 1, scale="smoke", video=False),
     Cell("A", "cube_in_box", "A", 1, steps=2, scale="smoke", video=False),
-    Cell("A@held_out", "cube_in_box", "A", 1, steps=2, scale="smoke", video=False, run="A", cube_region="held_out"),
+    Cell("A@held_out", "cube_in_box", "A", 1, steps=2, scale="smoke", video=False, run="A",
+         cube_region="held_out"),
 ])
 sys.exit(sweep(cells, root / "results", root / "work", 1))
 """
@@ -43,7 +44,8 @@ def test_the_registry_holds_the_course_results_and_the_table_i_campaign():
     committed = {
         (p.parent.name, p.name)
         for p in (ROOT / "data" / "course_eval").glob("*/*")
-        if p.parent.name in ("cube_in_box", "sort_cans") and (p / "summary.json").is_file()
+        if p.parent.name in ("cube_in_box", "sort_cans")
+        and (p / "summary.json").is_file()
         and p.name not in ("train", "encoder", "dataset")
     }
     assert course == committed
@@ -60,7 +62,9 @@ def test_a_course_cell_names_the_commands_that_made_it():
     cell = next(c for c in CELLS if c.task == "cube_in_box" and c.name == "A_enc")
     made = json.loads((ROOT / "data/course_eval/cube_in_box/A_enc/manifest.json").read_text())["command"]
     assert " ".join(cell.eval_command(Path("runs/course"))) == made
-    train = json.loads((ROOT / "data/course_eval/cube_in_box/train/A_enc/manifest.json").read_text())["command"]
+    train = json.loads((ROOT / "data/course_eval/cube_in_box/train/A_enc/manifest.json").read_text())[
+        "command"
+    ]
     assert set(cell.train_command(Path("runs/course"))) - {"uaf"} <= set(train.split()) | {"--no-progress"}
 
 
@@ -129,7 +133,11 @@ def _journal(root: Path) -> list[dict]:
 
 def _run(root: Path, env: dict) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-c", DRIVER, str(root)], cwd=root, env=env, stdout=subprocess.PIPE, text=True,
+        [sys.executable, "-c", DRIVER, str(root)],
+        cwd=root,
+        env=env,
+        stdout=subprocess.PIPE,
+        text=True,
         start_new_session=True,
     )
 

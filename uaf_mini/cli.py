@@ -1,4 +1,4 @@
-"""The ``uaf`` command line: ``uaf record``, ``train``, ``encoder``, ``eval``, ``check``, ``handout`` and ``sweep``.
+"""The ``uaf`` command line: ``record``, ``train``, ``encoder``, ``eval``, ``check``, ``handout``, ``sweep``.
 
 Bad input is refused with one line, ``uaf <command>: error: <what is wrong and what to do>``,
 before anything is recorded, trained or overwritten; ``uaf --debug <command> ...`` shows the

@@ -1,1 +1,1 @@
-"""The experiments: the registry of cells (:mod:`.registry`) and the sweep that makes them on Ray (:mod:`.sweep`)."""
+"""The experiments: the registry of cells (:mod:`.registry`) and the sweep that makes them (:mod:`.sweep`)."""

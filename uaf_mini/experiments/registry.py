@@ -112,7 +112,10 @@ class Cell:
         if self.demos is not None and self.demos > full:
             raise bad("demos", f"{self.demos} exceeds the {full} episodes of the {self.scale} master dataset")
         if self.recipe == "expert" and (self.steps or self.checkpoint or self.overrides or self.demos):
-            raise bad("policy", "the operator (expert) is not trained: give no steps, checkpoint, demos or overrides")
+            raise bad(
+                "policy",
+                "the operator (expert) is not trained: give no steps, checkpoint, demos or overrides",
+            )
         if self.checkpoint is not None and self.checkpoint > self.train_steps:
             raise bad("checkpoint", f"step {self.checkpoint} is past the run's {self.train_steps} steps")
         for pair in self.overrides:
@@ -122,7 +125,9 @@ class Cell:
             raise bad("overrides", f"the {self.recipe} recipe has no ACT preset to override")
         if self.seed_set not in SEED_SETS:
             raise bad("seed_set", f"unknown seed set {self.seed_set!r}; use one of {', '.join(SEED_SETS)}")
-        if self.cube_region is not None and (self.task != "cube_in_box" or self.cube_region not in CUBE_REGIONS):
+        if self.cube_region is not None and (
+            self.task != "cube_in_box" or self.cube_region not in CUBE_REGIONS
+        ):
             raise bad("cube_region", f"{self.cube_region!r}: only cube_in_box takes a region, held_out")
         if not self.run:
             object.__setattr__(self, "run", self.name)
@@ -144,7 +149,16 @@ class Cell:
 
     def training(self) -> tuple:
         """What decides the training run; cells sharing a ``run`` must agree on it."""
-        return (self.task, self.scale, self.policy, self.recipe, self.seed, self.demos, self.steps, self.overrides)
+        return (
+            self.task,
+            self.scale,
+            self.policy,
+            self.recipe,
+            self.seed,
+            self.demos,
+            self.steps,
+            self.overrides,
+        )
 
     def identity(self) -> tuple:
         """The experiment itself: every field but the names and groups (two cells must differ in it)."""
@@ -153,7 +167,11 @@ class Cell:
     # -- where it lives -----------------------------------------------------------------------
     def out(self, results: str | Path | None = None) -> Path:
         """The cell's published folder (default results root: ``data/<scale>_eval``)."""
-        return Path(results if results is not None else ROOT / "data" / f"{self.scale}_eval") / self.task / self.name
+        return (
+            Path(results if results is not None else ROOT / "data" / f"{self.scale}_eval")
+            / self.task
+            / self.name
+        )
 
     def dataset(self, work: Path) -> Path:
         """The master dataset (or its first ``demos`` episodes, recorded with the same seed)."""
@@ -180,7 +198,17 @@ class Cell:
 
     def encoder_command(self, work: Path) -> list[str]:
         ds, enc = self.dataset(work), self.encoder(work)
-        return ["uaf", "encoder", "--dataset", str(ds), "--out", str(enc), "--scale", self.scale, "--no-progress"]
+        return [
+            "uaf",
+            "encoder",
+            "--dataset",
+            str(ds),
+            "--out",
+            str(enc),
+            "--scale",
+            self.scale,
+            "--no-progress",
+        ]
 
     def train_command(self, work: Path) -> list[str]:
         cmd = ["uaf", "train", "--policy", self.policy, "--dataset", str(self.dataset(work))]
@@ -208,7 +236,11 @@ class Cell:
         return cmd
 
     def commands(self, work: str | Path | None = None) -> list[list[str]]:
-        """Every ``uaf`` command that makes the cell from nothing, in order (``work``: default ``runs/<scale>``)."""
+        """Every ``uaf`` command that makes the cell from nothing, in order.
+
+        Args:
+            work: The work root of datasets and runs (default: ``runs/<scale>``).
+        """
         work = Path(work) if work is not None else Path("runs") / self.scale
         cmds = []
         if self.trained:
@@ -232,15 +264,17 @@ def validate(cells: list[Cell]) -> list[Cell]:
             raise CellError(f"{c!r} is not a Cell")
         key = (c.scale, c.task, c.name)
         if key in seen:
-            raise CellError(f"cell {c.name!r}: name: defined twice for {c.task} at {c.scale} scale; rename one")
+            raise CellError(
+                f"cell {c.name!r}: name: defined twice for {c.task} at {c.scale} scale; rename one"
+            )
         seen[key] = c
         if c.trained:
             rk = (c.scale, c.task, c.run)
             other = runs.setdefault(rk, c)
             if other.training() != c.training():
                 raise CellError(
-                    f"cell {c.name!r}: run: shares run {c.run!r} with cell {other.name!r} but trains differently; "
-                    "give it its own run name"
+                    f"cell {c.name!r}: run: shares run {c.run!r} with cell {other.name!r} but trains "
+                    "differently; give it its own run name"
                 )
     same = {}
     for c in cells:
@@ -259,11 +293,22 @@ def _course_cells() -> list[Cell]:
         Cell("expert", cube, "expert", 50, groups=g),
         Cell("expert@held_out", cube, "expert", 50, cube_region="held_out", groups=g),
         Cell("privileged", cube, "privileged", 50, groups=g),
-        Cell("privileged@held_out", cube, "privileged", 50, cube_region="held_out", run="privileged", groups=g),
+        Cell(
+            "privileged@held_out", cube, "privileged", 50, cube_region="held_out", run="privileged", groups=g
+        ),
     ]
     enc = dict(task=cube, policy="A", recipe="encoder", steps=10000, run="A_enc", groups=g)
     for step in (2000, 3000, 4000, 5000, 6000, 8000, 10000):
-        cells.append(Cell(f"A_enc@{step}_selection", trials=20, checkpoint=step, seed_set="selection", video=False, **enc))
+        cells.append(
+            Cell(
+                f"A_enc@{step}_selection",
+                trials=20,
+                checkpoint=step,
+                seed_set="selection",
+                video=False,
+                **enc,
+            )
+        )
     cells += [
         Cell("A_enc", trials=50, checkpoint=k, **enc),
         Cell("A_enc@held_out", trials=50, checkpoint=k, cube_region="held_out", **enc),
@@ -317,7 +362,13 @@ def _table_i_cells(course: list[Cell]) -> list[Cell]:
     for seed in TABLE_I_SEEDS:
         for task, policy in table_i_rows():
             c = Cell(
-                f"T1_{policy}_s{seed}", task, policy, TABLE_I_TRIALS[task], recipe="encoder", seed=seed, groups=("table-i",)
+                f"T1_{policy}_s{seed}",
+                task,
+                policy,
+                TABLE_I_TRIALS[task],
+                recipe="encoder",
+                seed=seed,
+                groups=("table-i",),
             )
             twin = known.get(c.identity())
             cells.append(replace(twin, groups=twin.groups + ("table-i",)) if twin else c)
@@ -372,7 +423,10 @@ def select(
             continue
         out.append(c)
     for p in patterns or []:
-        if not any(fnmatch.fnmatchcase(f"{c.task}/{c.name}", p) or fnmatch.fnmatchcase(c.name, p) or p in c.groups for c in cells):
+        if not any(
+            fnmatch.fnmatchcase(f"{c.task}/{c.name}", p) or fnmatch.fnmatchcase(c.name, p) or p in c.groups
+            for c in cells
+        ):
             raise ValueError(f"--cells {p!r} matches no cell; uaf sweep --dry-run lists them")
     return out
 

@@ -16,7 +16,6 @@ start and end are appended to ``<work>/sweep.jsonl``. A killed sweep is resumed 
 
 from __future__ import annotations
 
-import argparse
 import fcntl
 import json
 import os
@@ -95,7 +94,7 @@ def plan(cells: list[Cell], work: Path) -> tuple[list[Step], dict[str, list[str]
     for c in cells:
         keys = []
 
-        def add(kind: str, name: str, folder: Path, cmd: list[str]) -> None:
+        def add(kind: str, name: str, folder: Path, cmd: list[str], c: Cell = c, keys: list = keys) -> None:
             key = f"{kind} {name}"
             steps.setdefault(key, Step(kind, key, str(folder), tuple(cmd), c, str(work)))
             keys.append(key)
@@ -133,6 +132,10 @@ def run_step(step: Step, cpus: int, gpu: bool) -> str:
         if step.done():
             return "done"
         cmd = list(step.command)
+        if gpu:
+            import torch
+
+            gpu = torch.cuda.is_available()
         if folder.exists():
             if step.kind == "train" and step.cell.recipe == "privileged":  # it does not resume
                 shutil.move(str(folder), f"{folder}.unfinished-{int(time.time())}")
@@ -303,8 +306,8 @@ def sweep(
                 done += 1
                 _journal(work, step=f"publish {c.task}/{c.name}", event="done")
                 print(
-                    f"[sweep] published {c.task}/{c.name}: {done} done, {running(work, started)} steps running, "
-                    f"{len(pending)} cells remaining, {len(failed)} failed",
+                    f"[sweep] published {c.task}/{c.name}: {done} done, {running(work, started)} steps "
+                    f"running, {len(pending)} cells remaining, {len(failed)} failed",
                     file=out,
                     flush=True,
                 )
@@ -345,15 +348,26 @@ def add_cli(sub) -> None:
         help="make the registry's missing or stale cells, each step a Ray task",
         description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("--cells", nargs="+", default=None, help="globs or names (task/name, name, or a group: course, table-i)")
+    p.add_argument(
+        "--cells",
+        nargs="+",
+        default=None,
+        help="globs or names (task/name, name, or a group: course, table-i)",
+    )
     p.add_argument("--task", default=None, help="only this task's cells")
     p.add_argument("--scale", default=None, help="only the cells of this scale")
     p.add_argument("--seeds", default=None, help="only these training seeds, a comma list (0,1,2)")
     p.add_argument("--results", type=Path, default=None, help="results root (default: data/<scale>_eval)")
-    p.add_argument("--work", type=Path, default=None, help="work root for datasets and runs (default: runs/<scale>)")
+    p.add_argument(
+        "--work", type=Path, default=None, help="work root for datasets and runs (default: runs/<scale>)"
+    )
     p.add_argument("--cpus-per-cell", type=int, default=min(2, os.cpu_count() or 1), help="CPUs per Ray task")
-    p.add_argument("--address", default=None, help="a Ray cluster to join (default: $RAY_ADDRESS, else a local one)")
-    p.add_argument("--dry-run", action="store_true", help="print the cells that would run, with their commands")
+    p.add_argument(
+        "--address", default=None, help="a Ray cluster to join (default: $RAY_ADDRESS, else a local one)"
+    )
+    p.add_argument(
+        "--dry-run", action="store_true", help="print the cells that would run, with their commands"
+    )
     p.set_defaults(func=_cli)
 
 

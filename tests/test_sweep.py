@@ -181,3 +181,17 @@ def test_a_killed_sweep_resumes_and_makes_each_cell_once(tmp_path):
     assert stale_reason(results / "A", "cube_in_box") is None
     assert (results / "expert" / "summary.json").stat().st_mtime_ns == expert_made
     assert [e["step"] for e in _journal(tmp_path)[n:]] == ["publish cube_in_box/A"]
+
+
+def test_finished_work_made_by_other_simulator_code_is_stale(tmp_path):
+    cell = next(c for c in CELLS if c.task == "cube_in_box" and c.name == "A")
+    steps, _ = plan([cell], tmp_path)
+    step = next(s for s in steps if s.kind == "eval")
+    folder = Path(step.folder)
+    folder.mkdir(parents=True)
+    summary = json.loads((ROOT / "data/course_eval/cube_in_box/A/summary.json").read_text())
+    (folder / "summary.json").write_text(json.dumps(summary))
+    assert step.done() and step.stale() is None
+    summary["manifest"]["sim_fingerprint"]["model"]["cube_in_box"] = "0" * 16
+    (folder / "summary.json").write_text(json.dumps(summary))
+    assert "model" in step.stale()

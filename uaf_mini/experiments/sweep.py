@@ -28,9 +28,6 @@ from pathlib import Path
 
 from uaf_mini.experiments.registry import ROOT, Cell, select
 
-#: Where ``uaf`` runs, so that the commands' relative paths mean what they say.
-CWD_ENV = "UAF_SWEEP_CWD"
-
 
 # --- is it current? ---------------------------------------------------------------------------
 def _manifest(folder: Path) -> dict | None:
@@ -43,6 +40,14 @@ def _manifest(folder: Path) -> dict | None:
         if isinstance(m, dict):
             return m
     return None
+
+
+def _manifest_of(path: Path) -> dict | None:
+    try:
+        m = json.loads(path.read_text()).get("manifest")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return m if isinstance(m, dict) else None
 
 
 def stale_reason(folder: Path, task: str) -> str | None:
@@ -69,9 +74,28 @@ class Step:
     command: tuple[str, ...]
     cell: Cell
     work: str
+    cwd: str = "."
+
+    def stale(self) -> str | None:
+        """Why the finished work in the step's folder was made by other simulator code, if it was."""
+        from uaf_mini.fingerprint import stale_reason as sim_stale
+
+        f = Path(self.cwd) / self.folder
+        if self.kind == "record":
+            try:
+                stored = json.loads((f / "meta" / "uaf_recording.json").read_text()).get("sim_fingerprint")
+            except (OSError, ValueError):
+                return None
+        elif self.kind == "encoder":
+            m = _manifest_of(f / "encoder.json")
+            stored = m.get("sim_fingerprint") if m else None
+        else:
+            m = _manifest(f)
+            stored = m.get("sim_fingerprint") if m else None
+        return sim_stale(stored, task=self.cell.task) if isinstance(stored, dict) else None
 
     def done(self) -> bool:
-        f = Path(self.folder)
+        f = Path(self.cwd) / self.folder
         if self.kind == "record":
             log = f / "meta" / "uaf_episodes.jsonl"
             want = self.cell.demos or _episodes(self.cell)
@@ -96,7 +120,7 @@ def plan(cells: list[Cell], work: Path) -> tuple[list[Step], dict[str, list[str]
 
         def add(kind: str, name: str, folder: Path, cmd: list[str], c: Cell = c, keys: list = keys) -> None:
             key = f"{kind} {name}"
-            steps.setdefault(key, Step(kind, key, str(folder), tuple(cmd), c, str(work)))
+            steps.setdefault(key, Step(kind, key, str(folder), tuple(cmd), c, str(work), os.getcwd()))
             keys.append(key)
 
         if c.trained:
@@ -124,13 +148,18 @@ def _kill_with_parent() -> None:  # pragma: no cover - runs in the child between
 
 def run_step(step: Step, cpus: int, gpu: bool) -> str:
     """Make one step unless it is done, under the lock of its folder; returns what happened."""
-    folder, work = Path(step.folder), Path(step.work)
+    folder, work = Path(step.cwd) / step.folder, Path(step.cwd) / step.work
     folder.parent.mkdir(parents=True, exist_ok=True)
     lock = open(folder.parent / f".{folder.name}.lock", "a")
     fcntl.flock(lock, fcntl.LOCK_EX)  # a second sweep waits here, then finds the step done
     try:
         if step.done():
-            return "done"
+            why = step.stale()
+            if why is None:
+                return "done"
+            aside = f"{folder}.stale-{int(time.time())}"  # kept, not deleted
+            shutil.move(str(folder), aside)
+            _journal(work, step=step.key, event="stale", reason=why, moved_to=aside)
         cmd = list(step.command)
         if gpu:
             import torch
@@ -152,7 +181,7 @@ def run_step(step: Step, cpus: int, gpu: bool) -> str:
         with open(log, "a") as out:
             rc = subprocess.run(
                 argv,
-                cwd=os.environ.get(CWD_ENV) or None,
+                cwd=step.cwd,
                 env=env,
                 stdout=out,
                 stderr=subprocess.STDOUT,
@@ -175,7 +204,7 @@ EVAL_FILES = ("summary.json", "eval.json", "trials.jsonl", "trials.csv")
 
 def _relative(folder: Path) -> None:
     """Name files relative to the checkout in the published copies, not by this machine's paths."""
-    prefix = str(Path(os.environ.get(CWD_ENV) or os.getcwd()).resolve()) + "/"
+    prefix = str(Path.cwd().resolve()) + "/"
     for p in folder.rglob("*"):
         if p.suffix in (".json", ".jsonl", ".csv") and p.is_file():
             text = p.read_text()
@@ -276,7 +305,6 @@ def sweep(
         return 0
     if not todo:
         return 0
-    os.environ.setdefault(CWD_ENV, os.getcwd())  # the Ray workers run the commands from here
     ray = _ray_init(address, None)
     try:
         gpu = ray.cluster_resources().get("GPU", 0) > 0

@@ -49,6 +49,8 @@ def test_the_registry_holds_the_course_results_and_the_table_i_campaign():
         and p.name not in ("train", "encoder", "dataset")
     }
     assert course == committed
+    shown = {(c.task, c.name) for c in CELLS if c.shown}
+    assert shown == {(p.parent.parent.name, p.parent.name) for p in ROOT.glob("data/course_eval/*/*/videos")}
     campaign = [c for c in CELLS if "table-i" in c.groups]
     assert len(campaign) == 15 * 3 and len(table_i_rows()) == 15
     assert [c.seed for c in campaign[:15]] == [0] * 15  # seed 0 first

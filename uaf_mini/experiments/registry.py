@@ -59,6 +59,8 @@ class Cell:
         seed_set: ``evaluation`` (reported results) or ``selection`` (choosing a setting).
         cube_region: ``None`` (the scale's region) or ``held_out``.
         video: Whether the evaluation writes its two GIFs.
+        shown: Whether its GIFs are published with it (the book shows them); the others stay in the
+            work folder.
         scale: ``smoke``, ``course`` or ``paper``.
         run: Name of the training run (default: the cell's name); cells sharing a run must
             describe the same training.
@@ -77,6 +79,7 @@ class Cell:
     seed_set: str = "evaluation"
     cube_region: str | None = None
     video: bool = True
+    shown: bool = False
     scale: str = "course"
     run: str = ""
     groups: tuple[str, ...] = field(default=(), compare=False)
@@ -162,7 +165,8 @@ class Cell:
 
     def identity(self) -> tuple:
         """The experiment itself: every field but the names and groups (two cells must differ in it)."""
-        return tuple(getattr(self, f.name) for f in fields(self) if f.name not in ("name", "run", "groups"))
+        skip = ("name", "run", "groups", "shown")
+        return tuple(getattr(self, f.name) for f in fields(self) if f.name not in skip)
 
     # -- where it lives -----------------------------------------------------------------------
     def out(self, results: str | Path | None = None) -> Path:
@@ -375,8 +379,12 @@ def _table_i_cells(course: list[Cell]) -> list[Cell]:
     return cells
 
 
+#: The course evaluations whose GIFs the evaluation chapter shows (and so are published).
+SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
+
+
 def _build() -> list[Cell]:
-    course = _course_cells()
+    course = [replace(c, shown=c.name in SHOWN) for c in _course_cells()]
     campaign = _table_i_cells(course)
     shared = {c.name for c in campaign} & {c.name for c in course}
     merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]

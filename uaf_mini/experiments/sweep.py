@@ -170,8 +170,8 @@ def run_step(step: Step, cpus: int, gpu: bool) -> str:
                 shutil.move(str(folder), f"{folder}.unfinished-{int(time.time())}")
             elif step.kind != "eval":
                 cmd.append("--resume")
-        if step.kind in ("train", "encoder", "eval"):
-            cmd += ["--device", "cuda" if gpu else "cpu"] if step.kind != "encoder" else []
+        if step.kind in ("train", "eval"):
+            cmd += ["--device", "cuda" if gpu else "cpu"]
         if step.kind == "train":
             cmd += ["--threads", str(cpus)]
         _journal(work, step=step.key, event="start", command=" ".join(cmd))
@@ -235,7 +235,7 @@ def publish(cell: Cell, work: Path, results: Path) -> Path:
     manifest = json.loads((src / "summary.json").read_text()).get("manifest")
     if manifest:
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
-    for sub in ("trajectories", "videos"):
+    for sub in ("trajectories", "videos") if cell.shown else ("trajectories",):
         if (src / sub).is_dir():
             shutil.copytree(src / sub, tmp / sub)
     _relative(tmp)

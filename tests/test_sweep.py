@@ -165,6 +165,10 @@ def test_a_killed_sweep_resumes_and_makes_each_cell_once(tmp_path):
     for name in ("expert", "A", "A@held_out"):
         assert stale_reason(results / name, "cube_in_box") is None
         assert len((results / name / "trials.jsonl").read_text().splitlines()) == 1
+    for record in ("dataset", "train/A"):  # the records beside the cells, with their manifests
+        m = json.loads((results / record / "manifest.json").read_text())
+        assert isinstance(m["sim_fingerprint"], dict) and m["command"].startswith("uaf ")
+    assert str(tmp_path) not in (results / "A" / "summary.json").read_text()
     events = _journal(tmp_path)
     done = [e["step"] for e in events if e["event"] == "done" and not e["step"].startswith("publish")]
     assert sorted(done) == sorted(set(done))  # no step was finished twice

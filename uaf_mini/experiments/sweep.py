@@ -223,8 +223,59 @@ def _swap_in(tmp: Path, dest: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def _copy_record(files: dict[str, Path], manifest: dict | None, dest: Path) -> None:
+    """Publish a few record files (and a manifest) as the folder ``dest``, atomically."""
+    tmp = dest.with_name(f".{dest.name}.new")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name, src in files.items():
+        if src.is_file():
+            shutil.copy2(src, tmp / name)
+    if manifest:
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    _relative(tmp)
+    _swap_in(tmp, dest)
+
+
+def _dataset_manifest(recording: dict) -> dict:
+    """The manifest of a master dataset, from its ``uaf_recording.json`` (as course_results.sh writes it)."""
+    r = recording
+    command = r.get("command") or (
+        f"uaf record --task {r['task']} --scale {r['scale']} --root runs/{r['scale']}/{r['task']} "
+        f"--seed {r['seed']}"
+    )
+    return {
+        "command": command,
+        "scale": r["scale"],
+        "seeds": f"episode_seed({r['seed']}, take) = {r['seed']} * 100003 + take",
+        "code_version": r.get("uaf_mini_version"),
+        "machine": r.get("machine"),
+        "wall_time_s": r.get("last_run_wall_time_s"),
+        "sim_fingerprint": r.get("sim_fingerprint"),
+        "libraries": r.get("libraries"),
+    }
+
+
+def _publish_prerequisites(cell: Cell, work: Path, results: Path) -> None:
+    """The records of the task's master dataset and encoder beside its cells (not their frames or weights)."""
+    task = results / cell.task
+    meta = cell.dataset(work) / "meta"
+    if cell.demos is None and (meta / "uaf_recording.json").is_file():
+        names = ("info.json", "uaf_recording.json", "uaf_episodes.jsonl", "uaf_skipped_takes.jsonl")
+        recording = json.loads((meta / "uaf_recording.json").read_text())
+        _copy_record({n: meta / n for n in names}, _dataset_manifest(recording), task / "dataset")
+    enc = cell.encoder(work)
+    if cell.recipe == "encoder" and cell.demos is None and (enc / "encoder.json").is_file():
+        files = {n: enc / n for n in ("encoder.json", "log.csv")}
+        _copy_record(files, _manifest_of(enc / "encoder.json"), task / "encoder")
+
+
 def publish(cell: Cell, work: Path, results: Path) -> Path:
-    """Copy a finished evaluation (and its training's record) into the results root, atomically."""
+    """Copy a finished evaluation into the results root, atomically, with the records around it.
+
+    Beside the cell go its training's record (``train/<run>``) and those of the task's master
+    dataset and encoder (``dataset/``, ``encoder/``): manifests and logs, not frames or weights.
+    """
     src, dest = cell.eval_dir(work), cell.out(results)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_name(f".{dest.name}.new")
@@ -242,18 +293,9 @@ def publish(cell: Cell, work: Path, results: Path) -> Path:
     _swap_in(tmp, dest)
     run = cell.run_dir(work)
     if cell.trained and (run / "summary.json").is_file():
-        tdest = dest.parent / "train" / cell.run
-        ttmp = tdest.with_name(f".{tdest.name}.new")
-        shutil.rmtree(ttmp, ignore_errors=True)
-        ttmp.mkdir(parents=True)
-        for f in ("run.json", "summary.json", "log.csv"):
-            if (run / f).is_file():
-                shutil.copy2(run / f, ttmp / f)
-        m = json.loads((run / "summary.json").read_text()).get("manifest")
-        if m:
-            (ttmp / "manifest.json").write_text(json.dumps(m, indent=1) + "\n")
-        _relative(ttmp)
-        _swap_in(ttmp, tdest)
+        files = {f: run / f for f in ("run.json", "summary.json", "log.csv")}
+        _copy_record(files, _manifest_of(run / "summary.json"), dest.parent / "train" / cell.run)
+        _publish_prerequisites(cell, work, results)
     return dest
 
 

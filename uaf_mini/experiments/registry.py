@@ -216,8 +216,7 @@ class Cell:
 
     def train_command(self, work: Path) -> list[str]:
         cmd = ["uaf", "train", "--policy", self.policy, "--dataset", str(self.dataset(work))]
-        if self.recipe != "privileged":
-            cmd += ["--scale", self.scale]
+        cmd += ["--scale", self.scale]
         cmd += ["--seed", str(self.seed), "--out", str(self.run_dir(work)), "--no-progress"]
         if self.steps is not None:
             cmd += ["--steps", str(self.steps)]

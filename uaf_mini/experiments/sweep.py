@@ -165,11 +165,8 @@ def run_step(step: Step, cpus: int, gpu: bool) -> str:
             import torch
 
             gpu = torch.cuda.is_available()
-        if folder.exists():
-            if step.kind == "train" and step.cell.recipe == "privileged":  # it does not resume
-                shutil.move(str(folder), f"{folder}.unfinished-{int(time.time())}")
-            elif step.kind != "eval":
-                cmd.append("--resume")
+        if folder.exists() and step.kind != "eval":  # uaf eval continues by itself
+            cmd.append("--resume")
         if step.kind in ("train", "eval"):
             cmd += ["--device", "cuda" if gpu else "cpu"]
         if step.kind == "train":

@@ -139,3 +139,27 @@ def test_the_readme_table_of_layers_is_the_enforced_one():
             assert set(listed.split(", ")) - {"-"} == set(below), name
         for m in members:
             assert m.removeprefix("uaf_mini.").replace(".", "/") in rows[name], (name, m)
+
+
+#: The functions allowed over :data:`MAX_FUNCTION_LINES`, and why: their source is hashed into the
+#: simulator fingerprint (uaf_mini/fingerprint.py), so splitting them would mark every committed
+#: result stale without changing what it does.
+LONG_FUNCTIONS = {
+    ("uaf_mini/teleop/operator.py", "_plan_cans"): "the can operator's choreography (operator code hash)",
+    ("uaf_mini/teleop/operator.py", "_plan_cube"): "the cube operator's choreography (operator code hash)",
+    ("uaf_mini/sim/tasks.py", "update"): "the trial scorer (scoring hash)",
+}
+MAX_FUNCTION_LINES = 80
+
+
+def test_library_functions_fit_on_a_screen():
+    import ast
+
+    long = {}
+    for path in sorted((ROOT / "uaf_mini").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    long[(path.relative_to(ROOT).as_posix(), node.name)] = n
+    assert set(long) <= set(LONG_FUNCTIONS), {k: v for k, v in long.items() if k not in LONG_FUNCTIONS}

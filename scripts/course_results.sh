@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The course-scale results of the evaluation chapter, end to end. Each step
+# The results of the book's chapter "Course-scale results", end to end. Each step
 # skips what is already complete under runs/, and each block (a training and
 # the evaluations of its checkpoints) skips itself when all of its results are
 # committed under data/ with today's simulator fingerprint, so the script can

@@ -4,7 +4,7 @@ The cube is placed at each point of a 2 cm grid over the table in front of
 the robot (with ``--seeds`` trials per point, which vary the cube's yaw, the
 sensor noise and the operator's timing) and the operator's mean success is
 written with a manifest. The regions in :data:`uaf_mini.sim.scene.CUBE_REGIONS`
-were drawn on this map; the evaluation chapter shows it.
+were drawn on this map; the book's chapter *Course-scale results* shows it.
 
     python scripts/cube_reach.py --out data/cube_reach.json
 """

@@ -251,11 +251,11 @@ def results_block() -> str:
     so end to end
     `A` is {a_cans} `WA-P` on the cans.
     The course policies are far from the paper's figures, and every comparison
-    is one training seed. The evaluation chapter shows all of it beside the
-    paper's values;
+    is one training seed. The chapter *Course-scale results* shows all of it
+    beside the paper's values;
   * `data/course_eval/former_region/cube_in_box/`: the earlier cube results,
     with the cube anywhere in one 10 × 40 cm patch (made with code version
-    `{f["A"]["manifest"]["code_version"]}`; the chapter flags them as made with another cube layout):
+    `{f["A"]["manifest"]["code_version"]}`; the book's appendix on the former cube region shows them):
     the course `A` {pct(f["A"]["mean_success"])}, `WA-P`
     {pct(f["WA-P"]["mean_success"])}, `A` on 96×128 images {pct(f["A_native"]["mean_success"])}, the
     vision-free policy {pct(f["privileged"]["mean_success"])}, and the learning-curve, ensembling and

@@ -178,7 +178,7 @@ SCALES: dict[str, Scale] = {
         # narrow transformer and half-size images because the ResNet18 dominates CPU time;
         # lr 1e-4 for the backbone too, and trained BatchNorm, because it starts from
         # scratch here (no ImageNet weights offline); 3000 steps of batch 8 (1200 were far
-        # too few, see the book's evaluation chapter for the closed-loop figures).
+        # too few; the book's chapter *Course-scale results* gives the current closed-loop figures).
         act=ActPreset(
             chunk_size=20,
             n_action_steps=1,
@@ -209,8 +209,10 @@ SCALES: dict[str, Scale] = {
         # end-to-end step of batch 8), so the same minutes buy four times the batch and more
         # steps. 4000 steps of batch 32 (128 000 samples, against 24 000 end to end) were
         # chosen in closed loop on the selection seeds (uaf eval --seed-set selection) from
-        # the checkpoints of one 10 000-step run of A on cube_in_box: success rose to 4000
-        # steps and fell after it (the evaluation chapter shows the curve).
+        # the checkpoints of one 10 000-step run of A on cube_in_box, on an earlier operator's
+        # demonstrations, where success fell beyond 4000 steps; the value was kept for the
+        # current demonstrations, whose selection curve (in the book's chapter *Course-scale
+        # results*) shows no such fall.
         act_on_cached_maps={"batch_size": 32, "steps": 4000, "checkpoint_every": 1000},
         encoder=EncoderPreset(steps=900, batch_size=32),
         privileged=PRIVILEGED,

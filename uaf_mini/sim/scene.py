@@ -57,7 +57,7 @@ BOX_RGBA = {"red": (0.65, 0.25, 0.22, 1.0), "green": (0.25, 0.55, 0.28, 1.0), "b
 #: the robot's left, where the left hand picks). A scale names the region it
 #: trains on (:attr:`uaf_mini.scale.Scale.cube_region`). The borders were drawn
 #: on a map of the operator's success over a 2 cm grid
-#: (``scripts/cube_reach.py``; the evaluation chapter shows the map and the
+#: (``scripts/cube_reach.py``; the chapter *Course-scale results* shows the map and the
 #: operator's mean and lowest success inside each region):
 #:
 #: * ``workspace``: the region in which the operator reaches and mostly

@@ -378,7 +378,7 @@ def _table_i_cells(course: list[Cell]) -> list[Cell]:
     return cells
 
 
-#: The course evaluations whose GIFs the evaluation chapter shows (and so are published).
+#: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
 

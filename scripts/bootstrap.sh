@@ -284,9 +284,16 @@ case "$MODE" in
     # Two pytest-xdist workers, one test file each at a time (module fixtures are built once):
     # the tests run on one torch thread each (tests/conftest.py), so two share 2 cores well.
     workers="${UAF_TEST_WORKERS:-2}"
-    say "Unit tests (UAF_SCALE=$UAF_SCALE, $workers workers)"
+    # First the unit tests, then those marked slow (the kill tests, the sharded recording, the sweep
+    # on Ray, the handout and its graders): both always run here; `pytest -m "not slow"` is the quick
+    # local run.
+    say "Unit tests (UAF_SCALE=$UAF_SCALE, $workers workers; the slow ones follow)"
     # shellcheck disable=SC2086
-    "$VENV/bin/python" -m pytest tests -n "$workers" --dist loadfile --durations=20 ${UAF_PYTEST_ARGS:-}
+    "$VENV/bin/python" -m pytest tests -m "not slow" -n "$workers" --dist loadfile --durations=20 \
+      ${UAF_PYTEST_ARGS:-}
+    say "Slow tests (marked slow: kill tests, sharded recording, the sweep, the handout and its graders)"
+    # shellcheck disable=SC2086
+    "$VENV/bin/python" -m pytest tests -m slow -n "$workers" --dist loadfile --durations=10 ${UAF_PYTEST_ARGS:-}
     build_book
     say "All tests passed (unit tests, notebooks, strict book build)."
     ;;

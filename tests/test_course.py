@@ -110,6 +110,7 @@ def built(tmp_path_factory, smoke_bundle):
         os.environ[course.BUNDLE_ENV] = old
 
 
+@pytest.mark.slow
 def test_handout_has_every_chapter_and_a_manifest(built):
     out, manifest = built
     assert manifest["chapters"] == list(handout.CHAPTERS)
@@ -122,6 +123,7 @@ def test_handout_has_every_chapter_and_a_manifest(built):
     assert (out / "bundle" / course.MANIFEST).is_file()
 
 
+@pytest.mark.slow
 def test_student_notebooks_hold_no_solution(built):
     out, _ = built
     for chapter in handout.CHAPTERS:
@@ -142,6 +144,7 @@ def test_student_notebooks_hold_no_solution(built):
         assert not leaked, f"{chapter}: hidden tests {leaked} reached the student notebook"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chapter", handout.CHAPTERS)
 def test_solution_gets_full_marks_and_student_version_gets_none(built, chapter, tmp_path):
     out, _ = built
@@ -153,6 +156,7 @@ def test_solution_gets_full_marks_and_student_version_gets_none(built, chapter, 
     assert all(score == 0 for score, _ in stubs.values()), f"{chapter}: a stub passed hidden tests: {stubs}"
 
 
+@pytest.mark.slow
 def test_complete_grading_run_of_one_submission(built, tmp_path):
     """A student solves the first evaluation exercise only; the autograder's scores say so."""
     out, _ = built
@@ -174,6 +178,7 @@ def test_complete_grading_run_of_one_submission(built, tmp_path):
     assert all(score == 0 for name, (score, _) in scores.items() if name != "wilson"), scores
 
 
+@pytest.mark.slow
 def test_the_readmes_grading_command_works_as_written(built, tmp_path):
     """The README's command for grading one submission runs as it is printed, in a fresh folder."""
     import re

@@ -36,6 +36,9 @@ from otter.test_files import ExceptionTestFile
 from uaf_mini import course
 from uaf_mini.course import handout
 
+#: Every test here grades with the handout's autograders, which take a minute to build.
+pytestmark = pytest.mark.slow
+
 
 @dataclass(frozen=True)
 class Mutant:

@@ -52,6 +52,7 @@ def _record(root, episodes, **kw):
     return record_dataset("cube_in_box", root, episodes=episodes, image_size=SIZE, progress=False, **kw)
 
 
+@pytest.mark.slow
 def test_shards_with_failed_takes_merge_into_the_sequential_dataset(tmp_path):
     """Two workers, failed takes in every round: the merge holds the sequential episodes, in order."""
     seq = _record(tmp_path / "seq", 2, seed=5, env_options=SHORT)
@@ -84,6 +85,7 @@ def _wait_mid_second_episode(shard, proc, timeout=600):
     raise AssertionError(f"{shard} never started its second episode")
 
 
+@pytest.mark.slow
 def test_a_killed_shard_loses_only_its_episode_and_resume_completes_it(tmp_path):
     """SIGKILL one worker mid-episode: the other shard finishes, one line names the killed shard,
     and ``--resume`` completes the recording with the sequential recording's content."""

@@ -144,6 +144,7 @@ def _run(root: Path, env: dict) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow
 def test_a_killed_sweep_resumes_and_makes_each_cell_once(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT), UAF_SCALE="smoke", RAY_ADDRESS="")
     results = tmp_path / "results" / "cube_in_box"

@@ -160,6 +160,49 @@ def test_privileged_state_is_the_true_scene():
     env.close()
 
 
+def test_environment_state_is_the_cubes_current_pose_and_the_hands_offsets():
+    import mujoco
+    import numpy as np
+
+    from uaf_mini import layout, make_env
+
+    env = make_env("cube_in_box", scale="smoke", render_cameras=False)
+    env.reset(seed=3)
+    names = layout.ENV_STATE_NAMES["cube_in_box"]
+    s = env.environment_state()
+    assert s.dtype == np.float32 and s.shape == (len(names),)
+    v = dict(zip(names, s.astype(float)))
+    start = env.episode_meta["object_positions"][0]
+    np.testing.assert_allclose([v["cube_x"], v["cube_y"], v["cube_z"]], start, atol=5e-4)  # it has settled
+    yaw = env.episode_meta["cube_yaw"]
+    np.testing.assert_allclose(
+        [v["cube_yaw_sin4"], v["cube_yaw_cos4"]], [np.sin(4 * yaw), np.cos(4 * yaw)], atol=1e-5
+    )
+    for side in layout.SIDES:
+        site = env.data.site_xpos[env.task.grasp_site[side]]
+        got = [v[f"{side}_grasp_to_cube_{a}"] for a in "xyz"]
+        np.testing.assert_allclose(got, s[:3] - site, atol=1e-5)
+    # Move the cube a quarter turn plus 0.1 rad and 3 cm: the state follows it, the yaw entries see 0.1 rad.
+    j = env.model.body("cube").jntadr[0]
+    adr = env.model.jnt_qposadr[j]
+    env.data.qpos[adr : adr + 3] += (0.03, 0.0, 0.0)
+    q = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(q, np.array([0.0, 0.0, 1.0]), np.pi / 2 + 0.1)
+    env.data.qpos[adr + 3 : adr + 7] = q
+    mujoco.mj_forward(env.model, env.data)
+    moved = dict(zip(names, env.environment_state().astype(float)))
+    assert abs(moved["cube_x"] - (start[0] + 0.03)) < 1e-5
+    np.testing.assert_allclose(
+        [moved["cube_yaw_sin4"], moved["cube_yaw_cos4"]], [np.sin(0.4), np.cos(0.4)], atol=1e-5
+    )
+    assert layout.ENV_STATE_KEY not in env._observe()  # privileged: recorded, never observed
+    env.close()
+    cans = make_env("sort_cans", scale="smoke", render_cameras=False)
+    cans.reset(seed=0)
+    assert cans.environment_state() is None and "sort_cans" not in layout.ENV_STATE_NAMES
+    cans.close()
+
+
 def test_the_operator_sees_the_world_only_through_privileged_state():
     """No ``env.data``, ``env.task`` or ``env.episode_meta`` in the operator (its view is explicit)."""
     import ast

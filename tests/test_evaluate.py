@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -327,6 +328,94 @@ def test_privileged_diagnostic_trains_and_evaluates(tiny_checkpoint, tmp_path):
     )
     assert out["policy"] == "privileged" and out["trials"] == 2
     assert (tmp_path / "priv" / "run.json").is_file() and (tmp_path / "priv" / "log.csv").is_file()
+    # The dataset holds the environment state, so the rung is given the cube's current pose.
+    run = json.loads((tmp_path / "priv" / "run.json").read_text())
+    assert run["env_state_source"] == "recorded"
+    assert run["env_state"] == list(layout.ENV_STATE_NAMES["cube_in_box"])
+    # Its chunks can be executed otherwise at evaluation, as every policy's.
+    other = ev.evaluate(
+        final,
+        "cube_in_box",
+        tmp_path / "eval1",
+        trials=2,
+        batch=2,
+        scale="smoke",
+        progress=False,
+        videos=False,
+        n_action_steps=1,
+        temporal_ensemble_coeff="off",
+    )
+    assert other["execution"]["n_action_steps"] == 1 and out["execution"]["n_action_steps"] != 1
+
+
+def test_privileged_agents_read_the_current_pose_at_every_step(tiny_checkpoint, tmp_path):
+    """A checkpoint of a dataset with the environment state sees the cube move; an older one does not."""
+    from uaf_mini import make_env
+    from uaf_mini.learn.privileged import MARKER_FILE, PrivilegedAgents, train_privileged
+
+    ds = tiny_checkpoint.parent.parent / "ds"
+    train_privileged(ds, tmp_path / "priv", steps=2, progress=False, verbose=False)
+    final = tmp_path / "priv" / "final"
+    env = make_env("cube_in_box", scale="smoke", render_cameras=False)
+    obs, _ = env.reset(seed=5)
+    agents = PrivilegedAgents(final, [env])
+    agents.reset()
+    before = agents._env_state().clone()
+    adr = env.model.jnt_qposadr[env.model.body("cube").jntadr[0]]
+    env.data.qpos[adr] += 0.02
+    import mujoco
+
+    mujoco.mj_forward(env.model, env.data)
+    after = agents._env_state()
+    assert abs(float(after[0, 0] - before[0, 0]) - 0.02) < 1e-5
+    assert agents.act_batch([obs]).shape == (1, layout.ACTION_DIM)
+    # A checkpoint written before the environment state was recorded keeps the start pose.
+    marker = json.loads((final / MARKER_FILE).read_text())
+    marker.pop("env_state_source")
+    (final / MARKER_FILE).write_text(json.dumps(marker))
+    old = PrivilegedAgents(final, [env])
+    assert old.source == "start_pose"
+    env.close()
+
+
+def test_the_environment_state_is_recorded_and_masked_away(tiny_checkpoint):
+    import pyarrow.parquet as pq
+
+    from uaf_mini.ablation.masking import masked_features, masked_stats
+    from uaf_mini.dataset.metadata import load_episode_metadata
+
+    ds = tiny_checkpoint.parent.parent / "ds"
+    info = json.loads((ds / "meta" / "info.json").read_text())
+    assert info["features"][layout.ENV_STATE_KEY]["names"] == list(layout.ENV_STATE_NAMES["cube_in_box"])
+    import pandas as pd
+
+    t = pd.concat([pq.read_table(f).to_pandas() for f in sorted((ds / "data").rglob("*.parquet"))])
+    for m in load_episode_metadata(ds):  # each episode starts where its metadata puts the cube
+        first = t[t.episode_index == m["episode_index"]].iloc[0][layout.ENV_STATE_KEY]
+        np.testing.assert_allclose(first[:2], m["object_positions"][0][:2], atol=1e-4)
+    for policy in ("A", "WA-P", "S_LWA-PV_AT_A"):  # no configuration of the paper sees it
+        assert layout.ENV_STATE_KEY not in masked_features(policy, info["features"])
+    stats = json.loads((ds / "meta" / "stats.json").read_text())
+    assert layout.ENV_STATE_KEY in stats and layout.ENV_STATE_KEY not in masked_stats("A", stats)
+
+
+def test_train_takes_the_first_episodes_of_a_dataset(tiny_checkpoint, tmp_path):
+    from uaf_mini.learn import train
+    from uaf_mini.learn.privileged import train_privileged
+
+    ds = tiny_checkpoint.parent.parent / "ds"
+    kw = dict(scale="smoke", seed=0, steps=2, threads=1, progress=False, verbose=False)
+    kw["overrides"] = dict(batch_size=4, log_every=1, val_every=2, val_batches=1, checkpoint_every=2)
+    res = train.train_policy("A", ds, tmp_path / "one", episodes=1, **kw)
+    run = json.loads((tmp_path / "one" / "run.json").read_text())
+    assert run["n_episodes"] == 1 and run["dataset_episodes"] == 2 and run["episodes"] == 1
+    assert run["split"] == {"train": [0], "val": []} and res.summary["n_episodes"] == 1
+    with pytest.raises(ValueError, match="holds 2 episodes; give a number from 1 to 2"):
+        train.train_policy("A", ds, tmp_path / "three", episodes=3, **kw)
+    with pytest.raises(ValueError):  # a resume with another episode count is another run
+        train.train_policy("A", ds, tmp_path / "one", episodes=2, resume=True, **kw)
+    s = train_privileged(ds, tmp_path / "p1", steps=2, episodes=1, progress=False, verbose=False)
+    assert s["n_episodes"] == 1 and list(s["split"]["train"]) == [0] and not s["split"]["val"]
 
 
 # ------------------------------------------------------------------ one evaluation per folder

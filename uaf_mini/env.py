@@ -321,6 +321,23 @@ class G1TaskEnv(gym.Env):
             neck_base=d.xpos[self._neck_body].copy(),
         )
 
+    def environment_state(self) -> np.ndarray | None:
+        """The true object state of :data:`uaf_mini.layout.ENV_STATE_NAMES` now, float32; ``None`` for a
+        task that has none.
+
+        It is recorded beside the sensors (``observation.environment_state``) and read by the privileged
+        diagnostic only; it is not part of the observation.
+        """
+        names = layout.ENV_STATE_NAMES.get(self.task_name)
+        if names is None:
+            return None
+        d, body = self.data, self.task.obj_body[self.task.progress[0].name]
+        pos = d.xpos[body]
+        w, x, y, z = d.xquat[body]
+        yaw = float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+        rel = [pos - d.site_xpos[self.task.grasp_site[side]] for side in layout.SIDES]
+        return np.concatenate([pos, [np.sin(4 * yaw), np.cos(4 * yaw)], *rel]).astype(np.float32)
+
     # ---------------------------------------------------------- observation
     def state_parts(self) -> layout.StateParts:
         """The current sensor readings as :class:`uaf_mini.layout.StateParts`."""

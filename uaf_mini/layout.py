@@ -48,6 +48,23 @@ OVERVIEW_CAMERA = "overview"
 IMAGE_KEY_PREFIX = "observation.images."
 STATE_KEY = "observation.state"
 ACTION_KEY = "action"
+#: The simulator's true object state, recorded beside the sensors (lerobot's name for it). No
+#: configuration of the paper sees it; only the privileged diagnostic does.
+ENV_STATE_KEY = "observation.environment_state"
+#: Per task, the entries of :data:`ENV_STATE_KEY`: the object's current position, its yaw as the sine
+#: and cosine of four times the angle (the cube looks the same every quarter turn, so this is
+#: continuous where the angle itself would jump), and, per hand, the vector from the hand's grasp point
+#: (where thumb and index meet) to the object. A task absent here records no environment state.
+ENV_STATE_NAMES: dict[str, tuple[str, ...]] = {
+    "cube_in_box": (
+        "cube_x",
+        "cube_y",
+        "cube_z",
+        "cube_yaw_sin4",
+        "cube_yaw_cos4",
+        *(f"{side}_grasp_to_cube_{a}" for side in ("left", "right") for a in "xyz"),
+    ),
+}
 
 SIDES = ("left", "right")
 #: Arm joints in robot order (G1_29_JointArmIndex, per side).
@@ -198,13 +215,15 @@ class StateParts:
         return vec
 
 
-def dataset_features(image_size: tuple[int, int], use_videos: bool = False) -> dict:
+def dataset_features(image_size: tuple[int, int], use_videos: bool = False, task: str | None = None) -> dict:
     """Return the LeRobotDataset ``features`` dict of the master dataset.
 
     Args:
         image_size: ``(height, width)`` of every camera image.
         use_videos: Store cameras as ``video`` (AV1 mp4) instead of ``image``
             (PNG inside the parquet files).
+        task: The recorded task; a task in :data:`ENV_STATE_NAMES` adds its
+            :data:`ENV_STATE_KEY` (``None``: none).
     """
     h, w = image_size
     dtype = "video" if use_videos else "image"
@@ -217,4 +236,7 @@ def dataset_features(image_size: tuple[int, int], use_videos: bool = False) -> d
         }
     feats[STATE_KEY] = {"dtype": "float32", "shape": (STATE_DIM,), "names": list(STATE_NAMES)}
     feats[ACTION_KEY] = {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)}
+    names = ENV_STATE_NAMES.get(task or "")
+    if names:
+        feats[ENV_STATE_KEY] = {"dtype": "float32", "shape": (len(names),), "names": list(names)}
     return feats

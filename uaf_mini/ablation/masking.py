@@ -165,8 +165,10 @@ def masked_features(
 ) -> dict:
     """Filter a dataset ``features`` dict to one configuration.
 
-    Unselected cameras are removed, the state gets the configuration's shape
-    and names, everything else (action, index columns) is kept.
+    Unselected cameras and the simulator's environment state
+    (:data:`uaf_mini.layout.ENV_STATE_KEY`) are removed, the state gets the
+    configuration's shape and names, everything else (action, index columns)
+    is kept.
 
     Args:
         cfg: Sensor configuration or policy name.
@@ -179,6 +181,8 @@ def masked_features(
     out = {}
     for key, feat in features.items():
         if key.startswith(layout.IMAGE_KEY_PREFIX) and key not in cfg.image_keys:
+            continue
+        if key == layout.ENV_STATE_KEY:  # the simulator's truth: no configuration sees it
             continue
         feat = dict(feat)
         if key.startswith(layout.IMAGE_KEY_PREFIX) and image_size is not None:
@@ -200,7 +204,9 @@ def masked_stats(cfg: SensorConfig | str, stats: Mapping, state_names: Sequence[
     idx = state_indices(cfg, state_names).numpy()
     out: dict = {}
     for key, st in stats.items():
-        if key.startswith(layout.IMAGE_KEY_PREFIX) and key not in cfg.image_keys:
+        if (
+            key.startswith(layout.IMAGE_KEY_PREFIX) and key not in cfg.image_keys
+        ) or key == layout.ENV_STATE_KEY:
             continue
         if key == layout.STATE_KEY:
             sliced = {}

@@ -455,11 +455,9 @@ def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_act
     if target.name == "privileged":
         from uaf_mini.learn.privileged import PrivilegedAgents
 
-        if overrides:
-            raise ValueError(
-                "--ensemble and --n-action-steps do not apply to the privileged diagnostic policy"
-            )
-        return _Agents(privileged=PrivilegedAgents(target.checkpoint, []))
+        return _Agents(
+            privileged=PrivilegedAgents(target.checkpoint, [], temporal_ensemble_coeff, n_action_steps)
+        )
     if target.checkpoint is not None:
         from uaf_mini.evaluation.runner import PolicyRunner
 

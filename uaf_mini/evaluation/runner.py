@@ -12,7 +12,6 @@ implements both agent protocols of :mod:`uaf_mini.rollout`: one trial
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -23,7 +22,13 @@ import torch
 from uaf_mini import layout
 from uaf_mini.ablation.masking import mask_observation, state_indices
 from uaf_mini.ablation.naming import parse
-from uaf_mini.learn.policy import SENSOR_FILE, load_checkpoint
+from uaf_mini.learn.policy import (  # noqa: F401  (ensemble_setting: part of this module's API)
+    SENSOR_FILE,
+    chunk_execution,
+    ensemble_setting,
+    load_checkpoint,
+    set_chunk_execution,
+)
 from uaf_mini.utils.arguments import resolve_device
 from uaf_mini.utils.files import read_json
 
@@ -34,33 +39,6 @@ def read_sensor_file(checkpoint: str | Path) -> dict:
     if not path.is_file():
         return {}
     return read_json(path, "retrain or restore the checkpoint")
-
-
-def ensemble_setting(value) -> float | str | None:
-    """Check a temporal-ensembling setting: ``None`` (the checkpoint's), ``"off"``, or a coefficient.
-
-    Args:
-        value: ``None``; ``"off"`` (or ``"none"``); or a finite number of at least 0, as a
-            number or text (``--ensemble``).
-
-    Returns:
-        ``None``, ``"off"`` or the coefficient as a float.
-
-    Raises:
-        ValueError: Anything else (text that is no number, a negative, nan or inf coefficient).
-    """
-    if value is None or (isinstance(value, str) and value.strip().lower() in ("off", "none")):
-        return None if value is None else "off"
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        number = math.nan
-    if not (math.isfinite(number) and number >= 0.0):
-        raise ValueError(
-            "--ensemble takes a coefficient (a finite number of at least 0: 0 weighs every prediction "
-            f"of a step equally, lerobot's default 0.01 the older ones a little more) or 'off', got {value!r}"
-        )
-    return number
 
 
 class PolicyRunner:
@@ -143,41 +121,14 @@ class PolicyRunner:
 
     @property
     def execution(self) -> dict:
-        """How chunks are executed: ``temporal_ensemble_coeff`` and ``n_action_steps``."""
-        c = self.policy.config
-        return {
-            "temporal_ensemble_coeff": c.temporal_ensemble_coeff,
-            "n_action_steps": c.n_action_steps,
-            "chunk_size": c.chunk_size,
-        }
+        """How chunks are executed: ``temporal_ensemble_coeff``, ``n_action_steps`` and ``chunk_size``."""
+        return chunk_execution(self.policy)
 
     def set_execution(
         self, temporal_ensemble_coeff: float | str | None, n_action_steps: int | None = None
     ) -> None:
         """Switch temporal ensembling on (a coefficient) or off (``"off"``); see the class docs."""
-        from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
-
-        c = self.policy.config
-        temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
-        if n_action_steps is not None and not 1 <= int(n_action_steps) <= c.chunk_size:
-            raise ValueError(
-                f"--n-action-steps must be between 1 and {c.chunk_size} (the checkpoint's chunk size), "
-                f"got {n_action_steps}"
-            )
-        if temporal_ensemble_coeff == "off":
-            c.temporal_ensemble_coeff = None
-            c.n_action_steps = c.chunk_size if n_action_steps is None else int(n_action_steps)
-        elif temporal_ensemble_coeff is not None:
-            c.temporal_ensemble_coeff = float(temporal_ensemble_coeff)
-            c.n_action_steps = 1
-            self.policy.temporal_ensembler = ACTTemporalEnsembler(c.temporal_ensemble_coeff, c.chunk_size)
-        elif n_action_steps is not None:
-            if c.temporal_ensemble_coeff is not None:
-                raise ValueError(
-                    "--n-action-steps applies only with temporal ensembling off; add --ensemble off"
-                )
-            c.n_action_steps = int(n_action_steps)
-        self.policy.reset()
+        set_chunk_execution(self.policy, temporal_ensemble_coeff, n_action_steps)
 
     # ---------------------------------------------------------------- agent
     def reset(self, seed=None) -> None:

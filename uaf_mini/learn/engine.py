@@ -342,9 +342,16 @@ RESUMABLE_FIELDS = ("steps",)
 
 
 def run_identity(
-    policy: str, dataset_root: Path, scale: str, seed: int, preset: ActPreset, encoder: dict | None = None
+    policy: str,
+    dataset_root: Path,
+    scale: str,
+    seed: int,
+    preset: ActPreset,
+    encoder: dict | None = None,
+    episodes: int | None = None,
 ) -> dict:
-    """What must be equal for ``--resume`` to continue a run (the whole preset but ``steps``, the encoder)."""
+    """What must be equal for ``--resume`` to continue a run (the whole preset but ``steps``, the encoder,
+    the number of episodes taken from the dataset when it is limited)."""
     fixed = {k: v for k, v in preset.to_dict().items() if k not in RESUMABLE_FIELDS}
     identity = {
         "policy": policy,
@@ -354,7 +361,25 @@ def run_identity(
         "preset_fixed": fixed,
         "encoder": encoder,  # None: end to end
     }
+    if episodes is not None:  # absent for a run on the whole dataset, as in runs written before the flag
+        identity["episodes"] = int(episodes)
     return identity
+
+
+def first_episodes(total: int, episodes: int | None, dataset_root: Path) -> int:
+    """The number of episodes a run takes from the start of its dataset (``None``: all ``total``).
+
+    Raises:
+        ValueError: ``episodes`` is below 1 or above ``total``.
+    """
+    if episodes is None:
+        return int(total)
+    if not 1 <= int(episodes) <= int(total):
+        raise ValueError(
+            f"--episodes {episodes}: the dataset at {dataset_root} holds {total} episodes; "
+            f"give a number from 1 to {total}"
+        )
+    return int(episodes)
 
 
 def resolve_preset(

@@ -59,7 +59,7 @@ from uaf_mini.scale import Scale, get_scale
 #: File written next to lerobot's files in every checkpoint folder.
 SENSOR_FILE = "uaf_sensor_config.json"
 #: The environment-state input of the privileged diagnostic (:mod:`uaf_mini.learn.privileged`).
-ENV_STATE_KEY = "observation.environment_state"
+ENV_STATE_KEY = layout.ENV_STATE_KEY
 RESNET18_IMAGENET = "ResNet18_Weights.IMAGENET1K_V1"
 RESNET18_FILE = "resnet18-f37072fd.pth"  # torchvision's file name for IMAGENET1K_V1
 DOWNLOAD_ENV = "UAF_DOWNLOAD_WEIGHTS"
@@ -202,6 +202,85 @@ def act_config(
         device=device,
         **extra,
     )
+
+
+def ensemble_setting(value) -> float | str | None:
+    """Check a temporal-ensembling setting: ``None`` (the checkpoint's), ``"off"``, or a coefficient.
+
+    Args:
+        value: ``None``; ``"off"`` (or ``"none"``); or a finite number of at least 0, as a
+            number or text (``--ensemble``).
+
+    Returns:
+        ``None``, ``"off"`` or the coefficient as a float.
+
+    Raises:
+        ValueError: Anything else (text that is no number, a negative, nan or inf coefficient).
+    """
+    if value is None or (isinstance(value, str) and value.strip().lower() in ("off", "none")):
+        return None if value is None else "off"
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not (math.isfinite(number) and number >= 0.0):
+        raise ValueError(
+            "--ensemble takes a coefficient (a finite number of at least 0: 0 weighs every prediction "
+            f"of a step equally, lerobot's default 0.01 the older ones a little more) or 'off', got {value!r}"
+        )
+    return number
+
+
+def chunk_execution(policy) -> dict:
+    """How an ACT policy executes its chunks.
+
+    Returns:
+        ``temporal_ensemble_coeff``, ``n_action_steps`` and ``chunk_size`` of its config.
+    """
+    c = policy.config
+    return {
+        "temporal_ensemble_coeff": c.temporal_ensemble_coeff,
+        "n_action_steps": c.n_action_steps,
+        "chunk_size": c.chunk_size,
+    }
+
+
+def set_chunk_execution(
+    policy, temporal_ensemble_coeff: float | str | None, n_action_steps: int | None = None
+) -> None:
+    """Change how a loaded ACT policy executes its chunks (``uaf eval --ensemble / --n-action-steps``).
+
+    Args:
+        policy: A lerobot ``ACTPolicy``.
+        temporal_ensemble_coeff: ``None`` keeps the checkpoint's setting, ``"off"`` executes chunks open
+            loop (``n_action_steps`` actions per query, default the whole chunk), a coefficient
+            ensembles every step's overlapping predictions (one action per query).
+        n_action_steps: Actions executed per query, with ensembling off.
+
+    Raises:
+        ValueError: A setting out of range, or ``n_action_steps`` with ensembling on.
+    """
+    from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
+
+    c = policy.config
+    temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
+    if n_action_steps is not None and not 1 <= int(n_action_steps) <= c.chunk_size:
+        raise ValueError(
+            f"--n-action-steps must be between 1 and {c.chunk_size} (the checkpoint's chunk size), "
+            f"got {n_action_steps}"
+        )
+    if temporal_ensemble_coeff == "off":
+        c.temporal_ensemble_coeff = None
+        c.n_action_steps = c.chunk_size if n_action_steps is None else int(n_action_steps)
+    elif temporal_ensemble_coeff is not None:
+        c.temporal_ensemble_coeff = float(temporal_ensemble_coeff)
+        c.n_action_steps = 1
+        policy.temporal_ensembler = ACTTemporalEnsembler(c.temporal_ensemble_coeff, c.chunk_size)
+    elif n_action_steps is not None:
+        if c.temporal_ensemble_coeff is not None:
+            raise ValueError("--n-action-steps applies only with temporal ensembling off; add --ensemble off")
+        c.n_action_steps = int(n_action_steps)
+    policy.reset()
 
 
 def build_policy(policy_config, stats: Mapping | None = None, backbone_norm: str = "frozen"):

@@ -1,12 +1,24 @@
 """Rung 2 of the diagnostic ladder: ACT without vision, given the object's pose.
 
 A *privileged* policy sees the joint positions and the camera pan/tilt (the
-state of :math:`A`) plus the cube's initial pose from the simulator
-(``observation.environment_state``: x, y, yaw), and no image at all. It answers
-one question: are the demonstrations and the control learnable from this many
+state of :math:`A`) plus the cube's true state from the simulator
+(``observation.environment_state``), and no image at all. It answers one
+question: are the demonstrations and the control learnable from this many
 episodes when perception is perfect? If it fails too, the images are not the
 (only) bottleneck. It is a diagnostic, not one of the paper's policies, and it
 exists only for ``cube_in_box``.
+
+Which state it is given depends on the dataset:
+
+* a dataset recorded with the environment state
+  (:data:`uaf_mini.layout.ENV_STATE_NAMES`) gives the cube's *current* pose
+  and each hand's grasp point relative to it, at every frame, and the
+  evaluation reads the same from the simulator at every step
+  (:meth:`uaf_mini.env.G1TaskEnv.environment_state`): the rung is a true
+  perception ceiling;
+* an older dataset gives only the cube's *start* pose (x, y, yaw, from the
+  episode metadata), constant through the episode
+  (:data:`START_POSE_NAMES`): a cube nudged during the approach is invisible.
 
 It trains like every policy of ``uaf train``: its ACT config comes from
 :func:`uaf_mini.learn.policy.act_config` (without the cameras, with the pose as
@@ -39,12 +51,22 @@ from uaf_mini import layout
 from uaf_mini.ablation.naming import parse
 from uaf_mini.config import PRIVILEGED, ActPreset
 from uaf_mini.learn import engine
-from uaf_mini.learn.policy import ENV_STATE_KEY, act_config, build_policy, gradient_step, make_optimizer
+from uaf_mini.learn.policy import (
+    ENV_STATE_KEY,
+    act_config,
+    build_policy,
+    chunk_execution,
+    gradient_step,
+    make_optimizer,
+    set_chunk_execution,
+)
 
 logger = logging.getLogger(__name__)
 
 MARKER_FILE = "uaf_privileged.json"
-ENV_STATE_NAMES = ("cube_x", "cube_y", "cube_yaw")
+#: The environment state read from an older dataset without one: the cube's start pose.
+START_POSE_NAMES = ("cube_x", "cube_y", "cube_yaw")
+ENV_STATE_NAMES = START_POSE_NAMES  # the former name
 #: The proprioceptive part: the state of policy A (joint positions and the camera pan/tilt).
 STATE_CONFIG = "A"
 #: The policy name of the run (``uaf train --policy privileged``).
@@ -70,7 +92,13 @@ def pose_of_episode(meta: dict) -> np.ndarray:
     return np.array([x, y, meta["cube_yaw"]], dtype=np.float32)
 
 
-def _load_frames(root: Path):
+def _load_frames(root: Path, episodes: int | None = None):
+    """State, environment state, action and episode of every frame of the first ``episodes`` episodes.
+
+    Returns:
+        ``(state, env_state, action, episode, features, env_state_names, source)``; ``source`` is
+        ``"recorded"`` (the dataset's environment state) or ``"start_pose"``.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -78,11 +106,18 @@ def _load_frames(root: Path):
     from uaf_mini.dataset.metadata import load_episode_metadata
 
     info = json.loads((root / "meta" / "info.json").read_text())
+    recorded = layout.ENV_STATE_KEY in info["features"]
+    columns = [layout.STATE_KEY, layout.ACTION_KEY, "episode_index", "frame_index"]
     tables = [
-        pq.read_table(p, columns=[layout.STATE_KEY, layout.ACTION_KEY, "episode_index", "frame_index"])
+        pq.read_table(p, columns=columns + ([layout.ENV_STATE_KEY] if recorded else []))
         for p in sorted((root / "data").rglob("*.parquet"))
     ]
     t = pa.concat_tables(tables)
+    n_episodes = engine.first_episodes(int(info["total_episodes"]), episodes, root)
+    if n_episodes < int(info["total_episodes"]):
+        import pyarrow.compute as pc
+
+        t = t.filter(pc.less(t["episode_index"], n_episodes))
     n = t.num_rows
     state = np.asarray(
         t[layout.STATE_KEY].combine_chunks().flatten().to_numpy(zero_copy_only=False), np.float32
@@ -95,8 +130,16 @@ def _load_frames(root: Path):
     meta = {m["episode_index"]: m for m in load_episode_metadata(root)}
     if meta and next(iter(meta.values())).get("task") != "cube_in_box":
         raise ValueError("the privileged policy exists for cube_in_box only")
-    env_state = np.stack([pose_of_episode(meta[int(e)]) for e in ep])
-    return state[:, idx], env_state, action, ep, info["features"]
+    if recorded:
+        env_state = np.asarray(
+            t[layout.ENV_STATE_KEY].combine_chunks().flatten().to_numpy(zero_copy_only=False), np.float32
+        ).reshape(n, -1)
+        names = tuple(info["features"][layout.ENV_STATE_KEY]["names"])
+    else:
+        env_state = np.stack([pose_of_episode(meta[int(e)]) for e in ep])
+        names = START_POSE_NAMES
+    source = "recorded" if recorded else "start_pose"
+    return state[:, idx], env_state, action, ep, info["features"], names, source
 
 
 def _stats(x: np.ndarray) -> dict:
@@ -127,9 +170,12 @@ def privileged_preset(
     return engine.resolve_preset(None, preset or PRIVILEGED_PRESET, overrides, steps, cached_maps=False)
 
 
-def privileged_identity(dataset_root: str | Path, scale: str, seed: int, p: ActPreset) -> dict:
-    """What a ``--resume`` of a privileged run must match (as for every policy: the preset but ``steps``)."""
-    return engine.run_identity(POLICY, Path(dataset_root), scale, seed, p)
+def privileged_identity(
+    dataset_root: str | Path, scale: str, seed: int, p: ActPreset, episodes: int | None = None
+) -> dict:
+    """What a ``--resume`` of a privileged run must match (as for every policy: the preset but ``steps``,
+    and the episode count when it is limited)."""
+    return engine.run_identity(POLICY, Path(dataset_root), scale, seed, p, episodes=episodes)
 
 
 @dataclass
@@ -145,7 +191,10 @@ class _Run:
     prev: dict | None
     n_threads: int
     device: str = "cpu"
-    frames: Any = None  # (state, env_state, action, episode of every frame)
+    episodes: int | None = None  # the first episodes of the dataset taken (None: all)
+    frames: Any = None  # (state, env_state, action, episode of every frame, features)
+    env_state_names: tuple = ()
+    env_state_source: str = "start_pose"
     split: Any = None
     train_rows: Any = None
     val_rows: Any = None
@@ -181,6 +230,7 @@ def train_privileged(
     device: str = "cpu",
     verbose: bool = True,
     callback=None,
+    episodes: int | None = None,
 ) -> dict:
     """Train the privileged ACT on a ``cube_in_box`` master dataset, through the training engine.
 
@@ -200,6 +250,8 @@ def train_privileged(
         device: Torch device (``auto``: a GPU if there is one).
         verbose: Log what is trained.
         callback: Called as ``callback(step, info)`` after every step; may raise ``KeyboardInterrupt``.
+        episodes: Train on the first ``episodes`` episodes only (``None``: all), as ``uaf train
+            --episodes``.
 
     Returns:
         The run summary (also written to ``summary.json``).
@@ -209,7 +261,7 @@ def train_privileged(
         ValueError: A resume with other settings, or a preset field that does not apply.
         KeyboardInterrupt: On Ctrl-C; the newest checkpoint is kept.
     """
-    t = _settings(dataset_root, out_dir, seed, steps, preset, scale, resume, overrides, threads)
+    t = _settings(dataset_root, out_dir, seed, steps, preset, scale, resume, overrides, threads, episodes)
     _load(t)
     _build(t, device)
     _resume(t, resume, verbose)
@@ -218,19 +270,31 @@ def train_privileged(
     return _finish(t, command, dataset_root, out_dir)
 
 
-def _settings(dataset_root, out_dir, seed, steps, preset, scale, resume, overrides, threads) -> _Run:
+def _settings(
+    dataset_root, out_dir, seed, steps, preset, scale, resume, overrides, threads, episodes
+) -> _Run:
     """Preset, identity and run folder: what can fail before the frames are loaded."""
     from uaf_mini.scale import get_scale
 
     p = privileged_preset(preset, overrides, steps)
     sc = get_scale(scale)
     root, out = Path(dataset_root), Path(out_dir)
-    identity = privileged_identity(root, sc.name, seed, p)
+    identity = privileged_identity(root, sc.name, seed, p, episodes)
     prev = engine.check_run_dir(out, resume, identity)
     last = engine.latest_checkpoint(out / "checkpoints") if resume else None
     if last is not None and p.steps < int(last.name):
         raise engine.fewer_steps(out, int(last.name), p.steps)
-    return _Run(p, sc.name, int(seed), root, out, identity, prev, engine.resume_threads(threads, prev))
+    return _Run(
+        p,
+        sc.name,
+        int(seed),
+        root,
+        out,
+        identity,
+        prev,
+        engine.resume_threads(threads, prev),
+        episodes=episodes,
+    )
 
 
 def _load(t: _Run) -> None:
@@ -238,7 +302,9 @@ def _load(t: _Run) -> None:
     from uaf_mini.ablation.masking import split_episodes
     from uaf_mini.dataset.metadata import recording_info
 
-    state, env_state, action, ep, features = _load_frames(t.root)
+    state, env_state, action, ep, features, t.env_state_names, t.env_state_source = _load_frames(
+        t.root, t.episodes
+    )
     t.frames = (state, env_state, action, ep, features)
     t.split = split_episodes(int(ep.max()) + 1, t.p.val_fraction, t.seed)
     t.train_rows = np.nonzero(np.isin(ep, t.split.train))[0]
@@ -314,9 +380,14 @@ def _write_run_info(t: _Run, verbose: bool) -> None:
     t.out.mkdir(parents=True, exist_ok=True)
     info = {
         **t.identity,
-        "description": "no camera; the joint state of A and the cube's start pose",
+        "description": (
+            "no camera; the joint state of A and the cube's current pose"
+            if t.env_state_source == "recorded"
+            else "no camera; the joint state of A and the cube's start pose"
+        ),
         "state_config": STATE_CONFIG,
-        "env_state": list(ENV_STATE_NAMES),
+        "env_state": list(t.env_state_names),
+        "env_state_source": t.env_state_source,
         "n_episodes": int(len(t.ends)),
         "split": asdict(t.split),
         "train_frames": int(len(t.train_rows)),
@@ -359,7 +430,8 @@ def _save_files(t: _Run, directory: Path) -> None:
     engine.save_policy_files(directory, t.policy, t.pre, t.post)
     marker = {
         "state_config": STATE_CONFIG,
-        "env_state": list(ENV_STATE_NAMES),
+        "env_state": list(t.env_state_names),
+        "env_state_source": t.env_state_source,
         "task": "cube_in_box",
         "dataset": str(t.root.resolve()),
     }
@@ -432,6 +504,7 @@ def _finish(t: _Run, command: str | None, dataset_root, out_dir) -> dict:
         "final_val_l1": t.last_val,
         "train_frames": int(len(t.train_rows)),
         "n_episodes": int(len(t.ends)),
+        "env_state_source": t.env_state_source,
         "preset": t.p.to_dict(),
         "split": asdict(t.split),
         "device": t.device,
@@ -455,42 +528,53 @@ def is_privileged(checkpoint: str | Path) -> bool:
 class PrivilegedAgents:
     """The privileged checkpoint as the batched agent of a group of environments.
 
-    Reads each environment's episode metadata at reset: the cube's initial
-    pose, which no real robot policy would have.
+    A checkpoint trained on a recorded environment state reads each environment's
+    :meth:`~uaf_mini.env.G1TaskEnv.environment_state` at every step (the cube's current pose);
+    an older one reads the episode metadata at reset (the cube's start pose). No real robot
+    policy would have either.
     """
 
     cameras: tuple[str, ...] = ()
 
-    def __init__(self, checkpoint: str | Path, envs) -> None:
+    def __init__(
+        self, checkpoint: str | Path, envs, temporal_ensemble_coeff=None, n_action_steps: int | None = None
+    ) -> None:
 
         from uaf_mini.ablation.masking import state_indices
         from uaf_mini.learn.policy import load_checkpoint
+        from uaf_mini.utils.files import read_json
 
         self.policy, self.pre, self.post = load_checkpoint(checkpoint)
         self.policy.eval()
         self.envs = list(envs)
+        marker = read_json(Path(checkpoint) / MARKER_FILE, "train the privileged policy again")
+        self.source = marker.get("env_state_source", "start_pose")  # checkpoints written before it
+        if temporal_ensemble_coeff is not None or n_action_steps is not None:
+            set_chunk_execution(self.policy, temporal_ensemble_coeff, n_action_steps)
         self.index = state_indices(parse(STATE_CONFIG))
         self.inference_s = 0.0
         self.inference_calls = 0
 
     @property
     def execution(self) -> dict:
-        c = self.policy.config
-        return {
-            "temporal_ensemble_coeff": c.temporal_ensemble_coeff,
-            "n_action_steps": c.n_action_steps,
-            "chunk_size": c.chunk_size,
-        }
+        """How chunks are executed (:func:`uaf_mini.learn.policy.chunk_execution`)."""
+        return chunk_execution(self.policy)
 
     def reset(self, seeds=None) -> None:
         self.policy.reset()
-        self.env_state = torch.from_numpy(np.stack([pose_of_episode(e.episode_meta) for e in self.envs]))
+        if self.source == "start_pose":
+            self.env_state = torch.from_numpy(np.stack([pose_of_episode(e.episode_meta) for e in self.envs]))
+
+    def _env_state(self) -> torch.Tensor:
+        if self.source == "start_pose":
+            return self.env_state
+        return torch.from_numpy(np.stack([e.environment_state() for e in self.envs]))
 
     @torch.no_grad()
     def act_batch(self, observations) -> np.ndarray:
         t = time.perf_counter()
         state = torch.from_numpy(np.stack([np.asarray(o[layout.STATE_KEY]) for o in observations]))
-        batch = {layout.STATE_KEY: state.index_select(-1, self.index), ENV_STATE_KEY: self.env_state}
+        batch = {layout.STATE_KEY: state.index_select(-1, self.index), ENV_STATE_KEY: self._env_state()}
         out = self.post(self.policy.select_action(self.pre(batch))).reshape(-1, layout.ACTION_DIM).numpy()
         self.inference_s += time.perf_counter() - t
         self.inference_calls += 1

@@ -214,6 +214,7 @@ def train_policy(
     callback: Callable[[int, dict], None] | None = None,
     device: str = "cpu",
     encoder: str | Path | None = None,
+    episodes: int | None = None,
 ) -> TrainResult:
     """Train one policy of the ablation on the master dataset.
 
@@ -239,6 +240,10 @@ def train_policy(
             backbone is that frozen encoder, and training reads its cached
             ``layer4`` maps instead of the images (lever (a) of the course
             recipe). ``None``: end to end.
+        episodes: Train on the first ``episodes`` episodes of the dataset only (its nested subsets
+            make a data-scaling curve); the validation episodes are split off them. The
+            normalisation statistics stay the whole dataset's (lerobot's ``stats.json``). ``None``:
+            every episode.
 
     Returns:
         A :class:`TrainResult`.
@@ -250,7 +255,18 @@ def train_policy(
         KeyboardInterrupt: On Ctrl-C; the newest checkpoint is kept.
     """
     t = _settings(
-        policy_name, dataset_root, out_dir, scale, seed, steps, resume, preset, overrides, threads, encoder
+        policy_name,
+        dataset_root,
+        out_dir,
+        scale,
+        seed,
+        steps,
+        resume,
+        preset,
+        overrides,
+        threads,
+        encoder,
+        episodes,
     )
     _load_data(t, device, verbose)
     _build(t)
@@ -301,10 +317,22 @@ class _Session:
     encoder_dir: Path | None = None
     encoder_info: dict | None = None
     features: Any = None
+    episodes: int | None = None  # the first episodes of the dataset taken (None: all)
 
 
 def _settings(
-    policy_name, dataset_root, out_dir, scale, seed, steps, resume, preset, overrides, threads, encoder
+    policy_name,
+    dataset_root,
+    out_dir,
+    scale,
+    seed,
+    steps,
+    resume,
+    preset,
+    overrides,
+    threads,
+    encoder,
+    episodes,
 ) -> _Session:
     """Settings and run folder: what can fail before any data is loaded."""
     cfg = as_config(policy_name)
@@ -317,12 +345,13 @@ def _settings(
 
         enc_info = read_info(encoder)
         enc_id = {"dir": str(Path(encoder).resolve()), "backbone_sha256": enc_info["backbone_sha256"]}
-    identity = run_identity(str(cfg), dataset_root, sc.name, seed, p, enc_id)
+    identity = run_identity(str(cfg), dataset_root, sc.name, seed, p, enc_id, episodes)
     prev = check_run_dir(run_dir, resume, identity)
     last = latest_checkpoint(run_dir) if resume else None
     if last is not None and p.steps < int(last.name):  # before any data or model is loaded
         raise fewer_steps(run_dir, int(last.name), p.steps)
     t = _Session(cfg, sc, p, int(seed), dataset_root, run_dir, identity, prev, resume_threads(threads, prev))
+    t.episodes = episodes
     if encoder is not None:
         t.encoder_dir, t.encoder_info = Path(encoder), enc_info
     return t
@@ -347,7 +376,8 @@ def _load_data(t: _Session, device: str, verbose: bool) -> None:
 
     cfg, p, meta = t.cfg, t.p, open_dataset(t.dataset_root)
     check_streams(cfg, meta.features, where=f"the dataset at {t.dataset_root}")
-    split = split_episodes(meta.total_episodes, p.val_fraction, t.seed)
+    n_episodes = engine.first_episodes(meta.total_episodes, t.episodes, t.dataset_root)
+    split = split_episodes(n_episodes, p.val_fraction, t.seed)
     lengths = dict(zip(meta.episodes["episode_index"], meta.episodes["length"]))
     train_frames = sum(int(lengths.get(e, 0)) for e in split.train)
     if train_frames < p.batch_size:  # before the frames are loaded
@@ -367,6 +397,7 @@ def _load_data(t: _Session, device: str, verbose: bool) -> None:
         verbose=verbose,
         image_size=t.image_size,
         images=t.encoder_dir is None,
+        episodes=None if t.episodes is None else range(n_episodes),
     )
     if t.encoder_dir is not None:
         _attach_feature_cache(t, verbose)
@@ -461,7 +492,8 @@ def _write_run_info(t: _Session, verbose: bool) -> None:
         "cameras": list(cfg.cameras),
         "state_dim": cfg.state_dim,
         "state_names": list(cfg.state_names),
-        "n_episodes": meta.total_episodes,
+        "n_episodes": len(t.data.episodes),
+        "dataset_episodes": meta.total_episodes,
         "split": asdict(t.split),
         "train_frames": int(len(t.train_rows)),
         "val_frames": int(len(t.val_rows_all)),
@@ -545,6 +577,7 @@ def _finish(t: _Session, verbose: bool) -> TrainResult:
     summary = {
         **{k: run_info[k] for k in ("policy", "description", "scale", "seed", "state_dim", "tokens")},
         "n_cameras": len(cfg.cameras),
+        "n_episodes": run_info["n_episodes"],
         "parameters": run_info["parameters"]["total"],
         "steps": step,
         "batch_size": t.p.batch_size,
@@ -674,7 +707,12 @@ def _privileged_cli(args) -> int:
             "start pose); use a cube_in_box dataset recorded with uaf record"
         )
     check_folder_arg(out, "--out", "the training run")
-    check_run_dir(out, args.resume, privileged.privileged_identity(dataset, sc.name, args.seed, p))
+    info = _check_dataset_arg(dataset)
+    if args.episodes is not None:
+        engine.first_episodes(int(info.get("total_episodes", 0)), args.episodes, dataset)
+    check_run_dir(
+        out, args.resume, privileged.privileged_identity(dataset, sc.name, args.seed, p, args.episodes)
+    )
     from uaf_mini.utils.manifest import command_line
 
     s = privileged.train_privileged(
@@ -689,6 +727,7 @@ def _privileged_cli(args) -> int:
         overrides=overrides,
         threads=args.threads,
         device=args.device or "cpu",
+        episodes=args.episodes,
     )
     print(
         f"privileged: {s['steps']} steps in {s['wall_time_s'] / 60:.1f} min, L1 {s['first_l1']:.3f} -> "
@@ -716,6 +755,8 @@ def _run_cli(args) -> int:
     for n in names:
         check_streams(as_config(n), info["features"], where=f"the dataset at {dataset}")
     check_folder_arg(out, "--out", "the training run")
+    if args.episodes is not None:  # before the first run trains
+        engine.first_episodes(int(info.get("total_episodes", 0)), args.episodes, dataset)
     if args.encoder is not None:
         from uaf_mini.learn.encoder import read_info
 
@@ -736,6 +777,7 @@ def _run_cli(args) -> int:
             progress=not args.no_progress,
             device=args.device or "cpu",
             encoder=args.encoder,
+            episodes=args.episodes,
         )
     return 0
 
@@ -767,6 +809,12 @@ def add_cli(subparsers) -> None:
     p.add_argument("--scale", default=None, help="smoke | course | paper (default: $UAF_SCALE or course)")
     p.add_argument("--seed", type=non_negative_int, default=0)
     p.add_argument("--steps", type=positive_int, default=None, help=flag_help("steps"))
+    p.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=None,
+        help="train on the first N episodes of the dataset only (a data-scaling point; default: all)",
+    )
     p.add_argument(
         "--threads", type=positive_int, default=None, help="torch threads (default: all cores, max 8)"
     )

@@ -400,7 +400,13 @@ def _create_dataset(s: RecordingSettings, env, identity: dict):
         root.rmdir()  # empty (checked before); lerobot creates it itself
     root.parent.mkdir(parents=True, exist_ok=True)
     ds = open_master_dataset(
-        root, s.repo_id, create=True, fps=env.fps, image_size=env.image_size, use_videos=s.use_videos
+        root,
+        s.repo_id,
+        create=True,
+        fps=env.fps,
+        image_size=env.image_size,
+        use_videos=s.use_videos,
+        task=s.task,
     )
     (root / RECORDING_FILE).write_text(
         json.dumps(
@@ -470,9 +476,12 @@ def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int,
 
     task_string = TASK_STRINGS[s.task]
     seed = episode_seed(s.seed, take)
+    with_env_state = layout.ENV_STATE_KEY in ds.features  # a dataset recorded before it has none
 
     def store(obs, action, info):
         frame = {key: obs[key] for key in obs}
+        if with_env_state:  # the object's true pose, at the time of the observation
+            frame[layout.ENV_STATE_KEY] = env.environment_state()
         frame[layout.ACTION_KEY] = np.asarray(action, dtype=np.float32)
         frame["task"] = task_string
         ds.add_frame(frame)
@@ -532,6 +541,7 @@ def open_master_dataset(
     fps: int | None = None,
     image_size=None,
     use_videos: bool = False,
+    task: str | None = None,
 ):
     """Create a master dataset in ``root``, or reopen it to add episodes.
 
@@ -545,6 +555,8 @@ def open_master_dataset(
         fps: Recording rate.
         image_size: ``(height, width)`` of the six cameras.
         use_videos: Store cameras as video instead of PNG.
+        task: The task recorded (its environment state is a feature, see
+            :func:`uaf_mini.layout.dataset_features`).
     """
     from lerobot.datasets import LeRobotDataset
 
@@ -555,7 +567,7 @@ def open_master_dataset(
     return LeRobotDataset.create(
         repo_id,
         fps=fps,
-        features=layout.dataset_features(image_size, use_videos=use_videos),
+        features=layout.dataset_features(image_size, use_videos=use_videos, task=task),
         root=root,
         robot_type=layout.ROBOT_TYPE,
         use_videos=use_videos,

@@ -91,6 +91,18 @@ def test_shared_prerequisites_are_planned_once():
         (dict(steps=100, checkpoint=200), "cell 'x': checkpoint: step 200 is past the run's 100 steps"),
         (dict(overrides=(("no_such_field", 1),)), "cell 'x': overrides:"),
         (dict(cube_region="moon"), "cell 'x': cube_region:"),
+        (dict(ensemble="lots"), "cell 'x': ensemble: --ensemble takes a coefficient"),
+        (
+            dict(ensemble="0.01", n_action_steps=2),
+            "cell 'x': n_action_steps: applies only with ensemble 'off'",
+        ),
+        (dict(n_action_steps=0), "cell 'x': n_action_steps: 0 is not a positive integer"),
+        (dict(master=100, demos=200), "cell 'x': demos: 200 exceeds the 100 episodes of the master dataset"),
+        (
+            dict(recipe="encoder", master=100, demos=50),
+            "cell 'x': demos: the encoder is trained on the whole",
+        ),
+        (dict(policy="expert", master=100), "cell 'x': policy: the operator (expert) is not trained"),
     ],
 )
 def test_a_bad_cell_is_refused_with_one_line_naming_the_field(kwargs, message):
@@ -98,6 +110,24 @@ def test_a_bad_cell_is_refused_with_one_line_naming_the_field(kwargs, message):
     with pytest.raises(CellError) as err:
         Cell(**args)
     assert str(err.value).startswith(message) and "\n" not in str(err.value)
+
+
+def test_a_data_scaling_point_trains_on_the_first_episodes_of_one_shared_master_dataset():
+    from uaf_mini.experiments.registry import CEILING_DEMOS, ceiling_steps
+
+    cells = select(patterns=["ceiling"], seeds=[0])
+    points = {c.demos or c.master: c for c in cells if "@" not in c.name and c.ensemble is None}
+    assert sorted(points) == sorted(CEILING_DEMOS)
+    steps, _ = plan(cells, Path("w"))
+    assert [s.kind for s in steps].count("record") == 1  # one recording serves every point
+    small = points[15]
+    assert small.train_command(Path("w"))[-4:] == ["--steps", "1000", "--episodes", "15"]
+    assert small.dataset(Path("w")) == Path("w/cube_in_box@242") == points[242].dataset(Path("w"))
+    assert small.record_command(Path("w"))[-2:] == ["--episodes", "242"]
+    assert [ceiling_steps(n) for n in (15, 30, 60, 120, 242)] == [1000, 1500, 3000, 6000, 12000]
+    ens = next(c for c in cells if c.name.endswith("_exec1"))
+    assert ens.eval_command(Path("w"))[-5:] == ["--ensemble", "off", "--n-action-steps", "1", "--no-video"]
+    assert {c.seed_set for c in cells} == {"selection"}  # the recipe is chosen before the evaluation seeds
 
 
 def test_duplicate_names_and_twins_are_refused():

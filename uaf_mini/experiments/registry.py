@@ -51,12 +51,19 @@ class Cell:
         trials: Evaluation trials.
         recipe: One of :data:`RECIPES` (``expert``/``privileged`` follow from the policy).
         seed: Training seed.
-        demos: Demonstrations: the first ``demos`` episodes of the task's master dataset
-            (``None``: all of the scale's episodes).
+        demos: Demonstrations: training takes the first ``demos`` episodes of the master dataset
+            (``uaf train --episodes``; ``None``: all of them).
+        master: Episodes recorded in the master dataset (``None``: the scale's). Cells with the same
+            ``master`` share one recording, so the ``demos`` of a data-scaling curve are nested
+            subsets of it.
         steps: Training steps (``None``: the recipe's preset).
         checkpoint: Step of the checkpoint evaluated (``None``: the final one).
         overrides: Preset fields set otherwise, as ``(field, value)`` pairs.
         seed_set: ``evaluation`` (reported results) or ``selection`` (choosing a setting).
+        ensemble: How the evaluation executes the chunks: ``None`` (the checkpoint's setting),
+            ``"off"`` or a temporal-ensembling coefficient (``uaf eval --ensemble``).
+        n_action_steps: Actions executed per query with ensembling off (``uaf eval
+            --n-action-steps``; ``None``: the checkpoint's).
         cube_region: ``None`` (the scale's region) or ``held_out``.
         video: Whether the evaluation writes its two GIFs.
         shown: Whether its GIFs are published with it (the book shows them); the others stay in the
@@ -73,10 +80,13 @@ class Cell:
     recipe: str = "end_to_end"
     seed: int = 0
     demos: int | None = None
+    master: int | None = None
     steps: int | None = None
     checkpoint: int | None = None
     overrides: tuple[tuple[str, object], ...] = ()
     seed_set: str = "evaluation"
+    ensemble: str | None = None
+    n_action_steps: int | None = None
     cube_region: str | None = None
     video: bool = True
     shown: bool = False
@@ -104,21 +114,40 @@ class Cell:
                 raise bad("policy", f"{first} (uaf train --help shows the policy-name grammar)") from None
             if self.recipe not in RECIPES[:2]:
                 raise bad("recipe", f"unknown recipe {self.recipe!r}; use end_to_end or encoder")
-        for name in ("trials", "seed", "demos", "steps", "checkpoint"):
+        for name in ("trials", "seed", "demos", "master", "steps", "checkpoint", "n_action_steps"):
             v = getattr(self, name)
-            if v is None and name in ("demos", "steps", "checkpoint"):
+            if v is None and name != "trials" and name != "seed":
                 continue
             if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "seed" else 1):
                 why = "a non-negative integer" if name == "seed" else "a positive integer"
                 raise bad(name, f"{v!r} is not {why}")
-        full = get_scale(self.scale).episodes[self.task]
+        full = self.master_episodes
         if self.demos is not None and self.demos > full:
-            raise bad("demos", f"{self.demos} exceeds the {full} episodes of the {self.scale} master dataset")
-        if self.recipe == "expert" and (self.steps or self.checkpoint or self.overrides or self.demos):
+            raise bad("demos", f"{self.demos} exceeds the {full} episodes of the master dataset")
+        if self.recipe == "expert" and (
+            self.steps or self.checkpoint or self.overrides or self.demos or self.master
+        ):
             raise bad(
                 "policy",
-                "the operator (expert) is not trained: give no steps, checkpoint, demos or overrides",
+                "the operator (expert) is not trained: give no steps, checkpoint, demos, master or overrides",
             )
+        if self.recipe == "encoder" and self.demos is not None and self.demos < full:
+            raise bad(
+                "demos",
+                "the encoder is trained on the whole master dataset, so a policy on it would see more "
+                "demonstrations than its demos; record a master dataset of that size (master) instead",
+            )
+        if self.ensemble is not None:
+            from uaf_mini.learn.policy import ensemble_setting
+
+            try:
+                ensemble_setting(self.ensemble)
+            except ValueError as err:
+                raise bad("ensemble", str(err)) from None
+            if self.n_action_steps is not None and str(self.ensemble).lower() != "off":
+                raise bad("n_action_steps", "applies only with ensemble 'off'")
+        if self.recipe == "expert" and (self.ensemble is not None or self.n_action_steps is not None):
+            raise bad("ensemble", "the operator executes no chunks")
         if self.checkpoint is not None and self.checkpoint > self.train_steps:
             raise bad("checkpoint", f"step {self.checkpoint} is past the run's {self.train_steps} steps")
         for pair in self.overrides:
@@ -136,6 +165,11 @@ class Cell:
             object.__setattr__(self, "run", self.name)
 
     # -- what the cell trains ---------------------------------------------------------------
+    @property
+    def master_episodes(self) -> int:
+        """The episodes of the cell's master dataset (``master``, or the scale's)."""
+        return self.master if self.master is not None else get_scale(self.scale).episodes[self.task]
+
     @property
     def trained(self) -> bool:
         """Whether the cell needs a training run (every recipe but the operator's)."""
@@ -159,6 +193,7 @@ class Cell:
             self.recipe,
             self.seed,
             self.demos,
+            self.master,
             self.steps,
             self.overrides,
         )
@@ -178,8 +213,8 @@ class Cell:
         )
 
     def dataset(self, work: Path) -> Path:
-        """The master dataset (or its first ``demos`` episodes, recorded with the same seed)."""
-        return work / (self.task if self.demos is None else f"{self.task}@{self.demos}demos")
+        """The master dataset: the scale's (``<task>``) or one of ``master`` episodes (``<task>@N``)."""
+        return work / (self.task if self.master is None else f"{self.task}@{self.master}")
 
     def encoder(self, work: Path) -> Path:
         return work / "encoder" / self.dataset(work).name
@@ -198,7 +233,7 @@ class Cell:
     # -- how it is made ---------------------------------------------------------------------
     def record_command(self, work: Path) -> list[str]:
         cmd = ["uaf", "record", "--task", self.task, "--scale", self.scale, "--root", str(self.dataset(work))]
-        return cmd + ([] if self.demos is None else ["--episodes", str(self.demos)])
+        return cmd + ([] if self.master is None else ["--episodes", str(self.master)])
 
     def encoder_command(self, work: Path) -> list[str]:
         ds, enc = self.dataset(work), self.encoder(work)
@@ -220,6 +255,8 @@ class Cell:
         cmd += ["--seed", str(self.seed), "--out", str(self.run_dir(work)), "--no-progress"]
         if self.steps is not None:
             cmd += ["--steps", str(self.steps)]
+        if self.demos is not None:
+            cmd += ["--episodes", str(self.demos)]
         if self.recipe == "encoder":
             cmd += ["--encoder", str(self.encoder(work))]
         for name, value in self.overrides:
@@ -232,6 +269,10 @@ class Cell:
         cmd += ["--trials", str(self.trials), "--out", str(self.eval_dir(work)), "--no-progress"]
         if self.seed_set != "evaluation":
             cmd += ["--seed-set", self.seed_set]
+        if self.ensemble is not None:
+            cmd += ["--ensemble", str(self.ensemble)]
+        if self.n_action_steps is not None:
+            cmd += ["--n-action-steps", str(self.n_action_steps)]
         if self.cube_region:
             cmd += ["--cube-region", self.cube_region]
         if not self.video:
@@ -378,6 +419,75 @@ def _table_i_cells(course: list[Cell]) -> list[Cell]:
     return cells
 
 
+# --- what limits imitation when perception is perfect (the privileged rung) -------------------
+#: The cube master dataset of the ceiling diagnosis and the data-scaling curves: the paper's 242
+#: demonstrations, recorded with the environment state (the cube's current pose).
+CEILING_MASTER = 242
+#: Demonstration counts of the privileged rung's data-scaling curve (nested: the first N episodes).
+CEILING_DEMOS = (15, 30, 60, 120, 242)
+#: The order they are made in: the largest and the smallest first.
+CEILING_ORDER = (242, 15, 60, 120, 30)
+#: Gradient steps per demonstration: the steps grow with the data (about 55 passes over it at
+#: batch 32); every run's checkpoints also give the curve at fixed steps.
+CEILING_STEPS_PER_DEMO = 50
+CEILING_SEEDS = (0, 1)
+#: Closed-loop execution of the largest run's chunks, besides its own (10 of 20 actions open loop).
+CEILING_EXECUTIONS = {"exec1": ("off", 1), "exec5": ("off", 5), "exec20": ("off", 20), "ens": ("0.01", None)}
+
+
+def ceiling_steps(demos: int) -> int:
+    """The training steps of a data-scaling point: :data:`CEILING_STEPS_PER_DEMO` per demonstration,
+    rounded to the checkpoint interval of 500 (at least one interval)."""
+    return max(500, 500 * round(CEILING_STEPS_PER_DEMO * demos / 500))
+
+
+def _ceiling_cells() -> list[Cell]:
+    """The privileged rung on the current cube pose: data scaling (steps in proportion), the steps of
+    the largest run read at its checkpoints, and how its chunks are executed; all on the selection
+    seeds, so that the recipe is chosen before the evaluation seeds are used."""
+    g = ("ceiling",)
+    base = dict(
+        task="cube_in_box", policy="privileged", master=CEILING_MASTER, seed_set="selection", video=False
+    )
+    cells = []
+    for seed in CEILING_SEEDS:
+        for n in CEILING_ORDER:
+            run = f"priv_n{n}_s{seed}"
+            steps = ceiling_steps(n)
+            demos = None if n == CEILING_MASTER else n
+            cells.append(Cell(run, trials=50, seed=seed, demos=demos, steps=steps, run=run, groups=g, **base))
+            if n == CEILING_MASTER:
+                for k in (steps // 4, steps // 2):
+                    cells.append(
+                        Cell(
+                            f"{run}@{k}",
+                            trials=50,
+                            seed=seed,
+                            steps=steps,
+                            checkpoint=k,
+                            run=run,
+                            groups=g,
+                            **base,
+                        )
+                    )
+                if seed == CEILING_SEEDS[0]:
+                    for tag, (ens, n_act) in CEILING_EXECUTIONS.items():
+                        cells.append(
+                            Cell(
+                                f"{run}_{tag}",
+                                trials=50,
+                                seed=seed,
+                                steps=steps,
+                                run=run,
+                                groups=g,
+                                ensemble=ens,
+                                n_action_steps=n_act,
+                                **base,
+                            )
+                        )
+    return cells
+
+
 #: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
@@ -387,7 +497,7 @@ def _build() -> list[Cell]:
     campaign = _table_i_cells(course)
     shared = {c.name for c in campaign} & {c.name for c in course}
     merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]
-    return validate(merged + [c for c in campaign if c.name not in shared])
+    return validate(merged + [c for c in campaign if c.name not in shared] + _ceiling_cells())
 
 
 #: The single list of experiments.

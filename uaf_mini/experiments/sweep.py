@@ -98,17 +98,11 @@ class Step:
         f = Path(self.cwd) / self.folder
         if self.kind == "record":
             log = f / "meta" / "uaf_episodes.jsonl"
-            want = self.cell.demos or _episodes(self.cell)
+            want = self.cell.master_episodes
             return log.is_file() and len(log.read_text().splitlines()) >= want
         if self.kind == "encoder":
             return (f / "encoder.json").is_file() and (f / "features" / "cam_right_active.npy").is_file()
         return (f / "summary.json").is_file()
-
-
-def _episodes(cell: Cell) -> int:
-    from uaf_mini.scale import get_scale
-
-    return get_scale(cell.scale).episodes[cell.task]
 
 
 def plan(cells: list[Cell], work: Path) -> tuple[list[Step], dict[str, list[str]]]:
@@ -257,14 +251,15 @@ def _publish_prerequisites(cell: Cell, work: Path, results: Path) -> None:
     """The records of the task's master dataset and encoder beside its cells (not their frames or weights)."""
     task = results / cell.task
     meta = cell.dataset(work) / "meta"
-    if cell.demos is None and (meta / "uaf_recording.json").is_file():
+    suffix = "" if cell.master is None else f"@{cell.master}"
+    if (meta / "uaf_recording.json").is_file():
         names = ("info.json", "uaf_recording.json", "uaf_episodes.jsonl", "uaf_skipped_takes.jsonl")
         recording = json.loads((meta / "uaf_recording.json").read_text())
-        _copy_record({n: meta / n for n in names}, _dataset_manifest(recording), task / "dataset")
+        _copy_record({n: meta / n for n in names}, _dataset_manifest(recording), task / f"dataset{suffix}")
     enc = cell.encoder(work)
-    if cell.recipe == "encoder" and cell.demos is None and (enc / "encoder.json").is_file():
+    if cell.recipe == "encoder" and (enc / "encoder.json").is_file():
         files = {n: enc / n for n in ("encoder.json", "log.csv")}
-        _copy_record(files, _manifest_of(enc / "encoder.json"), task / "encoder")
+        _copy_record(files, _manifest_of(enc / "encoder.json"), task / f"encoder{suffix}")
 
 
 def publish(cell: Cell, work: Path, results: Path) -> Path:

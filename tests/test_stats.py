@@ -1,0 +1,101 @@
+"""The campaign's statistics: nested bootstrap, probability of improvement, named tests and power."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uaf_mini.analysis import stats
+
+
+def test_row_summary_is_the_mean_of_seed_means_with_an_interval_around_it():
+    rows = [[1, 0, 1, 1], [0, 0, 1, 0], [1, 1, 1, 1, 1, 1]]
+    s = stats.row_summary(rows, seed=3)
+    assert s.per_seed == (0.75, 0.25, 1.0) and s.trials == (4, 4, 6)
+    assert s.mean == pytest.approx(2.0 / 3.0)
+    assert s.ci95[0] < s.mean < s.ci95[1]
+    assert stats.row_summary(rows, seed=3) == s  # the same seed gives the same interval
+    flat = stats.row_summary([[1, 1, 1], [1, 1]])
+    assert flat.ci95 == (1.0, 1.0)
+
+
+def test_the_nested_interval_carries_the_variance_between_seeds():
+    """Same pooled trials, different seed structure: seeds that disagree give a much wider interval."""
+    agree = [[0, 1] * 25, [0, 1] * 25, [0, 1] * 25]
+    disagree = [[1] * 50, [0] * 50, [0, 1] * 25]
+    assert np.mean(np.concatenate(agree)) == np.mean(np.concatenate(disagree))
+    wa = np.diff(stats.row_summary(agree).ci95)[0]
+    wd = np.diff(stats.row_summary(disagree).ci95)[0]
+    assert wd > 3 * wa
+
+
+def test_probability_of_improvement():
+    ones, zeros = [[1.0] * 10] * 3, [[0.0] * 10] * 3
+    assert stats.probability_of_improvement(ones, zeros, n_boot=50).p == 1.0
+    assert stats.probability_of_improvement(zeros, ones, n_boot=50).p == 0.0
+    same = stats.probability_of_improvement(ones, ones, n_boot=50)
+    assert same.p == 0.5 and same.ci95 == (0.5, 0.5)  # ties count one half
+    rng = np.random.default_rng(0)
+    x = [rng.uniform(0.2, 1.0, 30) for _ in range(3)]
+    y = [rng.uniform(0.0, 0.8, 30) for _ in range(3)]
+    xy, yx = (
+        stats.probability_of_improvement(x, y, n_boot=200),
+        stats.probability_of_improvement(y, x, n_boot=200),
+    )
+    assert xy.p + yx.p == pytest.approx(1.0)
+    assert 0.5 < xy.p and xy.ci95[0] < xy.p < xy.ci95[1]
+
+
+def test_named_tests_tell_clear_differences_from_none():
+    a = [[1.0] * 25 + [0.0] * 5] * 2
+    b = [[1.0] * 5 + [0.0] * 25] * 2
+    t = stats.named_tests(a, b, n_resamples=999)
+    assert t["barnard"]["completed"] == [50, 10] and t["barnard"]["trials"] == [60, 60]
+    assert t["barnard"]["p_value"] < 1e-6 and t["permutation"]["p_value"] < 0.01
+    assert t["permutation"]["difference"] == pytest.approx(40 / 60)
+    same = stats.named_tests(a, a, n_resamples=999)
+    assert same["barnard"]["p_value"] > 0.9 and same["permutation"]["p_value"] > 0.9
+    # partial credit: completion given separately
+    c = stats.named_tests([[0.9, 0.5]], [[0.9, 0.5]], x_completed=[[1, 0]], y_completed=[[0, 0]])
+    assert c["barnard"]["completed"] == [1, 0]
+
+
+def test_the_minimum_detectable_difference_has_its_stated_power():
+    """Simulate two rows that differ by the MDD: a z-test on their seed means rejects ~80 % of the time."""
+    sb, sw, k, n = 0.01, 0.2, 3, 50
+    mdd = stats.minimum_detectable_difference(sb, sw, k, n)
+    assert mdd == pytest.approx((1.959964 + 0.841621) * np.sqrt(2 * (sb / k + sw / (k * n))), rel=1e-5)
+    rng = np.random.default_rng(1)
+    se = np.sqrt(2 * (sb / k + sw / (k * n)))
+    reject = 0
+    for _ in range(4000):
+        means = []
+        for shift in (0.0, mdd):
+            seed_means = rng.normal(shift, np.sqrt(sb), k) + rng.normal(0, np.sqrt(sw / n), k)
+            means.append(seed_means.mean())
+        reject += abs(means[1] - means[0]) / se > 1.959964
+    assert 0.77 < reject / 4000 < 0.83
+    assert stats.minimum_detectable_difference(sb, sw, 6, n) < mdd  # more seeds, smaller MDD
+    assert stats.minimum_detectable_difference(0.0, sw, 1, k * n) == pytest.approx(
+        stats.minimum_detectable_difference(0.0, sw, k, n)
+    )
+
+
+def test_variance_components_recover_a_simulated_design():
+    rng = np.random.default_rng(2)
+    rows = [rng.normal(m, 0.3, 400) for m in rng.normal(0.5, 0.1, 40)]
+    sb, sw = stats.variance_components(rows)
+    assert sb == pytest.approx(0.01, rel=0.5) and sw == pytest.approx(0.09, rel=0.1)
+
+
+@pytest.mark.parametrize("bad", [[], [[]], [[1.0], []], [[np.nan, 1.0]]])
+def test_bad_rows_are_refused(bad):
+    with pytest.raises(ValueError, match="row"):
+        stats.row_summary(bad)
+
+
+def test_a_bad_design_is_refused():
+    with pytest.raises(ValueError, match="at least one seed"):
+        stats.minimum_detectable_difference(0.1, 0.1, 0, 50)
+    with pytest.raises(ValueError, match="alpha and power"):
+        stats.minimum_detectable_difference(0.1, 0.1, 3, 50, power=1.0)

@@ -1,0 +1,235 @@
+"""Statistics that can carry a verdict: several training seeds, many trials per seed.
+
+A Table I row is a few training runs (seeds), each evaluated on the same trials. Two sources of
+variance add up: between seeds (a run is one draw of initialisation and batch order) and within a
+seed (trials). A row's interval must carry both, so every interval here is a *nested* bootstrap:
+resample the seeds with replacement, then the trials within each resampled seed.
+
+* :func:`row_summary`: a row's mean over seeds (the mean of the seed means), its nested-bootstrap
+  interval and each seed's value.
+* :func:`probability_of_improvement`: :math:`P(X > Y)`, the chance that a trial of row X scores
+  above a trial of row Y (ties count one half), averaged over every pair of seeds, as in
+  Agarwal et al., *Deep RL at the edge of the statistical precipice* (2021; rliable's estimator);
+  each pair's value is the Mann-Whitney :math:`U` statistic over the product of the trial counts.
+  Its interval is the same nested bootstrap, on both rows independently.
+* :func:`named_tests`: on the pooled trials, Barnard's exact test of the completed-trial counts
+  (``scipy.stats.barnard_exact``) and a two-sided permutation test of the mean success
+  (``scipy.stats.permutation_test``). Pooling ignores the seed structure: it answers "do these
+  trials differ", not "do these training recipes differ"; the nested interval answers the latter.
+* :func:`minimum_detectable_difference`: the smallest difference of two rows' means that a design
+  of ``k`` seeds by ``n`` trials detects with the given power, from the variance components.
+
+Every function takes per-seed arrays of trial scores (success in [0, 1], or completion 0/1) and a
+seed for its random draws, so the same inputs give the same intervals.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Bootstrap resamples of every interval.
+N_BOOT = 4000
+
+
+def _seeds(per_seed: Sequence[Sequence[float]], what: str = "row") -> list[np.ndarray]:
+    arrays = [np.asarray(x, dtype=float).ravel() for x in per_seed]
+    if not arrays or any(a.size == 0 for a in arrays):
+        raise ValueError(f"the {what} needs at least one seed, and every seed at least one trial")
+    if any(not np.all(np.isfinite(a)) for a in arrays):
+        raise ValueError(f"the {what} holds a trial score that is not a finite number")
+    return arrays
+
+
+def nested_bootstrap(per_seed: Sequence[Sequence[float]], n_boot: int = N_BOOT, seed: int = 0) -> np.ndarray:
+    """Resampled means of seed means: seeds with replacement, then trials within each seed.
+
+    Args:
+        per_seed: One array of trial scores per training seed.
+        n_boot: Number of resamples.
+        seed: Seed of the resampling.
+
+    Returns:
+        ``(n_boot,)`` resampled row means.
+    """
+    arrays = _seeds(per_seed)
+    rng = np.random.default_rng(seed)
+    k = len(arrays)
+    out = np.empty(n_boot)
+    picks = rng.integers(0, k, size=(n_boot, k))
+    for b in range(n_boot):
+        means = [arrays[i][rng.integers(0, arrays[i].size, arrays[i].size)].mean() for i in picks[b]]
+        out[b] = float(np.mean(means))
+    return out
+
+
+@dataclass(frozen=True)
+class RowSummary:
+    """A row over its seeds: the mean of seed means, its 95 % nested interval, each seed's mean."""
+
+    mean: float
+    ci95: tuple[float, float]
+    per_seed: tuple[float, ...]
+    trials: tuple[int, ...]
+
+    def as_dict(self) -> dict:
+        return {
+            "mean": self.mean,
+            "ci95": list(self.ci95),
+            "per_seed": list(self.per_seed),
+            "trials": list(self.trials),
+        }
+
+
+def row_summary(per_seed: Sequence[Sequence[float]], n_boot: int = N_BOOT, seed: int = 0) -> RowSummary:
+    """The mean over seeds with its nested-bootstrap 95 % interval (percentile) and each seed's mean."""
+    arrays = _seeds(per_seed)
+    boot = nested_bootstrap(arrays, n_boot, seed)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    means = tuple(float(a.mean()) for a in arrays)
+    return RowSummary(float(np.mean(means)), (float(lo), float(hi)), means, tuple(a.size for a in arrays))
+
+
+def _poi(xs: list[np.ndarray], ys: list[np.ndarray]) -> float:
+    from scipy.stats import mannwhitneyu
+
+    vals = []
+    for x in xs:
+        for y in ys:
+            u = mannwhitneyu(x, y, alternative="two-sided", method="asymptotic").statistic
+            vals.append(float(u) / (x.size * y.size))  # U of x: pairs with x > y, ties one half
+    return float(np.mean(vals))
+
+
+@dataclass(frozen=True)
+class Improvement:
+    """:math:`P(X > Y)` with its 95 % nested-bootstrap interval; 0.5 means no difference."""
+
+    p: float
+    ci95: tuple[float, float]
+
+    def as_dict(self) -> dict:
+        return {"p": self.p, "ci95": list(self.ci95)}
+
+
+def probability_of_improvement(
+    x_per_seed: Sequence[Sequence[float]],
+    y_per_seed: Sequence[Sequence[float]],
+    n_boot: int = 1000,
+    seed: int = 0,
+) -> Improvement:
+    """The probability that a trial of row X scores above one of row Y (rliable's estimator).
+
+    Args:
+        x_per_seed: Row X, one array of trial scores per seed.
+        y_per_seed: Row Y, the same.
+        n_boot: Resamples of the nested bootstrap (each row resampled on its own).
+        seed: Seed of the resampling.
+    """
+    xs, ys = _seeds(x_per_seed, "row X"), _seeds(y_per_seed, "row Y")
+    rng = np.random.default_rng(seed)
+
+    def resample(arrays):
+        chosen = rng.integers(0, len(arrays), len(arrays))
+        return [arrays[i][rng.integers(0, arrays[i].size, arrays[i].size)] for i in chosen]
+
+    boot = [_poi(resample(xs), resample(ys)) for _ in range(n_boot)]
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return Improvement(_poi(xs, ys), (float(lo), float(hi)))
+
+
+def named_tests(
+    x_per_seed: Sequence[Sequence[float]],
+    y_per_seed: Sequence[Sequence[float]],
+    x_completed: Sequence[Sequence[float]] | None = None,
+    y_completed: Sequence[Sequence[float]] | None = None,
+    n_resamples: int = 9999,
+    seed: int = 0,
+) -> dict:
+    """Two named tests on the pooled trials of two rows, with their p-values.
+
+    Args:
+        x_per_seed, y_per_seed: The rows' trial scores (success), per seed.
+        x_completed, y_completed: The rows' completed trials (0/1), per seed; ``None``: a trial counts
+            as completed when its score is 1.
+        n_resamples: Permutations of the permutation test.
+        seed: Seed of the permutations.
+
+    Returns:
+        ``{"permutation": {"difference", "p_value"}, "barnard": {"completed", "trials", "p_value"}}``:
+        the permutation test of the difference of mean success (X minus Y, two-sided), and Barnard's
+        exact test (two-sided, pooled score statistic) of the completed counts.
+    """
+    from scipy.stats import barnard_exact, permutation_test
+
+    x = np.concatenate(_seeds(x_per_seed, "row X"))
+    y = np.concatenate(_seeds(y_per_seed, "row Y"))
+    perm = permutation_test(
+        (x, y),
+        lambda a, b, axis: np.mean(a, axis=axis) - np.mean(b, axis=axis),
+        permutation_type="independent",
+        alternative="two-sided",
+        n_resamples=n_resamples,
+        vectorized=True,
+        random_state=np.random.default_rng(seed),
+    )
+    cx = np.concatenate(_seeds(x_completed, "row X")) if x_completed is not None else (x >= 1.0)
+    cy = np.concatenate(_seeds(y_completed, "row Y")) if y_completed is not None else (y >= 1.0)
+    sx, sy = int(np.sum(cx)), int(np.sum(cy))
+    table = [[sx, sy], [cx.size - sx, cy.size - sy]]
+    barnard = barnard_exact(table, alternative="two-sided")
+    return {
+        "permutation": {"difference": float(x.mean() - y.mean()), "p_value": float(perm.pvalue)},
+        "barnard": {
+            "completed": [sx, sy],
+            "trials": [int(cx.size), int(cy.size)],
+            "p_value": float(barnard.pvalue),
+        },
+    }
+
+
+def variance_components(per_seed: Sequence[Sequence[float]]) -> tuple[float, float]:
+    """The between-seed and within-seed variances of a row (one-way random-effects ANOVA, method of
+    moments; the between part is clipped at 0).
+
+    Returns:
+        ``(sigma2_between, sigma2_within)``.
+    """
+    arrays = _seeds(per_seed)
+    within = float(np.mean([a.var(ddof=1) if a.size > 1 else 0.0 for a in arrays]))
+    means = np.array([a.mean() for a in arrays])
+    n = float(np.mean([a.size for a in arrays]))
+    between = float(max(0.0, (means.var(ddof=1) if means.size > 1 else 0.0) - within / n))
+    return between, within
+
+
+def minimum_detectable_difference(
+    sigma2_between: float,
+    sigma2_within: float,
+    n_seeds: int,
+    n_trials: int,
+    alpha: float = 0.05,
+    power: float = 0.8,
+) -> float:
+    """The smallest difference of two rows' means (each ``n_seeds`` x ``n_trials``) detected with ``power``.
+
+    A row's mean of seed means has variance :math:`\\sigma_b^2/k + \\sigma_w^2/(k n)`; the difference of
+    two rows twice that; a two-sided test at level ``alpha`` detects
+    :math:`(z_{1-\\alpha/2} + z_{power}) \\sqrt{2 (\\sigma_b^2/k + \\sigma_w^2/(k n))}` (normal
+    approximation).
+
+    Raises:
+        ValueError: Non-positive counts, negative variances, or ``alpha``/``power`` outside (0, 1).
+    """
+    from scipy.stats import norm
+
+    if n_seeds < 1 or n_trials < 1:
+        raise ValueError(f"a design needs at least one seed and one trial, got {n_seeds} x {n_trials}")
+    if sigma2_between < 0 or sigma2_within < 0:
+        raise ValueError("variances cannot be negative")
+    if not (0 < alpha < 1 and 0 < power < 1):
+        raise ValueError(f"alpha and power must lie in (0, 1), got {alpha} and {power}")
+    var_row = sigma2_between / n_seeds + sigma2_within / (n_seeds * n_trials)
+    return float((norm.ppf(1 - alpha / 2) + norm.ppf(power)) * np.sqrt(2 * var_row))

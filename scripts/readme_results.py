@@ -210,7 +210,8 @@ def results_block() -> str:
   * `data/course_runs/cube_in_box/`: training logs of an earlier course recipe
     (1200 steps, lerobot's frozen BatchNorm) for `A` and `WA-P`; loss curves only;
   * `data/course_eval/<task>/`: the closed-loop course-scale evaluations made by
-    `bash scripts/course_results.sh` (every command is in that script, and each
+    `bash scripts/course_results.sh` (the registry's cells of the group `course`, made by
+    `uaf sweep`; `uaf sweep --cells course --dry-run` prints every command, and each
     `summary.json` carries its manifest): per-trial records, trajectories, GIFs
     and summaries on fixed evaluation seeds, the training logs (`train/`) and
     the master dataset's metadata (`dataset/`), and the frozen encoders'

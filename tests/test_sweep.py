@@ -48,7 +48,8 @@ def test_the_registry_holds_the_course_results_and_the_table_i_campaign():
         and (p / "summary.json").is_file()
         and p.name not in ("train", "encoder", "dataset")
     }
-    assert course == committed
+    assert course <= committed  # every course cell is committed ...
+    assert committed <= {(c.task, c.name) for c in CELLS if c.scale == "course"}  # ... and nothing else is
     shown = {(c.task, c.name) for c in CELLS if c.shown}
     assert shown == {(p.parent.parent.name, p.parent.name) for p in ROOT.glob("data/course_eval/*/*/videos")}
     campaign = [c for c in CELLS if "table-i" in c.groups]

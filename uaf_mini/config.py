@@ -266,6 +266,10 @@ class NotebookSizes:
             smoke models are too small to say anything).
         cost_train_steps: Training steps timed per configuration for that table.
         cost_latency_calls: Inference calls timed per configuration for that table.
+        ceiling_episodes: ``cube_in_box`` episodes recorded for the live data-scaling run of
+            *What limits imitation* (its largest point; the smaller one takes half of them).
+        ceiling_steps_per_demo: Training steps of the privileged rung per demonstration there.
+        ceiling_trials: Evaluation trials per point there (on the selection seeds).
     """
 
     g1_layouts: int = bounded(1)
@@ -278,6 +282,9 @@ class NotebookSizes:
     cost_scale: str = field(default="course")
     cost_train_steps: int = bounded(1, default=5)
     cost_latency_calls: int = bounded(1, default=20)
+    ceiling_episodes: int = bounded(2, default=4)
+    ceiling_steps_per_demo: int = bounded(1, default=10)
+    ceiling_trials: int = bounded(1, default=2)
 
     def __post_init__(self) -> None:
         problems = range_problems(self)

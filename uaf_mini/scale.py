@@ -163,6 +163,9 @@ SCALES: dict[str, Scale] = {
             cost_scale="course",
             cost_train_steps=1,
             cost_latency_calls=3,
+            ceiling_episodes=4,
+            ceiling_steps_per_demo=10,
+            ceiling_trials=2,
         ),
     ),
     "course": Scale(
@@ -227,6 +230,9 @@ SCALES: dict[str, Scale] = {
             cost_scale="course",
             cost_train_steps=5,
             cost_latency_calls=20,
+            ceiling_episodes=8,
+            ceiling_steps_per_demo=25,
+            ceiling_trials=6,
         ),
     ),
     "paper": Scale(
@@ -278,6 +284,9 @@ SCALES: dict[str, Scale] = {
             cost_scale="paper",
             cost_train_steps=5,
             cost_latency_calls=20,
+            ceiling_episodes=8,
+            ceiling_steps_per_demo=25,
+            ceiling_trials=6,
         ),
     ),
 }

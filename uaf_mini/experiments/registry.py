@@ -449,7 +449,10 @@ def _ceiling_cells() -> list[Cell]:
     base = dict(
         task="cube_in_box", policy="privileged", master=CEILING_MASTER, seed_set="selection", video=False
     )
-    cells = []
+    # the operator on the same seeds: the line the rung is measured against
+    cells = [
+        Cell("expert_selection", "cube_in_box", "expert", 50, seed_set="selection", video=False, groups=g)
+    ]
     for seed in CEILING_SEEDS:
         for n in CEILING_ORDER:
             run = f"priv_n{n}_s{seed}"

@@ -64,6 +64,9 @@ def test_shards_with_failed_takes_merge_into_the_sequential_dataset(tmp_path):
     assert check_dataset(par).ok
     assert not (par / SHARDS_DIR).exists()  # an ordinary master dataset once merged
     assert sorted(p.name for p in par.iterdir()) == sorted(p.name for p in seq.iterdir())
+    # one data file per episode, as the sequential recording writes them (no repacking at the merge)
+    files = [len(list((d / "data").rglob("*.parquet"))) for d in (seq, par)]
+    assert files[0] == files[1] == 2
 
 
 def _uaf_record(root, *args):

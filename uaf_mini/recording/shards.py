@@ -339,7 +339,12 @@ def _merge(s: RecordingSettings, plan: dict, workers: int) -> None:
     roots = [_shard_root(s.root, k) for k in range(len(plan["shards"]))]
     full = [r for r in roots if _shard_episodes(r)]
     with contextlib.redirect_stderr(io.StringIO()):  # lerobot's per-step bars
-        aggregate_datasets([s.repo_id] * len(full), s.repo_id, roots=full, aggr_root=staging)
+        # one data file per source file, as a sequential recording writes them (one per episode):
+        # packing them into larger files rewrites the growing file at every append, which took over
+        # an hour for 242 course episodes of six cameras
+        aggregate_datasets(
+            [s.repo_id] * len(full), s.repo_id, roots=full, aggr_root=staging, concatenate_data=False
+        )
     episodes, skipped = _renumbered(roots)
     _write_lines(staging / EPISODE_META_FILE, episodes)
     if skipped:

@@ -116,14 +116,25 @@ def recording(task: str) -> dict:
     }
 
 
-def manifests_wall_time(task: str) -> float:
-    """Sum of the wall times of every committed course result of a task (its manifests)."""
+def manifests_wall_time(task: str, group: str = "course") -> float:
+    """Sum of the wall times of a task's committed cells of a registry group (their manifests, and
+    those of their trainings, master dataset and encoder)."""
+    from uaf_mini.experiments.registry import select
+
+    cells = select(patterns=[group], task=task)
+    folders = {c.out(EVAL) for c in cells} | {EVAL / task / "train" / c.run for c in cells if c.trained}
+    for c in cells:
+        if c.trained:
+            suffix = "" if c.master is None else f"@{c.master}"
+            folders.add(EVAL / task / f"dataset{suffix}")
+            if c.recipe == "encoder":
+                folders.add(EVAL / task / f"encoder{suffix}")
     total = 0.0
-    for path in (EVAL / task).rglob("manifest.json"):
-        total += load(path).get("wall_time_s") or 0.0
-    enc = EVAL / task / "encoder" / "encoder.json"
-    if enc.is_file():
-        total += load(enc).get("cache_wall_time_s") or 0.0
+    for folder in folders:
+        if (folder / "manifest.json").is_file():
+            total += load(folder / "manifest.json").get("wall_time_s") or 0.0
+        if (folder / "encoder.json").is_file():
+            total += load(folder / "encoder.json").get("cache_wall_time_s") or 0.0
     return total
 
 

@@ -138,6 +138,16 @@ def manifests_wall_time(task: str, group: str = "course") -> float:
     return total
 
 
+def ceiling_cost() -> str:
+    """The committed cost of the registry's group ``ceiling``, from its manifests."""
+    from uaf_mini.experiments.registry import select
+
+    cells = select(patterns=["ceiling"])
+    made = sum((c.out(EVAL) / "summary.json").is_file() for c in cells)
+    cost = hours(manifests_wall_time("cube_in_box", "ceiling"))
+    return f"{cost} for the {made} of {len(cells)} cells committed so far, from their manifests"
+
+
 def inline_values() -> dict[str, str]:
     """The inline values of the README's tables, by name."""
     course, cached = PRESETS["course"], ON_CACHED_MAPS["course"]
@@ -167,6 +177,7 @@ def inline_values() -> dict[str, str]:
         f"{minutes(e['A_enc']['manifest']['wall_time_s'])}; of the operator: "
         f"{minutes(e['expert']['manifest']['wall_time_s'])}",
         "cube_reach": minutes(load(DATA / "cube_reach.json")["manifest"]["wall_time_s"]),
+        "ceiling": ceiling_cost(),
         "course_results": f"about {hours(manifests_wall_time('cube_in_box'))} for `cube_in_box` and "
         f"{hours(manifests_wall_time('sort_cans'))} for `sort_cans` from the manifests' wall times",
     }

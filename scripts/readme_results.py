@@ -148,6 +148,23 @@ def ceiling_cost() -> str:
     return f"{cost} for the {made} of {len(cells)} cells committed so far, from their manifests"
 
 
+def campaign_cost() -> str:
+    """The projected cost of the Table I campaign (uaf_mini.experiments.cost)."""
+    from uaf_mini.experiments import cost
+    from uaf_mini.experiments.registry import select
+
+    cells = select(patterns=["table-i"])
+    p = cost.project(cells)
+    seed0 = sum(r["total_s"] for r in p["cells"] if r["name"].endswith("_s0") or "_s" not in r["name"])
+    per = [r["total_s"] for r in p["cells"] if r["train_s"] > 0]
+    machine = sorted(set(p["machine"].values()))[0]
+    return (
+        f"{len(cells)} cells, {minutes(min(per))} to {minutes(max(per))} each, {hours(p['total_s'])} in all "
+        f"({hours(seed0 + sum(p['once_s'].values()))} for the seed-0 block with the recordings and "
+        f"encoders) on the machine that made them ({machine})"
+    )
+
+
 def inline_values() -> dict[str, str]:
     """The inline values of the README's tables, by name."""
     course, cached = PRESETS["course"], ON_CACHED_MAPS["course"]
@@ -178,6 +195,7 @@ def inline_values() -> dict[str, str]:
         f"{minutes(e['expert']['manifest']['wall_time_s'])}",
         "cube_reach": minutes(load(DATA / "cube_reach.json")["manifest"]["wall_time_s"]),
         "ceiling": ceiling_cost(),
+        "campaign": campaign_cost(),
         "course_results": f"about {hours(manifests_wall_time('cube_in_box'))} for `cube_in_box` and "
         f"{hours(manifests_wall_time('sort_cans'))} for `sort_cans` from the manifests' wall times",
     }

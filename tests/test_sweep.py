@@ -233,3 +233,22 @@ def test_finished_work_made_by_other_simulator_code_is_stale(tmp_path):
     summary["manifest"]["sim_fingerprint"]["model"]["cube_in_box"] = "0" * 16
     (folder / "summary.json").write_text(json.dumps(summary))
     assert "model" in step.stale()
+
+
+def test_the_cost_projection_reproduces_the_cells_it_is_measured_on():
+    from uaf_mini.experiments import cost
+
+    data = ROOT / "data" / "course_eval" / "cube_in_box"
+    m = cost.measured("cube_in_box")
+    for name, cams in (("A_enc", 2), ("WA-P_enc", 4)):
+        train = json.loads((data / "train" / name / "summary.json").read_text())
+        ev = json.loads((data / name / "summary.json").read_text())
+        assert m["train_per_step"](cams) * train["steps"] == pytest.approx(train["wall_time_s"])
+        assert m["eval_per_trial"](cams) * ev["trials"] == pytest.approx(ev["manifest"]["wall_time_s"])
+    a = Cell("x", "cube_in_box", "A", 50, recipe="encoder")
+    b = Cell("y", "cube_in_box", "A", 20, recipe="encoder", run="x", checkpoint=2000)
+    p = cost.project([a, b])
+    assert p["cells"][1]["train_s"] == 0.0  # the shared run is paid once
+    assert p["total_s"] == pytest.approx(sum(r["total_s"] for r in p["cells"]) + p["once_s"]["cube_in_box"])
+    with pytest.raises(ValueError, match="only cells of the encoder recipe"):
+        cost.project([Cell("z", "cube_in_box", "A", 5)])

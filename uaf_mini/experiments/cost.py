@@ -1,0 +1,110 @@
+"""What a sweep will cost, projected from what committed cells cost.
+
+A cell of the frozen-encoder recipe trains ACT on cached maps and evaluates it in closed loop. Both
+grow with the cameras of the configuration: training reads one cached map per camera, the
+evaluation renders every camera the policy sees. :func:`measured` reads, per task, the wall times
+of two committed course cells of that recipe with different camera counts (``A_enc``: two cameras,
+``WA-P_enc``: four) from their manifests, and :func:`project` fits a line in the camera count
+through them (training minutes per step, evaluation minutes per trial) and applies it to any cells,
+adding each task's master dataset and encoder once. It is a projection on the machine that made
+the measured cells, and says so: a cell's own manifest holds what it really took.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from uaf_mini.ablation.naming import parse
+from uaf_mini.experiments.registry import ROOT, Cell
+
+#: The committed cells the projection is measured on, per task.
+MEASURED = ("A_enc", "WA-P_enc")
+
+
+@dataclass(frozen=True)
+class Line:
+    """``a + b * cameras``."""
+
+    a: float
+    b: float
+
+    def __call__(self, cameras: int) -> float:
+        return self.a + self.b * cameras
+
+
+def _read(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+def measured(task: str, results: Path | None = None) -> dict:
+    """The per-camera cost lines of one task and its one-off costs, from committed cells (seconds).
+
+    Returns:
+        ``{"train_per_step": Line, "eval_per_trial": Line, "once": seconds, "machine": str}``.
+
+    Raises:
+        FileNotFoundError: A measured cell (or its training, dataset or encoder record) is not committed.
+    """
+    base = Path(results if results is not None else ROOT / "data" / "course_eval") / task
+    pts = []
+    for name in MEASURED:
+        train, ev = _read(base / "train" / name / "summary.json"), _read(base / name / "summary.json")
+        cams = len(parse(name.split("_")[0]).cameras)
+        pts.append(
+            (cams, train["wall_time_s"] / train["steps"], ev["manifest"]["wall_time_s"] / ev["trials"])
+        )
+    (c0, t0, e0), (c1, t1, e1) = pts
+    enc = _read(base / "encoder" / "encoder.json")
+    once = _read(base / "dataset" / "manifest.json")["wall_time_s"] + enc["manifest"]["wall_time_s"]
+    once += enc.get("cache_wall_time_s") or 0.0
+    return {
+        "train_per_step": Line(t0 - (t1 - t0) / (c1 - c0) * c0, (t1 - t0) / (c1 - c0)),
+        "eval_per_trial": Line(e0 - (e1 - e0) / (c1 - c0) * c0, (e1 - e0) / (c1 - c0)),
+        "once": once,
+        "machine": ev["manifest"].get("machine", "unknown"),
+    }
+
+
+def project(cells: list[Cell], results: Path | None = None) -> dict:
+    """The projected wall time of every cell and of the whole sweep (seconds).
+
+    Only cells of the encoder recipe are projected (the lines are measured on it); a cell sharing a
+    training run with another pays for its evaluation only.
+
+    Returns:
+        ``{"cells": [{"task", "name", "cameras", "train_s", "eval_s", "total_s"}], "once_s": {task: s},
+        "total_s": float, "machine": {task: str}}``.
+
+    Raises:
+        ValueError: A cell of another recipe.
+    """
+    lines, rows, runs = {}, [], set()
+    for c in cells:
+        if c.recipe != "encoder":
+            raise ValueError(
+                f"cell {c.name!r}: only cells of the encoder recipe are projected, not {c.recipe}"
+            )
+        m = lines.setdefault(c.task, measured(c.task, results))
+        cams = len(parse(c.policy).cameras)
+        train = 0.0 if (c.task, c.run) in runs else m["train_per_step"](cams) * c.train_steps
+        runs.add((c.task, c.run))
+        ev = m["eval_per_trial"](cams) * c.trials
+        rows.append(
+            {
+                "task": c.task,
+                "name": c.name,
+                "cameras": cams,
+                "train_s": train,
+                "eval_s": ev,
+                "total_s": train + ev,
+            }
+        )
+    once = {t: m["once"] for t, m in lines.items()}
+    return {
+        "cells": rows,
+        "once_s": once,
+        "total_s": sum(r["total_s"] for r in rows) + sum(once.values()),
+        "machine": {t: m["machine"] for t, m in lines.items()},
+    }

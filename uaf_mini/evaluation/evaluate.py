@@ -189,12 +189,12 @@ def sorting_summary(trials: list[dict], level: float = 0.95, resamples: int = BO
         "cans": int(cans.sum()),
         "in_correct_box": int(correct.sum()),
         "in_correct_box_fraction": _ratio(correct, cans),
-        "in_correct_box_ci95": _ratio_ci(correct, cans, level, resamples),
+        "in_correct_box_ci95": ratio_ci(correct, cans, level, resamples),
         "trials_all_in_correct_box": int(np.sum(correct == cans)),
         "lifted_cans": int(n_lifted.sum()),
         "lifted": {p: int(v.sum()) for p, v in lifted.items()},
         "lifted_fraction": {p: _ratio(v, n_lifted) for p, v in lifted.items()},
-        "lifted_fraction_ci95": {p: _ratio_ci(v, n_lifted, level, resamples) for p, v in lifted.items()},
+        "lifted_fraction_ci95": {p: ratio_ci(v, n_lifted, level, resamples) for p, v in lifted.items()},
         "interval": "trial-level percentile bootstrap of the ratio of sums",
     }
 
@@ -203,8 +203,14 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> float | None:
     return float(num.sum() / den.sum()) if den.sum() > 0 else None
 
 
-def _ratio_ci(num: np.ndarray, den: np.ndarray, level: float, resamples: int, seed: int = 0) -> list:
-    """Percentile bootstrap of ``sum(num) / sum(den)``, resampling trials (rows) together."""
+def ratio_ci(
+    num: np.ndarray, den: np.ndarray, level: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0
+) -> list:
+    """Percentile bootstrap of ``sum(num) / sum(den)``, resampling trials (rows) together.
+
+    The interval of a fraction of things that cluster within trials (cans, carries): ``num`` and
+    ``den`` are per-trial counts.
+    """
     if den.sum() <= 0:
         return [None, None]
     idx = np.random.default_rng(seed).integers(0, num.size, (resamples, num.size))

@@ -369,8 +369,12 @@ def test_privileged_agents_read_the_current_pose_at_every_step(tiny_checkpoint, 
     after = agents._env_state()
     assert abs(float(after[0, 0] - before[0, 0]) - 0.02) < 1e-5
     assert agents.act_batch([obs]).shape == (1, layout.ACTION_DIM)
-    # A checkpoint written before the environment state was recorded keeps the start pose.
+    # A checkpoint trained on other environment-state entries is refused in one line.
     marker = json.loads((final / MARKER_FILE).read_text())
+    (final / MARKER_FILE).write_text(json.dumps(dict(marker, env_state=["cube_x"])))
+    with pytest.raises(ValueError, match="was trained on the environment state"):
+        PrivilegedAgents(final, [env])
+    # A checkpoint written before the environment state was recorded keeps the start pose.
     marker.pop("env_state_source")
     (final / MARKER_FILE).write_text(json.dumps(marker))
     old = PrivilegedAgents(final, [env])

@@ -549,6 +549,12 @@ class PrivilegedAgents:
         self.envs = list(envs)
         marker = read_json(Path(checkpoint) / MARKER_FILE, "train the privileged policy again")
         self.source = marker.get("env_state_source", "start_pose")  # checkpoints written before it
+        now = list(layout.ENV_STATE_NAMES["cube_in_box"])
+        if self.source == "recorded" and marker.get("env_state") != now:
+            raise ValueError(
+                f"{checkpoint} was trained on the environment state {marker.get('env_state')}, the simulator "
+                f"gives {now}; train the privileged policy again on a dataset recorded with this code"
+            )
         if temporal_ensemble_coeff is not None or n_action_steps is not None:
             set_chunk_execution(self.policy, temporal_ensemble_coeff, n_action_steps)
         self.index = state_indices(parse(STATE_CONFIG))

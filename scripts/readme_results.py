@@ -125,10 +125,9 @@ def manifests_wall_time(task: str, group: str = "course") -> float:
     folders = {c.out(EVAL) for c in cells} | {EVAL / task / "train" / c.run for c in cells if c.trained}
     for c in cells:
         if c.trained:
-            suffix = "" if c.master is None else f"@{c.master}"
-            folders.add(EVAL / task / f"dataset{suffix}")
+            folders.add(EVAL / task / f"dataset{c.published_suffix('dataset')}")
             if c.recipe == "encoder":
-                folders.add(EVAL / task / f"encoder{suffix}")
+                folders.add(EVAL / task / f"encoder{c.published_suffix('encoder')}")
     total = 0.0
     for folder in folders:
         if (folder / "manifest.json").is_file():

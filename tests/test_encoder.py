@@ -291,3 +291,32 @@ def test_privileged_honours_the_train_flags_and_refuses_bad_values(cube, tmp_pat
         err = [line for line in capsys.readouterr().err.splitlines() if ": error: " in line]
         assert len(err) == 1 and words in err[0], (bad, err)
     assert not (tmp_path / "bad" / "final").exists()
+
+
+def test_an_encoder_of_the_first_episodes_serves_a_policy_of_the_same_episodes(cube, tmp_path):
+    """A data-scaling point: the encoder and the policy both take the first 2 of the 3 episodes."""
+    enc = tmp_path / "enc2"
+    info = train_encoder(cube, enc, scale="smoke", preset=TINY, progress=False, verbose=False, episodes=2)
+    whole = json.loads((cube / "meta" / "info.json").read_text())
+    lengths = [
+        json.loads(line)["steps"] for line in (cube / "meta" / "uaf_episodes.jsonl").read_text().splitlines()
+    ]
+    assert info["episodes"] == 2 and info["identity"]["episodes"] == 2
+    assert info["n_frames"] == sum(lengths[:2]) < whole["total_frames"]  # the frames of the first two
+    assert len(np.load(enc / "features" / "index.npy")) == info["n_frames"]
+    assert len(info["split"]["train"]) + len(info["split"]["val"]) == 2
+    run = train_policy(
+        "A",
+        cube,
+        tmp_path / "A2",
+        scale="smoke",
+        steps=4,
+        overrides=QUICK,
+        progress=False,
+        verbose=False,
+        encoder=enc,
+        episodes=2,
+    )
+    assert run.summary["n_episodes"] == 2
+    with pytest.raises(ValueError, match="the encoder took the first 2 episodes"):
+        _train_on_maps(cube, enc, tmp_path / "A3")  # every episode against an encoder of two

@@ -99,10 +99,6 @@ def test_shared_prerequisites_are_planned_once():
         ),
         (dict(n_action_steps=0), "cell 'x': n_action_steps: 0 is not a positive integer"),
         (dict(master=100, demos=200), "cell 'x': demos: 200 exceeds the 100 episodes of the master dataset"),
-        (
-            dict(recipe="encoder", master=100, demos=50),
-            "cell 'x': demos: the encoder is trained on the whole",
-        ),
         (dict(policy="expert", master=100), "cell 'x': policy: the operator (expert) is not trained"),
     ],
 )
@@ -117,7 +113,11 @@ def test_a_data_scaling_point_trains_on_the_first_episodes_of_one_shared_master_
     from uaf_mini.experiments.registry import CEILING_DEMOS, ceiling_steps
 
     cells = select(patterns=["ceiling"], seeds=[0])
-    points = {c.demos or c.master: c for c in cells if "@" not in c.name and c.ensemble is None}
+    points = {
+        c.demos or c.master: c
+        for c in cells
+        if c.policy == "privileged" and "@" not in c.name and c.ensemble is None
+    }
     assert sorted(points) == sorted(CEILING_DEMOS)
     steps, _ = plan(cells, Path("w"))
     assert [s.kind for s in steps].count("record") == 1  # one recording serves every point
@@ -252,3 +252,17 @@ def test_the_cost_projection_reproduces_the_cells_it_is_measured_on():
     assert p["total_s"] == pytest.approx(sum(r["total_s"] for r in p["cells"]) + p["once_s"]["cube_in_box"])
     with pytest.raises(ValueError, match="only cells of the encoder recipe"):
         cost.project([Cell("z", "cube_in_box", "A", 5)])
+
+
+def test_a_data_scaling_point_on_the_encoder_recipe_has_its_own_encoder():
+    c = Cell("x", "cube_in_box", "A", 5, recipe="encoder", master=60, demos=15)
+    work = Path("w")
+    assert c.encoder(work) == Path("w/encoder/cube_in_box@60@15demos")
+    assert c.encoder_command(work)[-2:] == ["--episodes", "15"]
+    train = c.train_command(work)
+    assert train[train.index("--episodes") + 1] == "15" and train[train.index("--encoder") + 1] == str(
+        c.encoder(work)
+    )
+    assert c.published_suffix("encoder") == "@60@15demos" and c.published_suffix("dataset") == "@60"
+    whole = Cell("y", "cube_in_box", "A", 5, recipe="encoder")
+    assert whole.encoder(work) == Path("w/encoder/cube_in_box") and whole.published_suffix("encoder") == ""

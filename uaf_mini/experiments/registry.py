@@ -131,12 +131,6 @@ class Cell:
                 "policy",
                 "the operator (expert) is not trained: give no steps, checkpoint, demos, master or overrides",
             )
-        if self.recipe == "encoder" and self.demos is not None and self.demos < full:
-            raise bad(
-                "demos",
-                "the encoder is trained on the whole master dataset, so a policy on it would see more "
-                "demonstrations than its demos; record a master dataset of that size (master) instead",
-            )
         if self.ensemble is not None:
             from uaf_mini.learn.policy import ensemble_setting
 
@@ -217,7 +211,15 @@ class Cell:
         return work / (self.task if self.master is None else f"{self.task}@{self.master}")
 
     def encoder(self, work: Path) -> Path:
-        return work / "encoder" / self.dataset(work).name
+        """The task's encoder: one per master dataset, and one per ``demos`` (trained on those episodes
+        only, so that a data-scaling point sees no more demonstrations through its encoder)."""
+        name = self.dataset(work).name
+        return work / "encoder" / (name if self.demos is None else f"{name}@{self.demos}demos")
+
+    def published_suffix(self, what: str) -> str:
+        """The suffix of the published record of the cell's ``dataset`` or ``encoder`` (``""``: none)."""
+        folder = self.dataset(Path()) if what == "dataset" else self.encoder(Path())
+        return folder.name[len(self.task) :]
 
     def run_dir(self, work: Path) -> Path:
         return work / "train" / self.task / self.run
@@ -247,7 +249,7 @@ class Cell:
             "--scale",
             self.scale,
             "--no-progress",
-        ]
+        ] + ([] if self.demos is None else ["--episodes", str(self.demos)])
 
     def train_command(self, work: Path) -> list[str]:
         cmd = ["uaf", "train", "--policy", self.policy, "--dataset", str(self.dataset(work))]

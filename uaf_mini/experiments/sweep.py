@@ -251,7 +251,7 @@ def _publish_prerequisites(cell: Cell, work: Path, results: Path) -> None:
     """The records of the task's master dataset and encoder beside its cells (not their frames or weights)."""
     task = results / cell.task
     meta = cell.dataset(work) / "meta"
-    suffix = "" if cell.master is None else f"@{cell.master}"
+    suffix = cell.published_suffix("dataset")
     if (meta / "uaf_recording.json").is_file():
         names = ("info.json", "uaf_recording.json", "uaf_episodes.jsonl", "uaf_skipped_takes.jsonl")
         recording = json.loads((meta / "uaf_recording.json").read_text())
@@ -259,7 +259,9 @@ def _publish_prerequisites(cell: Cell, work: Path, results: Path) -> None:
     enc = cell.encoder(work)
     if cell.recipe == "encoder" and (enc / "encoder.json").is_file():
         files = {n: enc / n for n in ("encoder.json", "log.csv")}
-        _copy_record(files, _manifest_of(enc / "encoder.json"), task / f"encoder{suffix}")
+        _copy_record(
+            files, _manifest_of(enc / "encoder.json"), task / f"encoder{cell.published_suffix('encoder')}"
+        )
 
 
 def publish(cell: Cell, work: Path, results: Path) -> Path:

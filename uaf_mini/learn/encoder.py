@@ -268,6 +268,7 @@ def train_encoder(
     progress: bool = True,
     verbose: bool = True,
     build_cache: bool = True,
+    episodes: int | None = None,
 ) -> dict:
     """Train the task's image encoder on the pretext target, save it frozen, and cache its maps.
 
@@ -285,6 +286,10 @@ def train_encoder(
         progress: Show progress bars.
         verbose: Log what is trained.
         build_cache: Also run :func:`build_feature_cache`.
+        episodes: Train on (and cache) the first ``episodes`` episodes only, as ``uaf train
+            --episodes`` takes them: the encoder of a data-scaling point sees only that point's
+            demonstrations, and a policy trained on its maps must take the same episodes.
+            ``None``: every episode.
 
     Returns:
         The contents of ``encoder.json``.
@@ -296,6 +301,8 @@ def train_encoder(
         raise ValueError(f"--seed must be 0 or more, got {seed}")
     _check_arguments(root, out, resume)
     identity = {"dataset": str(root.resolve()), "scale": sc.name, "seed": int(seed), "preset": asdict(p)}
+    if episodes is not None:  # absent for the whole dataset, as in encoders made before the option
+        identity["episodes"] = int(episodes)
     done = _trained_before(out, identity)
     if done is not None:
         if verbose:
@@ -305,7 +312,7 @@ def train_encoder(
         return done
     state = _resume_state(out, identity) if resume else None
     out.mkdir(parents=True, exist_ok=True)
-    t = _EncoderRun(sc.name, p, int(seed), root, out, identity)
+    t = _EncoderRun(sc.name, p, int(seed), root, out, identity, episodes=episodes)
     _load_data(t, verbose)
     _build(t, state)
     if verbose:
@@ -333,6 +340,7 @@ class _EncoderRun:
     root: Path
     out: Path
     identity: dict
+    episodes: int | None = None  # the first episodes taken (None: all)
     targets: Any = None
     names: Any = None
     split: Any = None
@@ -390,9 +398,13 @@ def _load_data(t: _EncoderRun, verbose: bool) -> None:
     p = t.p
     with reading(t.root / EPISODE_META_FILE, "record the dataset again with uaf record"):
         episodes = load_episode_metadata(t.root)
+    n = engine.first_episodes(len(episodes), t.episodes, t.root)
+    episodes = episodes[:n]
     t.targets, t.names = pretext_targets(episodes)
-    t.split = split_episodes(len(episodes), p.val_fraction, t.seed)
-    t.data = data = MaskedDataset(t.root, ALL_CAMERAS_POLICY, verbose=verbose)
+    t.split = split_episodes(n, p.val_fraction, t.seed)
+    t.data = data = MaskedDataset(
+        t.root, ALL_CAMERAS_POLICY, verbose=verbose, episodes=None if t.episodes is None else range(n)
+    )
     t.image_size = policy_image_size(data.meta.features, p.image_downsample) or tuple(
         data.meta.features[layout.image_key(layout.CAMERAS[0])]["shape"][:2]
     )
@@ -532,6 +544,7 @@ def _save(t: _EncoderRun, outcome: engine.Outcome, val: dict, verbose: bool) -> 
         "task": recording.get("task"),
         "dataset": str(t.root),
         "n_frames": int(len(t.data)),
+        "episodes": t.episodes,  # the first episodes taken (None: all)
         "image_size": list(t.image_size),
         "map_size": list(map_size(t.image_size)),
         "cameras": t.cams,
@@ -604,7 +617,14 @@ def build_feature_cache(
     if not todo:
         return cache
     h, w = info["image_size"]
-    data = MaskedDataset(root, ALL_CAMERAS_POLICY, verbose=verbose, image_size=(h, w))
+    limit = info.get("episodes")
+    data = MaskedDataset(
+        root,
+        ALL_CAMERAS_POLICY,
+        verbose=verbose,
+        image_size=(h, w),
+        episodes=None if limit is None else range(int(limit)),
+    )
     if len(data) != info["n_frames"]:
         raise ValueError(
             f"the dataset at {root} has {len(data)} frames, the encoder was trained on {info['n_frames']}; "
@@ -671,9 +691,12 @@ class FeatureCache:
             )
         cached_index = np.load(cache / "index.npy")
         if not np.array_equal(cached_index, np.asarray(index)):
+            limit = self.info.get("episodes")
+            took = f"the first {limit} episodes" if limit is not None else "every episode"
             raise ValueError(
                 f"the feature cache in {cache} lists other frames than the dataset being trained "
-                f"({len(cached_index)} against {len(index)}); use the encoder of this dataset"
+                f"({len(cached_index)} against {len(index)}): the encoder took {took} of its dataset; "
+                "train the policy on the same episodes (--episodes), or use the encoder of this dataset"
             )
         self.maps = {
             k: torch.from_numpy(np.load(cache / f"{k[len(layout.IMAGE_KEY_PREFIX) :]}.npy"))
@@ -734,6 +757,7 @@ def _run_cli(args) -> int:
         preset=p,
         resume=args.resume,
         progress=not args.no_progress,
+        episodes=args.episodes,
     )
     first = {c: v.get("first_frames", {}).get("position_rmse_cm") for c, v in info["validation"].items()}
     print(
@@ -776,6 +800,12 @@ def add_cli(subparsers) -> None:
         type=int_at_least(2),
         default=None,
         help=f"frames per step, at least 2 for BatchNorm (default: the scale's, {defaults['batch_size']})",
+    )
+    p.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=None,
+        help="train on (and cache) the first N episodes only, as uaf train --episodes N (default: all)",
     )
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -23,5 +23,8 @@ chapters:
     sections:
       - file: book/exercises/evaluation
   - file: book/course_results
+  - file: book/imitation_ceiling
+  - file: book/hovering
+  - file: book/mode_averaging
   - file: book/instructors
   - file: book/course_history

@@ -200,6 +200,53 @@ def inline_values() -> dict[str, str]:
     }
 
 
+def ceiling_item() -> str:
+    """The committed cells of the registry group ``ceiling``, as one list item."""
+    from uaf_mini.experiments.registry import CEILING_DEMOS, CEILING_EXECUTIONS, CEILING_MASTER, select
+
+    cells = select(patterns=["ceiling"])
+    made = {c.name: summary("cube_in_box", c.name) for c in cells if (c.out(EVAL) / "summary.json").is_file()}
+    points = []
+    for n in CEILING_DEMOS:
+        for c in cells:
+            if (
+                c.name in made
+                and c.policy == "privileged"
+                and (c.demos or c.master) == n
+                and c.checkpoint is None
+                and c.ensemble is None
+            ):
+                s = made[c.name]
+                points.append(
+                    f"{n} demonstrations, {thousands(c.train_steps)} steps, seed {c.seed}: "
+                    f"{pct(s['mean_success'])} ({ci(s)}, {completed(s)})"
+                )
+    execs = []
+    for tag in CEILING_EXECUTIONS:
+        name = f"priv_n{CEILING_MASTER}_s0_{tag}"
+        if name in made:
+            x = made[name]["execution"]
+            how = (
+                f"ensembled ({x['temporal_ensemble_coeff']})"
+                if x["temporal_ensemble_coeff"] is not None
+                else f"{x['n_action_steps']} of {x['chunk_size']} actions per query"
+            )
+            execs.append(f"{how} {pct(made[name]['mean_success'])}")
+    op = made.get("expert_selection")
+    text = (
+        "`data/course_eval/cube_in_box/priv_n*`, `expert_selection`, `dataset@242/`: the registry group "
+        "`ceiling` (`uaf sweep --cells ceiling`; chapter *What limits imitation*), on the 50 selection "
+        f"seeds, {len(made)} of its {len(cells)} cells committed so far. "
+    )
+    if op:
+        text += f"The operator {pct(op['mean_success'])} ({completed(op)}). "
+    if points:
+        text += "The privileged rung on the cube's current pose: " + "; ".join(points) + ". "
+    if execs:
+        text += "Its largest run with other chunk executions: " + ", ".join(execs) + ". "
+    return text.strip()
+
+
 def results_block() -> str:
     """The committed results of "Where the results come from", as Markdown list items."""
     ex = load(DATA / "expert_success.json")["results"]
@@ -293,6 +340,7 @@ def results_block() -> str:
     The course policies are far from the paper's figures, and every comparison
     is one training seed. The chapter *Course-scale results* shows all of it
     beside the paper's values;
+  * {ceiling_item()}
   * `data/course_eval/former_region/cube_in_box/`: the earlier cube results,
     with the cube anywhere in one 10 × 40 cm patch (made with code version
     `{f["A"]["manifest"]["code_version"]}`; the book's appendix on the former cube region shows them):

@@ -10,7 +10,9 @@ An *agent* is anything with
   operator's plan has ended); the loop then lets the scene settle for
   :data:`SETTLE_S` seconds and stops;
 * ``cameras`` (optional): the dataset cameras the agent looks at; the others
-  are not rendered (rendering is about a third of a control step).
+  are not rendered (rendering is about a third of a control step);
+* ``label`` (optional): the action a recorder stores for the tick, where it
+  differs from the one executed (the operator with DART noise).
 
 :func:`rollout` runs one trial of one agent; recording, the expert-success
 script, evaluation, the benchmarks and the notebooks all go through it.
@@ -141,7 +143,8 @@ def rollout(
             variability).
         callback: Called as ``callback(obs, action, info)`` for every tick
             *before* the action is applied, with the observation the action
-            was chosen from; this is what a recorder stores.
+            was chosen from; this is what a recorder stores (the agent's
+            ``label`` where it has one).
         trajectory: Log the end effectors, gaze and objects (:class:`Trajectory`).
         video_every: Keep an overview frame every this many ticks (0: none).
         video_size: ``(height, width)`` of the overview frames.
@@ -226,7 +229,9 @@ def rollout_batch(
                 continue
             a = np.asarray(actions[i], dtype=np.float32)
             if callbacks is not None and callbacks[i] is not None:
-                callbacks[i](t.obs, a, t.info)
+                # an agent that executes other than it would record (DART noise) names its label
+                label = getattr(agents[i], "label", None) if agents is not None else None
+                callbacks[i](t.obs, a if label is None else np.asarray(label, np.float32), t.info)
             t.step(a)
             t.log(video_every, video_size, cameras(i))
             agent_done = agents is not None and bool(getattr(agents[i], "done", False))

@@ -16,6 +16,7 @@ refused when it is defined, with one line naming the cell and the field.
 from __future__ import annotations
 
 import csv
+import math
 import fnmatch
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -56,6 +57,9 @@ class Cell:
         master: Episodes recorded in the master dataset (``None``: the scale's). Cells with the same
             ``master`` share one recording, so the ``demos`` of a data-scaling curve are nested
             subsets of it.
+        dart: Standard deviation (rad) of the DART noise the master dataset is recorded with
+            (``uaf record --dart-noise``; ``None``: none). Such a recording is a master dataset of
+            its own.
         steps: Training steps (``None``: the recipe's preset).
         checkpoint: Step of the checkpoint evaluated (``None``: the final one).
         overrides: Preset fields set otherwise, as ``(field, value)`` pairs.
@@ -81,6 +85,7 @@ class Cell:
     seed: int = 0
     demos: int | None = None
     master: int | None = None
+    dart: float | None = None
     steps: int | None = None
     checkpoint: int | None = None
     overrides: tuple[tuple[str, object], ...] = ()
@@ -121,15 +126,22 @@ class Cell:
             if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "seed" else 1):
                 why = "a non-negative integer" if name == "seed" else "a positive integer"
                 raise bad(name, f"{v!r} is not {why}")
+        if self.dart is not None and (
+            isinstance(self.dart, bool)
+            or not isinstance(self.dart, (int, float))
+            or not (math.isfinite(self.dart) and self.dart > 0)
+        ):
+            raise bad("dart", f"{self.dart!r} is not a positive number of radians (None: no noise)")
         full = self.master_episodes
         if self.demos is not None and self.demos > full:
             raise bad("demos", f"{self.demos} exceeds the {full} episodes of the master dataset")
         if self.recipe == "expert" and (
-            self.steps or self.checkpoint or self.overrides or self.demos or self.master
+            self.steps or self.checkpoint or self.overrides or self.demos or self.master or self.dart
         ):
             raise bad(
                 "policy",
-                "the operator (expert) is not trained: give no steps, checkpoint, demos, master or overrides",
+                "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart "
+                "or overrides",
             )
         if self.ensemble is not None:
             from uaf_mini.learn.policy import ensemble_setting
@@ -188,6 +200,7 @@ class Cell:
             self.seed,
             self.demos,
             self.master,
+            self.dart,
             self.steps,
             self.overrides,
         )
@@ -207,8 +220,10 @@ class Cell:
         )
 
     def dataset(self, work: Path) -> Path:
-        """The master dataset: the scale's (``<task>``) or one of ``master`` episodes (``<task>@N``)."""
-        return work / (self.task if self.master is None else f"{self.task}@{self.master}")
+        """The master dataset: the scale's (``<task>``) or one of ``master`` episodes (``<task>@N``),
+        recorded with DART noise ``dart`` (``..._dart<rad>``)."""
+        name = self.task if self.master is None else f"{self.task}@{self.master}"
+        return work / (name if self.dart is None else f"{name}_dart{self.dart:g}")
 
     def encoder(self, work: Path) -> Path:
         """The task's encoder: one per master dataset, and one per ``demos`` (trained on those episodes
@@ -235,7 +250,8 @@ class Cell:
     # -- how it is made ---------------------------------------------------------------------
     def record_command(self, work: Path) -> list[str]:
         cmd = ["uaf", "record", "--task", self.task, "--scale", self.scale, "--root", str(self.dataset(work))]
-        return cmd + ([] if self.master is None else ["--episodes", str(self.master)])
+        cmd += [] if self.master is None else ["--episodes", str(self.master)]
+        return cmd + ([] if self.dart is None else ["--dart-noise", f"{self.dart:g}"])
 
     def encoder_command(self, work: Path) -> list[str]:
         ds, enc = self.dataset(work), self.encoder(work)
@@ -437,6 +453,17 @@ CEILING_SEEDS = (0, 1)
 CEILING_EXECUTIONS = {"exec1": ("off", 1), "exec5": ("off", 5), "exec20": ("off", 20), "ens": ("0.01", None)}
 
 
+#: The levers tried on a smaller, cheaper base: 60 demonstrations of their own recording and its
+#: steps (3 000) ...
+LEVER_MASTER = 60
+#: ... four times the steps on the same data (data against steps) ...
+LEVER_STEPS = 12000
+#: ... and a recording with DART noise of this standard deviation (rad) on the executed arm
+#: targets: about 1.1 cm of hand deviation on average, a third of the operator's takes then fail.
+LEVER_DART = 0.02
+LEVER_SEEDS = (0, 1)
+
+
 def ceiling_steps(demos: int) -> int:
     """The training steps of a data-scaling point: :data:`CEILING_STEPS_PER_DEMO` per demonstration,
     rounded to the checkpoint interval of 500 (at least one interval)."""
@@ -490,6 +517,27 @@ def _ceiling_cells() -> list[Cell]:
                                 **base,
                             )
                         )
+    return cells + _lever_cells()
+
+
+def _lever_cells() -> list[Cell]:
+    """Levers on the privileged rung at :data:`LEVER_MASTER` demonstrations: its own recording and
+    steps (``priv60``), four times the steps (``priv60_steps12000``), and demonstrations with
+    recoveries (``priv60_dart``, a recording with DART noise), each with training seeds 0 and 1."""
+    base = dict(
+        task="cube_in_box", policy="privileged", master=LEVER_MASTER, seed_set="selection", video=False
+    )
+    g = ("ceiling", "levers")
+    steps = ceiling_steps(LEVER_MASTER)
+    cells = []
+    for seed in LEVER_SEEDS:
+        for tag, extra in (
+            ("", {"steps": steps}),
+            ("_dart", {"steps": steps, "dart": LEVER_DART}),
+            (f"_steps{LEVER_STEPS}", {"steps": LEVER_STEPS}),
+        ):
+            run = f"priv{LEVER_MASTER}{tag}_s{seed}"
+            cells.append(Cell(run, trials=50, seed=seed, run=run, groups=g, **base, **extra))
     return cells
 
 

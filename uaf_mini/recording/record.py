@@ -190,6 +190,7 @@ def record_dataset(
     keep_failed: bool = False,
     command: str | None = None,
     workers: int | None = None,
+    dart_noise: float = 0.0,
 ) -> Path:
     """Record (or finish recording) a master dataset.
 
@@ -214,6 +215,9 @@ def record_dataset(
             (:mod:`uaf_mini.recording.shards`); ``None`` or 1 records in this
             process. A resumed sharded recording keeps its number of workers
             unless one is given.
+        dart_noise: Standard deviation (rad) of the noise injected into the executed arm
+            targets (DART, :class:`uaf_mini.teleop.operator.ActionNoise`); the recorded actions
+            stay the operator's own. 0: none.
 
     Returns:
         The dataset folder.
@@ -227,7 +231,7 @@ def record_dataset(
     settings = _settings(
         task, root, episodes=episodes, scale=scale, seed=seed, image_size=image_size, fps=fps,
         use_videos=use_videos, repo_id=repo_id, progress=progress, env_options=env_options,
-        keep_failed=keep_failed, command=command,
+        keep_failed=keep_failed, command=command, dart_noise=dart_noise,
     )  # fmt: skip
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
@@ -247,6 +251,7 @@ def _settings(
     task: str, root: str | Path, *, episodes: int | None, scale: str | None, seed: int,
     image_size: tuple[int, int] | None, fps: int | None, use_videos: bool, repo_id: str | None,
     progress: bool, env_options: dict | None, keep_failed: bool, command: str | None,
+    dart_noise: float = 0.0,
 ) -> RecordingSettings:  # fmt: skip
     """Check the arguments of :func:`record_dataset` (one line for a bad one) and resolve the defaults.
 
@@ -263,6 +268,12 @@ def _settings(
         raise ValueError(f"--episodes must be at least 1, got {n_episodes}")
     if int(seed) < 0:
         raise ValueError(f"--seed must be 0 or more, got {seed}")
+    try:
+        dart_noise = float(dart_noise)
+    except (TypeError, ValueError):
+        raise ValueError(f"--dart-noise must be a number of radians, got {dart_noise!r}") from None
+    if not (np.isfinite(dart_noise) and dart_noise >= 0):
+        raise ValueError(f"--dart-noise must be a finite number of radians >= 0, got {dart_noise}")
     return RecordingSettings(
         task=task,
         root=root,
@@ -277,6 +288,7 @@ def _settings(
         env_options=dict(env_options or {}),
         keep_failed=bool(keep_failed),
         command=command,
+        dart_noise=dart_noise,
     )
 
 
@@ -308,6 +320,7 @@ def recording_identity(s: RecordingSettings, env) -> dict:
         "env_options": to_jsonable(s.env_options),
         "cube_region": to_jsonable(env.cube_region) if s.task == "cube_in_box" else None,
         "keep_failed": s.keep_failed,
+        "dart_noise": s.dart_noise,
         "sim_fingerprint": _fingerprint(s.scale),
     }
 
@@ -486,7 +499,7 @@ def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int,
         frame["task"] = task_string
         ds.add_frame(frame)
 
-    out = run_demonstration(env, seed, callback=store)  # all six cameras rendered
+    out = run_demonstration(env, seed, callback=store, noise=s.noise)  # all six cameras rendered
     hide_map_bars()  # lerobot's loaders switch the datasets bars back on
     reason = None if s.keep_failed else take_failure(out)
     if reason is not None:  # a failed take: discarded as a person would, and listed
@@ -663,7 +676,7 @@ def _align_episode_meta(s: RecordingSettings, done: int, env) -> None:
         take = max(int(r["seed"]) - s.seed * 100003 for r in records) + 1 if records else s.first_take
         while len(records) < done:
             seed = episode_seed(s.seed, take)
-            out = run_demonstration(replay, seed)
+            out = run_demonstration(replay, seed, noise=s.noise)
             take += 1
             if not s.keep_failed and take_failure(out) is not None:
                 continue
@@ -727,6 +740,15 @@ def add_cli(subparsers) -> None:
         f"{SKIPPED_FILE})",
     )
     p.add_argument(
+        "--dart-noise",
+        type=float,
+        default=0.0,
+        metavar="RAD",
+        help="inject noise of this standard deviation (rad) into the executed arm targets, keeping "
+        "the operator's own actions as the labels, so that the demonstrations hold recoveries "
+        "(DART; default 0: none)",
+    )
+    p.add_argument(
         "--workers",
         type=positive_int,
         default=None,
@@ -751,6 +773,7 @@ def _cli_record(args: argparse.Namespace) -> int:
         use_videos=args.video,
         keep_failed=args.keep_failed,
         workers=args.workers,
+        dart_noise=args.dart_noise,
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
     )
     meta = load_episode_metadata(root)

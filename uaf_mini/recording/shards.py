@@ -81,7 +81,9 @@ _STAGING = SHARDS_DIR + ".tmp"
 _GONE = SHARDS_DIR + ".done"
 #: The plan's settings that a resume must match (the shards check the rest, such as the fingerprint).
 _PLANNED = ("task", "scale", "seed", "image_size", "fps", "use_videos", "repo_id", "env_options")
-_PLANNED += ("keep_failed",)
+_PLANNED += ("keep_failed", "dart_noise")
+#: Planned settings added later, with the value a plan written before them means.
+_PLANNED_LATER = {"dart_noise": 0.0}
 _POLL_S = 0.5
 
 
@@ -161,10 +163,11 @@ def _check_plan(plan: dict, s: RecordingSettings, episodes_given: bool) -> Recor
     """The settings to resume with: the request, checked against the plan; the plan's episodes by default."""
     want = _plan_settings(s)
     for key in _PLANNED:
-        if plan["settings"].get(key) != want[key]:
+        had = plan["settings"].get(key, _PLANNED_LATER.get(key))
+        if had != want[key]:
             raise ValueError(
                 f"cannot resume: the sharded recording in {s.root} was started with "
-                f"{key}={plan['settings'].get(key)}, not {want[key]}. "
+                f"{key}={had}, not {want[key]}. "
                 "Use the same settings or another --root."
             )
     planned = int(plan["episodes"])

@@ -36,6 +36,9 @@ class RecordingSettings:
         progress: Show a progress bar.
         env_options: Extra options for :func:`uaf_mini.make_env` (JSON-able).
         keep_failed: Write failed takes into the dataset too.
+        dart_noise: Standard deviation (rad) of the DART noise injected into the executed arm
+            targets (:class:`uaf_mini.teleop.operator.ActionNoise`); 0: none. The labels stay the
+            operator's own actions.
         command: The command line, stored in ``meta/uaf_recording.json``.
         first_take: The first take to record (a shard of a sharded recording starts later).
         stop_take: ``None``: record takes until ``n_episodes`` succeeded, giving up after
@@ -56,8 +59,16 @@ class RecordingSettings:
     env_options: dict
     keep_failed: bool
     command: str | None
+    dart_noise: float = 0.0
     first_take: int = 0
     stop_take: int | None = None
+
+    @property
+    def noise(self):
+        """The operator's :class:`~uaf_mini.teleop.operator.ActionNoise` (``None``: none)."""
+        from uaf_mini.teleop.operator import ActionNoise
+
+        return ActionNoise(self.dart_noise) if self.dart_noise > 0 else None
 
     @property
     def take_limit(self) -> int:

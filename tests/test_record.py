@@ -148,6 +148,11 @@ def test_resume_with_other_settings_is_refused(cube_ds):
             resume=True,
             env_options={"pressure_noise": 2.0},
         )
+    with pytest.raises(ValueError, match="dart_noise"):
+        record_dataset(
+            "cube_in_box", cube_ds, episodes=3, seed=5, image_size=SIZE, progress=False, resume=True,
+            dart_noise=0.02,
+        )  # fmt: skip
     with pytest.raises(ValueError, match="use_videos"):
         record_dataset(
             "cube_in_box",
@@ -279,3 +284,34 @@ def test_opening_a_dataset_prints_no_errors(cube_ds):
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stderr.strip() == "", p.stderr[:2000]
     assert p.stdout.split()[-1] == "torchcodec"
+
+
+def test_dart_noise_records_the_operators_own_actions_from_states_that_stray(tmp_path):
+    """With DART noise the robot executes other targets than the operator's, so the recorded states
+    stray from the noise-free recording's, while every recorded action (the label) is the action the
+    operator gives without noise: its plan does not read the arm's state."""
+    arrays = {}
+    for noise in (0.0, 0.02):
+        root = tmp_path / f"dart{noise}"
+        record_dataset(
+            "cube_in_box", root, episodes=1, seed=5, image_size=SIZE, progress=False, dart_noise=noise,
+            keep_failed=True,
+        )  # fmt: skip
+        arrays[noise] = _arrays(_load(root, "cube_in_box"))
+        assert json.loads((root / "meta" / "uaf_recording.json").read_text())["dart_noise"] == noise
+    (clean_s, clean_a, _), (noisy_s, noisy_a, _) = arrays[0.0], arrays[0.02]
+    n = min(len(noisy_a), len(clean_a))
+    assert n > 50
+    np.testing.assert_allclose(noisy_a[:n], clean_a[:n], atol=1e-6)  # the labels are the operator's
+    arm = [i for i, name in enumerate(layout.STATE_NAMES) if "arm" in name]
+    stray = np.abs(noisy_s[:n, arm] - clean_s[:n, arm]).max(axis=1)
+    assert stray[10:].max() > 0.01  # the arm went where the noise took it, not where the labels say
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), "lots"])
+def test_a_bad_dart_noise_is_refused_before_any_file(tmp_path, bad):
+    with pytest.raises(ValueError, match="--dart-noise"):
+        record_dataset(
+            "cube_in_box", tmp_path / "x", episodes=1, image_size=SIZE, progress=False, dart_noise=bad
+        )
+    assert not (tmp_path / "x").exists()

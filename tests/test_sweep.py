@@ -100,6 +100,10 @@ def test_shared_prerequisites_are_planned_once():
         (dict(n_action_steps=0), "cell 'x': n_action_steps: 0 is not a positive integer"),
         (dict(master=100, demos=200), "cell 'x': demos: 200 exceeds the 100 episodes of the master dataset"),
         (dict(policy="expert", master=100), "cell 'x': policy: the operator (expert) is not trained"),
+        (dict(dart=-0.01), "cell 'x': dart: -0.01 is not a positive number of radians"),
+        (dict(dart=float("nan")), "cell 'x': dart: nan is not a positive number of radians"),
+        (dict(dart="0.02"), "cell 'x': dart: '0.02' is not a positive number of radians"),
+        (dict(policy="expert", dart=0.02), "cell 'x': policy: the operator (expert) is not trained"),
     ],
 )
 def test_a_bad_cell_is_refused_with_one_line_naming_the_field(kwargs, message):
@@ -129,6 +133,24 @@ def test_a_data_scaling_point_trains_on_the_first_episodes_of_one_shared_master_
     ens = next(c for c in cells if c.name.endswith("_exec1"))
     assert ens.eval_command(Path("w"))[-5:] == ["--ensemble", "off", "--n-action-steps", "1", "--no-video"]
     assert {c.seed_set for c in cells} == {"selection"}  # the recipe is chosen before the evaluation seeds
+
+
+def test_the_levers_share_one_base_recording_and_dart_records_its_own():
+    from uaf_mini.experiments.registry import LEVER_DART, LEVER_MASTER, LEVER_STEPS
+
+    cells = select(patterns=["levers"], seeds=[0])
+    by = {c.name: c for c in cells}
+    assert set(by) == {"priv60_s0", "priv60_dart_s0", f"priv60_steps{LEVER_STEPS}_s0"}
+    w = Path("w")
+    base, dart, steps = by["priv60_s0"], by["priv60_dart_s0"], by[f"priv60_steps{LEVER_STEPS}_s0"]
+    assert base.dataset(w) == steps.dataset(w) == w / f"cube_in_box@{LEVER_MASTER}"
+    assert dart.dataset(w) == w / f"cube_in_box@{LEVER_MASTER}_dart{LEVER_DART:g}"
+    assert dart.record_command(w)[-4:] == ["--episodes", str(LEVER_MASTER), "--dart-noise", f"{LEVER_DART:g}"]
+    assert "--dart-noise" not in base.record_command(w)
+    assert base.train_steps == dart.train_steps == 3000 and steps.train_steps == LEVER_STEPS
+    plan_steps, _ = plan(cells, w)
+    assert [s.kind for s in plan_steps].count("record") == 2  # the base recording and the DART one
+    assert {c.seed_set for c in cells} == {"selection"}
 
 
 def test_duplicate_names_and_twins_are_refused():

@@ -16,8 +16,8 @@ refused when it is defined, with one line naming the cell and the field.
 from __future__ import annotations
 
 import csv
-import math
 import fnmatch
+import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
@@ -527,7 +527,7 @@ def _lever_cells() -> list[Cell]:
     base = dict(
         task="cube_in_box", policy="privileged", master=LEVER_MASTER, seed_set="selection", video=False
     )
-    g = ("ceiling", "levers")
+    g = ("levers",)
     steps = ceiling_steps(LEVER_MASTER)
     cells = []
     for seed in LEVER_SEEDS:

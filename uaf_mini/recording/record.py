@@ -216,7 +216,7 @@ def record_dataset(
             process. A resumed sharded recording keeps its number of workers
             unless one is given.
         dart_noise: Standard deviation (rad) of the noise injected into the executed arm
-            targets (DART, :class:`uaf_mini.teleop.operator.ActionNoise`); the recorded actions
+            targets (DART, :class:`uaf_mini.teleop.dart.ActionNoise`); the recorded actions
             stay the operator's own. 0: none.
 
     Returns:
@@ -479,14 +479,28 @@ def _record_takes(s: RecordingSettings, env, ds, done: int) -> None:
     env.close()
 
 
+def demonstrate(env, seed: int, noise=None, callback=None) -> dict:
+    """One take of the operator: :func:`~uaf_mini.teleop.operator.run_demonstration`, executed with
+    the DART ``noise`` (:class:`~uaf_mini.teleop.dart.ActionNoise`) when given; ``callback`` then
+    receives the operator's own actions."""
+    from uaf_mini.teleop.operator import run_demonstration
+
+    if noise is None:
+        return run_demonstration(env, seed, callback=callback)
+    from uaf_mini.rollout import rollout
+    from uaf_mini.teleop.dart import NoisyAgent
+    from uaf_mini.teleop.operator import OperatorAgent
+
+    agent = NoisyAgent(OperatorAgent(env, cameras=None), noise)
+    return rollout(env, agent, seed, callback=callback).as_dict()
+
+
 def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int, take: int):
     """Record take ``take`` as episode ``k``; save it, or skip it if the operator failed.
 
     Returns:
         ``(saved, out)``: whether the episode was saved, and what the operator's run returned.
     """
-    from uaf_mini.teleop.operator import run_demonstration
-
     task_string = TASK_STRINGS[s.task]
     seed = episode_seed(s.seed, take)
     with_env_state = layout.ENV_STATE_KEY in ds.features  # a dataset recorded before it has none
@@ -499,7 +513,7 @@ def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int,
         frame["task"] = task_string
         ds.add_frame(frame)
 
-    out = run_demonstration(env, seed, callback=store, noise=s.noise)  # all six cameras rendered
+    out = demonstrate(env, seed, s.noise, callback=store)  # all six cameras rendered
     hide_map_bars()  # lerobot's loaders switch the datasets bars back on
     reason = None if s.keep_failed else take_failure(out)
     if reason is not None:  # a failed take: discarded as a person would, and listed
@@ -662,8 +676,6 @@ def _align_episode_meta(s: RecordingSettings, done: int, env) -> None:
     that follow the last listed one without rendering, skipping failed takes
     by the same rule as the recording.
     """
-    from uaf_mini.teleop.operator import run_demonstration
-
     records = read_episode_meta(s.root)[:done]
     if len(records) < done:
         opts = to_jsonable(
@@ -676,7 +688,7 @@ def _align_episode_meta(s: RecordingSettings, done: int, env) -> None:
         take = max(int(r["seed"]) - s.seed * 100003 for r in records) + 1 if records else s.first_take
         while len(records) < done:
             seed = episode_seed(s.seed, take)
-            out = run_demonstration(replay, seed, noise=s.noise)
+            out = demonstrate(replay, seed, s.noise)
             take += 1
             if not s.keep_failed and take_failure(out) is not None:
                 continue

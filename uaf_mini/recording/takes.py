@@ -37,7 +37,7 @@ class RecordingSettings:
         env_options: Extra options for :func:`uaf_mini.make_env` (JSON-able).
         keep_failed: Write failed takes into the dataset too.
         dart_noise: Standard deviation (rad) of the DART noise injected into the executed arm
-            targets (:class:`uaf_mini.teleop.operator.ActionNoise`); 0: none. The labels stay the
+            targets (:class:`uaf_mini.teleop.dart.ActionNoise`); 0: none. The labels stay the
             operator's own actions.
         command: The command line, stored in ``meta/uaf_recording.json``.
         first_take: The first take to record (a shard of a sharded recording starts later).
@@ -65,8 +65,8 @@ class RecordingSettings:
 
     @property
     def noise(self):
-        """The operator's :class:`~uaf_mini.teleop.operator.ActionNoise` (``None``: none)."""
-        from uaf_mini.teleop.operator import ActionNoise
+        """The :class:`~uaf_mini.teleop.dart.ActionNoise` on the executed actions (``None``: none)."""
+        from uaf_mini.teleop.dart import ActionNoise
 
         return ActionNoise(self.dart_noise) if self.dart_noise > 0 else None
 

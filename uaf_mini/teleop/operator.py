@@ -649,40 +649,6 @@ class EmulatedOperator:
         return self.env.home_action[layout.action_slice(f"{side}_arm")].astype(float)
 
 
-@dataclass(frozen=True)
-class ActionNoise:
-    """Noise injected into the operator's *executed* arm targets while recording (DART).
-
-    Disturbances Augmented with Robust Training (Laskey et al., 2017): the robot
-    executes the operator's action plus noise, so the recorded states stray from
-    the plan, while the recorded label stays the operator's own action, which
-    leads back to it. The dataset then holds recoveries, as a person's
-    teleoperation does and a perfect script does not. The emulated operator
-    commands joint targets from its own plan, so its next action is the
-    correction.
-
-    The noise is a first-order autoregressive (Ornstein-Uhlenbeck) process per
-    arm joint, so that it moves the arm instead of jittering it.
-
-    Attributes:
-        std: Standard deviation (rad) of the noise on each arm joint target.
-        tau: Correlation time (s).
-    """
-
-    std: float
-    tau: float = 0.3
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.std) and self.std >= 0):
-            raise ValueError(f"the DART noise must be a finite number of radians >= 0, got {self.std}")
-        if not (np.isfinite(self.tau) and self.tau > 0):
-            raise ValueError(f"the DART noise's correlation time must be > 0 s, got {self.tau}")
-
-
-#: The action dimensions :class:`ActionNoise` perturbs: both arms' joint targets.
-NOISY_PARTS = ("left_arm", "right_arm")
-
-
 class OperatorAgent:
     """The emulated operator as an agent of :func:`uaf_mini.rollout.rollout`.
 
@@ -696,10 +662,6 @@ class OperatorAgent:
         operator_seed: Seed of the operator's variability (default: the
             trial seed given to :meth:`reset`).
         cameras: Cameras to render during the trial (``None``: all six).
-        noise: Noise injected into the executed arm targets (:class:`ActionNoise`);
-            :attr:`label` is then the operator's own action, which a recorder
-            stores. Drawn from its own stream of the seed, so the plan is the
-            same with and without it.
     """
 
     def __init__(
@@ -708,45 +670,22 @@ class OperatorAgent:
         style: OperatorStyle | None = None,
         operator_seed: int | None = None,
         cameras: tuple[str, ...] | None = (),
-        noise: ActionNoise | None = None,
     ):
         self.env = env
         self.style = style
         self.operator_seed = operator_seed
         self.cameras = cameras
-        self.noise = noise if noise is not None and noise.std > 0 else None
         self.operator: EmulatedOperator | None = None
-        #: The operator's own action of the last tick (what a recorder stores as the label).
-        self.label: np.ndarray | None = None
 
     def reset(self, seed: int | None = None) -> None:
         """Plan the demonstration of the trial the environment was just reset to."""
         s = seed if self.operator_seed is None else self.operator_seed
         self.operator = EmulatedOperator(self.env, seed=s, style=self.style)
         self.operator.reset()
-        self.label = None
-        if self.noise is not None:
-            # the second child of the seed (the operator's head uses the first)
-            self._noise_rng = np.random.default_rng(np.random.SeedSequence(s).spawn(2)[1])
-            self._dims = np.concatenate([np.arange(30)[layout.action_slice(p)] for p in NOISY_PARTS])
-            self._n = np.zeros(len(self._dims))
-            self._rho = float(np.exp(-1.0 / (self.env.fps * self.noise.tau)))
 
     def act(self, observation=None) -> np.ndarray:
-        """The next action to execute (the operator ignores the observation).
-
-        With :attr:`noise`, the operator's action plus the noise; :attr:`label`
-        holds the operator's action itself.
-        """
-        self.label = self.operator.act()
-        if self.noise is None:
-            return self.label
-        rho = self._rho
-        eps = self._noise_rng.standard_normal(len(self._dims))
-        self._n = rho * self._n + self.noise.std * np.sqrt(1.0 - rho * rho) * eps
-        out = self.label.astype(float).copy()
-        out[self._dims] += self._n
-        return np.clip(out, self.env.ctrl_lo, self.env.ctrl_hi).astype(np.float32)
+        """The next action (the operator ignores the observation)."""
+        return self.operator.act()
 
     @property
     def done(self) -> bool:
@@ -765,7 +704,6 @@ def run_demonstration(
     callback=None,
     style: OperatorStyle | None = None,
     cameras: tuple[str, ...] | None = None,
-    noise: ActionNoise | None = None,
 ) -> dict:
     """Reset ``env`` with ``seed`` and let the operator perform one trial.
 
@@ -782,8 +720,6 @@ def run_demonstration(
             action was chosen from; this is what a recorder stores.
         style: Operator style.
         cameras: Cameras to render (``None``: all six, as a recorder needs).
-        noise: DART noise on the executed arm targets (:class:`ActionNoise`);
-            ``callback`` then receives the operator's own action, the label.
 
     Returns:
         The final ``info`` dict plus ``steps``, ``terminated``, ``truncated``
@@ -791,5 +727,5 @@ def run_demonstration(
     """
     from uaf_mini.rollout import rollout
 
-    agent = OperatorAgent(env, style=style, operator_seed=operator_seed, cameras=cameras, noise=noise)
+    agent = OperatorAgent(env, style=style, operator_seed=operator_seed, cameras=cameras)
     return rollout(env, agent, seed, callback=callback).as_dict()

@@ -137,13 +137,13 @@ def manifests_wall_time(task: str, group: str = "course") -> float:
     return total
 
 
-def ceiling_cost() -> str:
-    """The committed cost of the registry's group ``ceiling``, from its manifests."""
+def group_cost(group: str) -> str:
+    """The committed cost of a registry group of cube cells, from its manifests."""
     from uaf_mini.experiments.registry import select
 
-    cells = select(patterns=["ceiling"])
+    cells = select(patterns=[group])
     made = sum((c.out(EVAL) / "summary.json").is_file() for c in cells)
-    cost = hours(manifests_wall_time("cube_in_box", "ceiling"))
+    cost = hours(manifests_wall_time("cube_in_box", group))
     return f"{cost} for the {made} of {len(cells)} cells committed so far, from their manifests"
 
 
@@ -193,7 +193,8 @@ def inline_values() -> dict[str, str]:
         f"{minutes(e['A_enc']['manifest']['wall_time_s'])}; of the operator: "
         f"{minutes(e['expert']['manifest']['wall_time_s'])}",
         "cube_reach": minutes(load(DATA / "cube_reach.json")["manifest"]["wall_time_s"]),
-        "ceiling": ceiling_cost(),
+        "ceiling": group_cost("ceiling"),
+        "levers": group_cost("levers"),
         "campaign": campaign_cost(),
         "course_results": f"about {hours(manifests_wall_time('cube_in_box'))} for `cube_in_box` and "
         f"{hours(manifests_wall_time('sort_cans'))} for `sort_cans` from the manifests' wall times",
@@ -244,6 +245,37 @@ def ceiling_item() -> str:
         text += "The privileged rung on the cube's current pose: " + "; ".join(points) + ". "
     if execs:
         text += "Its largest run with other chunk executions: " + ", ".join(execs) + ". "
+    return text.strip()
+
+
+def levers_item() -> str:
+    """The committed cells of the registry group ``levers``, as one list item."""
+    from uaf_mini.experiments.registry import LEVER_DART, LEVER_MASTER, LEVER_STEPS, select
+
+    cells = select(patterns=["levers"])
+    made = {c.name: summary("cube_in_box", c.name) for c in cells if (c.out(EVAL) / "summary.json").is_file()}
+    what = {
+        "": f"{thousands(cells[0].train_steps)} steps",
+        "_dart": f"DART noise of {LEVER_DART} rad while recording, {thousands(cells[0].train_steps)} steps",
+        f"_steps{LEVER_STEPS}": f"{thousands(LEVER_STEPS)} steps",
+    }
+    parts = []
+    for tag, label in what.items():
+        runs = [
+            f"seed {c.seed} {pct(made[c.name]['mean_success'])} ({ci(made[c.name])}, {completed(made[c.name])})"
+            for c in cells
+            if c.name == f"priv{LEVER_MASTER}{tag}_s{c.seed}" and c.name in made
+        ]
+        if runs:
+            parts.append(f"{label}: " + ", ".join(runs))
+    text = (
+        f"`data/course_eval/cube_in_box/priv{LEVER_MASTER}*`, `dataset@{LEVER_MASTER}*/`: the registry group "
+        f"`levers` (`uaf sweep --cells levers`; chapter *What limits imitation*), the privileged rung on "
+        f"{LEVER_MASTER} demonstrations of its own recordings, on the 50 selection seeds, {len(made)} of its "
+        f"{len(cells)} cells committed so far. "
+    )
+    if parts:
+        text += "; ".join(parts) + "."
     return text.strip()
 
 
@@ -341,6 +373,7 @@ def results_block() -> str:
     is one training seed. The chapter *Course-scale results* shows all of it
     beside the paper's values;
   * {ceiling_item()}
+  * {levers_item()}
   * `data/course_eval/former_region/cube_in_box/`: the earlier cube results,
     with the cube anywhere in one 10 × 40 cm patch (made with code version
     `{f["A"]["manifest"]["code_version"]}`; the book's appendix on the former cube region shows them):

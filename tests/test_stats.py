@@ -99,3 +99,28 @@ def test_a_bad_design_is_refused():
         stats.minimum_detectable_difference(0.1, 0.1, 0, 50)
     with pytest.raises(ValueError, match="alpha and power"):
         stats.minimum_detectable_difference(0.1, 0.1, 3, 50, power=1.0)
+
+
+def test_compare_orders_two_rows_only_with_seeds_and_an_interval_that_excludes_zero():
+    rng = np.random.default_rng(0)
+    good = [rng.binomial(1, 0.85, 50) for _ in range(3)]
+    poor = [rng.binomial(1, 0.35, 50) for _ in range(3)]
+    up = stats.compare(good, poor, n_boot=1000)
+    assert (
+        up.verdict == "higher"
+        and up.ci95[0] > 0
+        and up.difference
+        == pytest.approx(np.mean([g.mean() for g in good]) - np.mean([p.mean() for p in poor]))
+    )
+    assert stats.compare(poor, good, n_boot=1000).verdict == "lower"
+    # the same large difference with one seed a side is not an ordering of training recipes
+    one = stats.compare(good[:1], poor[:1], n_boot=1000)
+    assert one.verdict == "inconclusive" and "2 training seeds" in one.why and one.ci95[0] > 0
+    # seeds that disagree widen the interval over 0, even with the same pooled means
+    split = stats.compare([[1] * 50, [0.2] * 50], [[0.6] * 50, [0.55] * 50], n_boot=1000)
+    assert split.verdict == "inconclusive" and split.ci95[0] < 0 < split.ci95[1]
+    text = up.describe()
+    assert text.startswith("higher (+") and "3 and 3 training seeds" in text
+    assert up.describe("B").startswith("higher than B (+")
+    assert one.describe("B").startswith("inconclusive against B (+")
+    assert stats.compare(good, poor, n_boot=1000) == up  # the same seed gives the same verdict

@@ -16,6 +16,8 @@ resample the seeds with replacement, then the trials within each resampled seed.
   (``scipy.stats.barnard_exact``) and a two-sided permutation test of the mean success
   (``scipy.stats.permutation_test``). Pooling ignores the seed structure: it answers "do these
   trials differ", not "do these training recipes differ"; the nested interval answers the latter.
+* :func:`compare`: the verdict on two rows -- higher, lower or inconclusive -- from the seeds on
+  each side and the nested interval of their difference.
 * :func:`minimum_detectable_difference`: the smallest difference of two rows' means that a design
   of ``k`` seeds by ``n`` trials detects with the given power, from the variance components.
 
@@ -233,3 +235,93 @@ def minimum_detectable_difference(
         raise ValueError(f"alpha and power must lie in (0, 1), got {alpha} and {power}")
     var_row = sigma2_between / n_seeds + sigma2_within / (n_seeds * n_trials)
     return float((norm.ppf(1 - alpha / 2) + norm.ppf(power)) * np.sqrt(2 * var_row))
+
+
+#: An ordering of two rows needs at least this many training seeds on each side.
+MIN_SEEDS = 2
+
+
+@dataclass(frozen=True)
+class Ordering:
+    """Row X against row Y: the verdict and the numbers that decide it.
+
+    Attributes:
+        verdict: ``higher`` or ``lower`` (X against Y), or ``inconclusive``.
+        difference: Mean of X minus mean of Y (means of seed means).
+        ci95: 95 % nested-bootstrap interval of the difference (each row resampled on its own).
+        improvement: :math:`P(X > Y)` with its interval.
+        seeds: Training seeds of X and of Y.
+        why: Why the verdict is what it is, in a few words.
+    """
+
+    verdict: str
+    difference: float
+    ci95: tuple[float, float]
+    improvement: Improvement
+    seeds: tuple[int, int]
+    why: str
+
+    def describe(self, against: str = "", scale: float = 100.0, unit: str = "points") -> str:
+        """The ordering in words, e.g. ``higher than Y (+12.0 points, 95 % CI +3.1 to +20.5; ...)``.
+
+        Args:
+            against: What row Y is, for the words (``"the base"``); empty: the verdict alone.
+            scale: Factor of the difference in the words (100: success in points).
+            unit: Unit of the scaled difference.
+        """
+        d, (lo, hi) = scale * self.difference, (scale * self.ci95[0], scale * self.ci95[1])
+        p = self.improvement
+        word = self.verdict
+        if against:
+            word += f" against {against}" if self.verdict == "inconclusive" else f" than {against}"
+        return (
+            f"{word} ({d:+.1f} {unit}, 95 % CI {lo:+.1f} to {hi:+.1f}; probability of improvement "
+            f"{p.p:.2f}, {p.ci95[0]:.2f}-{p.ci95[1]:.2f}; {self.seeds[0]} and {self.seeds[1]} training "
+            f"seeds; {self.why})"
+        )
+
+    def as_dict(self) -> dict:
+        return {
+            "verdict": self.verdict,
+            "difference": self.difference,
+            "ci95": list(self.ci95),
+            "improvement": self.improvement.as_dict(),
+            "seeds": list(self.seeds),
+            "why": self.why,
+        }
+
+
+def compare(
+    x_per_seed: Sequence[Sequence[float]],
+    y_per_seed: Sequence[Sequence[float]],
+    min_seeds: int = MIN_SEEDS,
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> Ordering:
+    """Whether row X scores higher or lower than row Y, or whether the evidence cannot tell.
+
+    An ordering needs at least ``min_seeds`` training seeds on each side and a 95 % nested-bootstrap
+    interval of the difference of the means that excludes 0; anything less is ``inconclusive``
+    (with one seed a row's interval holds only its trials, not the variation between training runs).
+
+    Args:
+        x_per_seed: Row X, one array of trial scores per seed.
+        y_per_seed: Row Y, the same.
+        min_seeds: Seeds each row needs before it can be ordered.
+        n_boot: Resamples of the difference's interval.
+        seed: Seed of the resampling.
+    """
+    xs, ys = _seeds(x_per_seed, "row X"), _seeds(y_per_seed, "row Y")
+    diff_boot = nested_bootstrap(xs, n_boot, seed) - nested_bootstrap(ys, n_boot, seed + 1)
+    lo, hi = (float(v) for v in np.percentile(diff_boot, [2.5, 97.5]))
+    diff = float(np.mean([x.mean() for x in xs]) - np.mean([y.mean() for y in ys]))
+    poi = probability_of_improvement(xs, ys, n_boot=min(n_boot, 1000), seed=seed)
+    if min(len(xs), len(ys)) < min_seeds:
+        verdict, why = "inconclusive", f"an ordering needs {min_seeds} training seeds on each side"
+    elif lo > 0:
+        verdict, why = "higher", "the interval of the difference lies above 0"
+    elif hi < 0:
+        verdict, why = "lower", "the interval of the difference lies below 0"
+    else:
+        verdict, why = "inconclusive", "the interval of the difference holds 0"
+    return Ordering(verdict, diff, (lo, hi), poi, (len(xs), len(ys)), why)

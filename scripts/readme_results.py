@@ -261,11 +261,9 @@ def levers_item() -> str:
     }
     parts = []
     for tag, label in what.items():
-        runs = [
-            f"seed {c.seed} {pct(made[c.name]['mean_success'])} ({ci(made[c.name])}, {completed(made[c.name])})"
-            for c in cells
-            if c.name == f"priv{LEVER_MASTER}{tag}_s{c.seed}" and c.name in made
-        ]
+        mine = [c for c in cells if c.name == f"priv{LEVER_MASTER}{tag}_s{c.seed}" and c.name in made]
+        runs = [f"seed {c.seed} {pct(made[c.name]['mean_success'])} ({ci(made[c.name])}, " for c in mine]
+        runs = [r + f"{completed(made[c.name])})" for r, c in zip(runs, mine)]
         if runs:
             parts.append(f"{label}: " + ", ".join(runs))
     text = (

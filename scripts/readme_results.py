@@ -164,6 +164,20 @@ def campaign_cost() -> str:
     )
 
 
+def scaling_cost() -> str:
+    """The projected cost of the data-scaling curves (uaf_mini.experiments.cost)."""
+    from uaf_mini.experiments import cost
+    from uaf_mini.experiments.registry import select
+
+    cells = select(patterns=["scaling"])
+    p = cost.project(cells)
+    seed0 = sum(r["total_s"] for r in p["cells"] if r["name"].endswith("_s0")) + sum(p["once_s"].values())
+    return (
+        f"projected: {len(cells)} cells, {hours(p['total_s'])} in all ({hours(seed0)} for seed 0 with the "
+        "recordings and encoders), from the committed cells' wall times"
+    )
+
+
 def inline_values() -> dict[str, str]:
     """The inline values of the README's tables, by name."""
     course, cached = PRESETS["course"], ON_CACHED_MAPS["course"]
@@ -195,6 +209,7 @@ def inline_values() -> dict[str, str]:
         "cube_reach": minutes(load(DATA / "cube_reach.json")["manifest"]["wall_time_s"]),
         "ceiling": group_cost("ceiling"),
         "levers": group_cost("levers"),
+        "scaling": scaling_cost(),
         "campaign": campaign_cost(),
         "course_results": f"about {hours(manifests_wall_time('cube_in_box'))} for `cube_in_box` and "
         f"{hours(manifests_wall_time('sort_cans'))} for `sort_cans` from the manifests' wall times",

@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -274,6 +275,28 @@ def test_the_cost_projection_reproduces_the_cells_it_is_measured_on():
     assert p["total_s"] == pytest.approx(sum(r["total_s"] for r in p["cells"]) + p["once_s"]["cube_in_box"])
     with pytest.raises(ValueError, match="only cells of the encoder recipe"):
         cost.project([Cell("z", "cube_in_box", "A", 5)])
+
+
+def test_the_projection_pays_each_master_dataset_and_encoder_once():
+    from uaf_mini.experiments import cost
+    from uaf_mini.experiments.registry import SCALING_DEMOS, scaling_steps
+
+    m = cost.measured("cube_in_box")
+    big = Cell("x", "cube_in_box", "A", 5, recipe="encoder", master=242, steps=1000)
+    small = Cell("y", "cube_in_box", "WA-P", 5, recipe="encoder", master=242, demos=15, steps=1000)
+    p = cost.project([big, small, replace(small, name="z", seed=1)])
+    committed = json.loads((ROOT / "data/course_eval/cube_in_box/dataset@242/manifest.json").read_text())
+    encoders = 2 * m["encoder_train"] + m["cache_per_episode"] * (242 + 15)
+    assert p["once_s"]["cube_in_box"] == pytest.approx(committed["wall_time_s"] + encoders)
+    # the course master dataset and its encoder: what their records say
+    course = cost.project([Cell("a", "cube_in_box", "A", 5, recipe="encoder")])
+    assert course["once_s"]["cube_in_box"] == pytest.approx(m["once"])
+    cells = select(patterns=["scaling"])
+    assert {(c.task, c.demos or c.master) for c in cells} == {
+        (t, n) for t, ns in SCALING_DEMOS.items() for n in ns
+    }
+    assert [scaling_steps("cube_in_box", n) for n in (15, 60, 242)] == [1000, 4000, 16000]
+    assert [scaling_steps("sort_cans", n) for n in (5, 10, 40)] == [2000, 4000, 16000]
 
 
 def test_a_data_scaling_point_on_the_encoder_recipe_has_its_own_encoder():

@@ -57,21 +57,46 @@ def measured(task: str, results: Path | None = None) -> dict:
         )
     (c0, t0, e0), (c1, t1, e1) = pts
     enc = _read(base / "encoder" / "encoder.json")
-    once = _read(base / "dataset" / "manifest.json")["wall_time_s"] + enc["manifest"]["wall_time_s"]
+    rec = _read(base / "dataset" / "manifest.json")
+    episodes = len((base / "dataset" / "uaf_episodes.jsonl").read_text().splitlines())
+    once = rec["wall_time_s"] + enc["manifest"]["wall_time_s"]
     once += enc.get("cache_wall_time_s") or 0.0
     return {
         "train_per_step": Line(t0 - (t1 - t0) / (c1 - c0) * c0, (t1 - t0) / (c1 - c0)),
         "eval_per_trial": Line(e0 - (e1 - e0) / (c1 - c0) * c0, (e1 - e0) / (c1 - c0)),
         "once": once,
+        "record_per_episode": rec["wall_time_s"] / episodes,
+        "encoder_train": enc["manifest"]["wall_time_s"],
+        "cache_per_episode": (enc.get("cache_wall_time_s") or 0.0) / episodes,
+        "base": base,
         "machine": ev["manifest"].get("machine", "unknown"),
     }
+
+
+def _once(c: Cell, m: dict) -> dict[str, float]:
+    """The one-off costs of a cell (seconds): its master dataset and its encoder, by folder name.
+
+    A master dataset whose record is committed (``dataset@242``) costs what its manifest says;
+    another is projected from the task's course dataset, per episode (recording slows as a dataset
+    grows, so this underestimates a large one). An encoder trains in fixed steps and caches every
+    frame of its episodes.
+    """
+    suffix = c.published_suffix("dataset")
+    folder = m["base"] / f"dataset{suffix}" / "manifest.json"
+    record = _read(folder)["wall_time_s"] if folder.is_file() else m["record_per_episode"] * c.master_episodes
+    out = {f"dataset{suffix}": record}
+    if c.recipe == "encoder":
+        demos = c.demos or c.master_episodes
+        out[f"encoder{c.published_suffix('encoder')}"] = m["encoder_train"] + m["cache_per_episode"] * demos
+    return out
 
 
 def project(cells: list[Cell], results: Path | None = None) -> dict:
     """The projected wall time of every cell and of the whole sweep (seconds).
 
     Only cells of the encoder recipe are projected (the lines are measured on it); a cell sharing a
-    training run with another pays for its evaluation only.
+    training run with another pays for its evaluation only, and each master dataset and encoder is
+    paid for once (:func:`_once`).
 
     Returns:
         ``{"cells": [{"task", "name", "cameras", "train_s", "eval_s", "total_s"}], "once_s": {task: s},
@@ -80,7 +105,7 @@ def project(cells: list[Cell], results: Path | None = None) -> dict:
     Raises:
         ValueError: A cell of another recipe.
     """
-    lines, rows, runs = {}, [], set()
+    lines, rows, runs, once = {}, [], set(), {}
     for c in cells:
         if c.recipe != "encoder":
             raise ValueError(
@@ -90,6 +115,8 @@ def project(cells: list[Cell], results: Path | None = None) -> dict:
         cams = len(parse(c.policy).cameras)
         train = 0.0 if (c.task, c.run) in runs else m["train_per_step"](cams) * c.train_steps
         runs.add((c.task, c.run))
+        for what, seconds in _once(c, m).items():
+            once.setdefault(c.task, {})[what] = seconds
         ev = m["eval_per_trial"](cams) * c.trials
         rows.append(
             {
@@ -101,7 +128,7 @@ def project(cells: list[Cell], results: Path | None = None) -> dict:
                 "total_s": train + ev,
             }
         )
-    once = {t: m["once"] for t, m in lines.items()}
+    once = {t: sum(parts.values()) for t, parts in once.items()}
     return {
         "cells": rows,
         "once_s": once,

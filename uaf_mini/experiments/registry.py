@@ -541,6 +541,53 @@ def _lever_cells() -> list[Cell]:
     return cells
 
 
+# --- data-scaling curves per sensor set (the paper's open question) ------------------------------
+#: Demonstration counts of the curves, per task: nested subsets (the first N episodes) of one master
+#: dataset of the largest count (the paper recorded 242 cube and 20 can demonstrations) ...
+SCALING_DEMOS = {"cube_in_box": (15, 30, 60, 120, 242), "sort_cans": (5, 10, 20, 40)}
+#: ... made in this order: the largest and the smallest first.
+SCALING_ORDER = {"cube_in_box": (242, 15, 60, 120, 30), "sort_cans": (40, 5, 20, 10)}
+#: The sensor sets of the curves, per task.
+SCALING_POLICIES = {"cube_in_box": ("A", "WA-P"), "sort_cans": ("A", "WA-P", "A-P")}
+SCALING_SEEDS = (0, 1)
+
+
+def scaling_steps(task: str, demos: int) -> int:
+    """The steps of a data-scaling point: the course preset on cached maps per course demonstration,
+    times the demonstrations (so every point makes as many passes over its data as the course
+    preset does over the course dataset), rounded to the checkpoint interval of 500."""
+    per_demo = get_preset("course", cached_maps=True).steps / get_scale("course").episodes[task]
+    return max(500, 500 * round(per_demo * demos / 500))
+
+
+def _scaling_cells() -> list[Cell]:
+    """Success against the number of demonstrations, one curve per sensor set and task, on the
+    encoder recipe (each point with its own encoder, trained on its demonstrations only), seeds
+    0 and 1, on the evaluation seeds with the Table I trial counts; seed 0 of every point first."""
+    cells = []
+    for seed in SCALING_SEEDS:
+        for task, order in SCALING_ORDER.items():
+            master = max(SCALING_DEMOS[task])
+            for n in order:
+                for policy in SCALING_POLICIES[task]:
+                    cells.append(
+                        Cell(
+                            f"scale_{policy}_n{n}_s{seed}",
+                            task,
+                            policy,
+                            TABLE_I_TRIALS[task],
+                            recipe="encoder",
+                            seed=seed,
+                            master=master,
+                            demos=None if n == master else n,
+                            steps=scaling_steps(task, n),
+                            video=False,
+                            groups=("scaling",),
+                        )
+                    )
+    return cells
+
+
 #: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
@@ -550,7 +597,8 @@ def _build() -> list[Cell]:
     campaign = _table_i_cells(course)
     shared = {c.name for c in campaign} & {c.name for c in course}
     merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]
-    return validate(merged + [c for c in campaign if c.name not in shared] + _ceiling_cells())
+    extra = _ceiling_cells() + _scaling_cells()
+    return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 
 
 #: The single list of experiments.

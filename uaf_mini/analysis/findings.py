@@ -1,0 +1,169 @@
+"""The paper's findings as comparisons of Table I rows, and a verdict on each from the evidence.
+
+Each finding of the paper rests on comparisons of two Table I rows of one task, with a direction
+the paper observed:
+
+* ``lower``: row X scores below row Y, by the paper's difference (``A-P`` below ``A`` on the cans);
+* ``not_higher``: row X does not score above row Y by more than :data:`NEAR_BEST` (no row beats
+  ``A`` by more than that: ``A`` is best or near best).
+
+:func:`judge` turns one :class:`~uaf_mini.analysis.stats.Ordering` into *reproduced*, *not
+reproduced* or *inconclusive*:
+
+* ``lower`` is reproduced when X is ordered below Y (:func:`~uaf_mini.analysis.stats.compare`:
+  two training seeds a side and an interval of the difference below 0); it is not reproduced when
+  X is ordered above Y, or when the interval of the difference lies above the paper's
+  difference (an effect as large as the paper's is ruled out);
+* ``not_higher`` is not reproduced when X is ordered above Y by more than the margin, and
+  reproduced when the upper end of the interval is below the margin (with the seeds an ordering
+  needs).
+
+Anything else, and any comparison of a row not made yet, is inconclusive. A finding is reproduced
+when every one of its comparisons is, not reproduced when any one is not, and inconclusive
+otherwise (:func:`verdict`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from uaf_mini.analysis.stats import MIN_SEEDS, Ordering, compare
+
+#: The paper's Table I as printed.
+PAPER_TABLE_I = Path(__file__).resolve().parents[2] / "data" / "paper_table1.csv"
+#: How far (mean success, 0-1) a row may score above ``A`` with ``A`` still "near best".
+NEAR_BEST = 0.05
+DIRECTIONS = ("lower", "not_higher")
+VERDICTS = ("reproduced", "not reproduced", "inconclusive")
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Row ``x`` against row ``y`` of one task, as the paper saw it.
+
+    Attributes:
+        task: ``sort_cans`` or ``cube_in_box``.
+        x: Policy name of row X.
+        y: Policy name of row Y.
+        direction: ``lower`` or ``not_higher`` (see the module docstring).
+        paper_difference: X minus Y in the paper's Table I (mean success, 0-1).
+    """
+
+    task: str
+    x: str
+    y: str
+    direction: str
+    paper_difference: float
+
+    def __post_init__(self) -> None:
+        if self.direction not in DIRECTIONS:
+            raise ValueError(f"direction {self.direction!r}: use one of {', '.join(DIRECTIONS)}")
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One of the paper's findings: a name, what it says, and the comparisons it rests on."""
+
+    key: str
+    claim: str
+    comparisons: tuple[Comparison, ...]
+
+
+def table_i(path=None) -> dict[tuple[str, str], float]:
+    """The paper's mean success (0-1) per ``(task, policy)`` row of ``data/paper_table1.csv``."""
+    import csv
+
+    path = path or PAPER_TABLE_I
+    with open(path, newline="") as f:
+        rows = csv.DictReader(line for line in f if not line.startswith("#"))
+        return {(r["task"], r["policy"]): float(r["success_rate_pct"]) / 100 for r in rows}
+
+
+def findings(paper: dict[tuple[str, str], float] | None = None) -> tuple[Finding, ...]:
+    """F1-F3 of the paper as comparisons of its Table I rows (F4, mode averaging, is a measure of the
+    carries, not of success: :mod:`uaf_mini.analysis.carries`)."""
+    paper = paper if paper is not None else table_i()
+
+    def cmp(task: str, x: str, y: str, direction: str) -> Comparison:
+        return Comparison(task, x, y, direction, paper[(task, x)] - paper[(task, y)])
+
+    f1 = tuple(
+        cmp(task, policy, "A", "not_higher")
+        for (task, policy) in paper
+        if policy != "A" and (task, "A") in paper
+    )
+    f2 = (cmp("sort_cans", "A-P", "A", "lower"),)
+    static = [
+        ("S", "A"),  # the static wide-angle camera against the active one
+        ("S_LWA-P", "WA-P"),  # the same rows with and without the static cameras beside the active one
+        ("S_LWA-PV_AT_A", "WA-PV_AT_A"),
+    ]
+    f3 = tuple(cmp("cube_in_box", x, y, "lower") for x, y in static if (("cube_in_box", x) in paper))
+    return (
+        Finding("F1", "A alone is best or near best on both tasks", f1),
+        Finding("F2", "fingertip pressure without wrist cameras hurts on the cans: A-P below A", f2),
+        Finding("F3", "static wide-angle cameras, alone or beside the active ones, fail on the cube", f3),
+    )
+
+
+def judge(o: Ordering | None, c: Comparison, margin: float = NEAR_BEST) -> str:
+    """The verdict on one comparison (see the module docstring); ``None``: a row not made yet."""
+    if o is None:
+        return "inconclusive"
+    enough = min(o.seeds) >= MIN_SEEDS
+    lo, hi = o.ci95
+    if c.direction == "lower":
+        if o.verdict == "lower":
+            return "reproduced"
+        if o.verdict == "higher" or (enough and lo > c.paper_difference):
+            return "not reproduced"
+        return "inconclusive"
+    if enough and lo > margin:
+        return "not reproduced"
+    if enough and hi < margin:
+        return "reproduced"
+    return "inconclusive"
+
+
+@dataclass(frozen=True)
+class Judged:
+    """One comparison with the evidence: its ordering (``None``: a row not made yet) and verdict."""
+
+    comparison: Comparison
+    ordering: Ordering | None
+    verdict: str
+    missing: tuple[str, ...]
+
+
+def verdict(
+    finding: Finding,
+    trials: Callable[[str, str], Sequence[Sequence[float]] | None],
+    margin: float = NEAR_BEST,
+    n_boot: int = 2000,
+) -> tuple[str, list[Judged]]:
+    """The verdict on a finding and on each of its comparisons.
+
+    Args:
+        finding: The finding.
+        trials: ``trials(task, policy)``: the row's trial scores, one array per training seed, or
+            ``None`` when no seed of the row is made.
+        margin: :data:`NEAR_BEST`.
+        n_boot: Resamples of each comparison's intervals.
+
+    Returns:
+        ``(verdict, judged)``: the finding's verdict and one :class:`Judged` per comparison.
+    """
+    judged = []
+    for c in finding.comparisons:
+        x, y = trials(c.task, c.x), trials(c.task, c.y)
+        missing = tuple(p for p, t in ((c.x, x), (c.y, y)) if not t)
+        o = compare(x, y, n_boot=n_boot) if not missing else None
+        judged.append(Judged(c, o, judge(o, c, margin), missing))
+    words = [j.verdict for j in judged]
+    if words and all(w == "reproduced" for w in words):
+        return "reproduced", judged
+    if "not reproduced" in words:
+        return "not reproduced", judged
+    return "inconclusive", judged

@@ -26,5 +26,6 @@ chapters:
   - file: book/imitation_ceiling
   - file: book/hovering
   - file: book/mode_averaging
+  - file: book/guidelines
   - file: book/instructors
   - file: book/course_history

@@ -273,6 +273,7 @@ def levers_item() -> str:
         "": f"{thousands(cells[0].train_steps)} steps",
         "_dart": f"DART noise of {LEVER_DART} rad while recording, {thousands(cells[0].train_steps)} steps",
         f"_steps{LEVER_STEPS}": f"{thousands(LEVER_STEPS)} steps",
+        "_relative": f"relative actions, {thousands(cells[0].train_steps)} steps",
     }
     parts = []
     for tag, label in what.items():

@@ -135,6 +135,7 @@ def test_the_values_are_those_of_before_the_tree():
         "val_fraction": 0.2,
         "image_downsample": 1,
         "backbone_norm": "batchnorm",
+        "action_frame": "absolute",
     }
     c = course.act
     assert (c.chunk_size, c.n_action_steps, c.temporal_ensemble_coeff, c.dim_model, c.n_heads) == (
@@ -205,6 +206,7 @@ def test_the_values_are_those_of_before_the_tree():
         "val_fraction": 0.1,
         "image_downsample": 1,
         "backbone_norm": "frozen",
+        "action_frame": "absolute",
     }
     sizes = [
         (s.image_size, s.fps, s.episodes, s.n_cans, s.eval_trials, s.cube_region) for s in SCALES.values()

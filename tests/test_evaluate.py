@@ -382,6 +382,70 @@ def test_privileged_agents_read_the_current_pose_at_every_step(tiny_checkpoint, 
     env.close()
 
 
+def test_relative_actions_are_offsets_from_the_state_where_each_chunk_starts(tiny_checkpoint, tmp_path):
+    """A privileged run with --action-frame relative learns offsets from the measured joint positions;
+    its agent adds back the state at which each chunk was predicted, the same for the whole chunk."""
+    import torch
+
+    from uaf_mini import make_env
+    from uaf_mini.config import ActPreset
+    from uaf_mini.learn.privileged import MARKER_FILE, PrivilegedAgents, train_privileged
+    from uaf_mini.learn.train import train_policy
+
+    ds = tiny_checkpoint.parent.parent / "ds"
+    s = train_privileged(
+        ds, tmp_path / "rel", steps=6, progress=False, verbose=False, overrides={"action_frame": "relative"}
+    )
+    final = tmp_path / "rel" / "final"
+    assert json.loads((final / MARKER_FILE).read_text())["action_frame"] == "relative"
+    assert s["steps"] == 6
+    env = make_env("cube_in_box", scale="smoke", render_cameras=False)
+    obs, _ = env.reset(seed=5)
+    moved = dict(obs)
+    moved[layout.STATE_KEY] = np.array(obs[layout.STATE_KEY]).copy()
+    moved[layout.STATE_KEY][layout.STATE_NAMES.index("left_arm_qpos_0")] += 0.5
+    agents = PrivilegedAgents(final, [env])
+    n = agents.policy.config.n_action_steps
+    assert n >= 2
+    agents.reset()
+    first = agents.act_batch([obs])
+    # the first action is the chunk's first offset plus the state it was predicted from
+    own = torch.from_numpy(np.array(obs[layout.STATE_KEY])[None]).index_select(-1, agents.index)
+    batch = {layout.STATE_KEY: own, "observation.environment_state": agents._env_state()}
+    chunk = agents.post(agents.policy.predict_action_chunk(agents.pre(batch)))
+    np.testing.assert_allclose(first[0], (chunk[0, 0] + own[0, agents.reference]).numpy(), atol=1e-5)
+    # within the chunk a changed state changes nothing: the reference is the chunk's start
+    second_moved = agents.act_batch([moved])
+    agents.reset()
+    agents.act_batch([obs])
+    second = agents.act_batch([obs])
+    np.testing.assert_allclose(second_moved, second, atol=1e-6)
+    # the next chunk starts from the state measured then
+    for _ in range(n - 2):
+        agents.act_batch([obs])
+    j = list(layout.ACTION_NAMES).index("left_arm_target_0")
+    a, b = agents.act_batch([moved]), None
+    agents.reset()
+    for _ in range(n):
+        agents.act_batch([obs])
+    b = agents.act_batch([obs])
+    assert a[0, j] - b[0, j] == pytest.approx(0.5, abs=0.05)
+    # ensembling averages chunks of different references: refused at evaluation and in a preset
+    with pytest.raises(ValueError, match="--ensemble off"):
+        PrivilegedAgents(final, [env], temporal_ensemble_coeff=0.01)
+    env.close()
+    from uaf_mini.config import PRIVILEGED
+
+    with pytest.raises(ValueError, match="action_frame 'relative' needs temporal_ensemble_coeff off"):
+        ActPreset(**{**PRIVILEGED.to_dict(), "action_frame": "relative", "temporal_ensemble_coeff": 0.01})
+    with pytest.raises(ValueError, match="privileged rung only"):
+        train_policy("A", ds, tmp_path / "A", scale="smoke", steps=1, overrides={"action_frame": "relative"})
+    out = ev.evaluate(
+        final, "cube_in_box", tmp_path / "eval", trials=1, scale="smoke", progress=False, videos=False
+    )
+    assert out["trials"] == 1
+
+
 def test_the_environment_state_is_recorded_and_masked_away(tiny_checkpoint):
     import pyarrow.parquet as pq
 

@@ -101,6 +101,11 @@ def test_shared_prerequisites_are_planned_once():
         (dict(n_action_steps=0), "cell 'x': n_action_steps: 0 is not a positive integer"),
         (dict(master=100, demos=200), "cell 'x': demos: 200 exceeds the 100 episodes of the master dataset"),
         (dict(policy="expert", master=100), "cell 'x': policy: the operator (expert) is not trained"),
+        (
+            dict(policy="privileged", overrides=(("optimizer_lr_backbone", 1e-5),)),
+            "cell 'x': overrides: optimizer_lr_backbone: not a setting of the privileged rung",
+        ),
+        (dict(policy="expert", overrides=(("dropout", 0.2),)), "cell 'x': policy: the operator (expert)"),
         (dict(dart=-0.01), "cell 'x': dart: -0.01 is not a positive number of radians"),
         (dict(dart=float("nan")), "cell 'x': dart: nan is not a positive number of radians"),
         (dict(dart="0.02"), "cell 'x': dart: '0.02' is not a positive number of radians"),
@@ -141,7 +146,11 @@ def test_the_levers_share_one_base_recording_and_dart_records_its_own():
 
     cells = select(patterns=["levers"], seeds=[0])
     by = {c.name: c for c in cells}
-    assert set(by) == {"priv60_s0", "priv60_dart_s0", f"priv60_steps{LEVER_STEPS}_s0"}
+    assert set(by) == {"priv60_s0", "priv60_dart_s0", f"priv60_steps{LEVER_STEPS}_s0", "priv60_relative_s0"}
+    rel = by["priv60_relative_s0"]
+    assert rel.train_command(Path("w"))[-2:] == ["--action-frame", "relative"] and rel.dataset(Path("w")) == (
+        Path("w") / f"cube_in_box@{LEVER_MASTER}"
+    )
     w = Path("w")
     base, dart, steps = by["priv60_s0"], by["priv60_dart_s0"], by[f"priv60_steps{LEVER_STEPS}_s0"]
     assert base.dataset(w) == steps.dataset(w) == w / f"cube_in_box@{LEVER_MASTER}"

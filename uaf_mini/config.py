@@ -111,6 +111,10 @@ def field_docs(cls: type) -> dict[str, str]:
     return out
 
 
+#: How a policy's actions are expressed (:attr:`ActPreset.action_frame`).
+ACTION_FRAMES = ("absolute", "relative")
+
+
 @dataclass(frozen=True)
 class ActPreset:
     """ACT and training hyper-parameters for one scale.
@@ -154,6 +158,11 @@ class ActPreset:
             :mod:`uaf_mini.learn.backbone_norm`); ``"frozen"`` keeps lerobot's frozen
             layers as they are (identity statistics from a random start).
             With ImageNet weights the layers always stay frozen.
+        action_frame: ``"absolute"``: the policy predicts the joint targets themselves (the
+            paper's ACT). ``"relative"``: each action of a chunk is predicted as its offset from
+            the joint positions measured when the chunk is predicted, and the measured positions
+            are added back before execution (so far for the privileged rung only; temporal
+            ensembling, which averages chunks predicted from different states, is refused).
     """
 
     chunk_size: int = bounded(1, act=True)
@@ -182,6 +191,7 @@ class ActPreset:
     val_fraction: float = bounded(0.0, 1.0, default=0.1)
     image_downsample: int = bounded(1, default=1)
     backbone_norm: str = field(default="batchnorm", metadata={"choices": ("batchnorm", "frozen")})
+    action_frame: str = field(default="absolute", metadata={"choices": ACTION_FRAMES})
 
     def __post_init__(self) -> None:
         problems = range_problems(self)
@@ -191,6 +201,13 @@ class ActPreset:
             problems.append(f"pretrained_backbone must be true or false, got {self.pretrained_backbone!r}")
         if self.backbone_norm not in ("batchnorm", "frozen"):
             problems.append(f"backbone_norm must be 'batchnorm' or 'frozen', got {self.backbone_norm!r}")
+        if self.action_frame not in ACTION_FRAMES:
+            problems.append(f"action_frame must be 'absolute' or 'relative', got {self.action_frame!r}")
+        if self.action_frame == "relative" and self.temporal_ensemble_coeff is not None:
+            problems.append(
+                "action_frame 'relative' needs temporal_ensemble_coeff off: ensembling averages chunks "
+                "predicted from different measured states"
+            )
         if problems:
             raise ValueError("invalid ACT preset: " + "; ".join(problems))
 

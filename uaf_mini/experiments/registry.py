@@ -159,8 +159,16 @@ class Cell:
         for pair in self.overrides:
             if not (isinstance(pair, tuple) and len(pair) == 2 and pair[0] in OVERRIDABLE):
                 raise bad("overrides", f"{pair!r} is not a (field, value) pair of a preset field")
-        if self.recipe in ("expert", "privileged") and self.overrides:
-            raise bad("overrides", f"the {self.recipe} recipe has no ACT preset to override")
+        if self.recipe == "expert" and self.overrides:
+            raise bad("overrides", "the expert recipe has no ACT preset to override")
+        if self.recipe == "privileged":
+            from uaf_mini.learn.privileged import NOT_APPLICABLE
+
+            odd = [name for name, _ in self.overrides if name in NOT_APPLICABLE]
+            if odd:
+                raise bad(
+                    "overrides", f"{', '.join(odd)}: not a setting of the privileged rung (it sees no image)"
+                )
         if self.seed_set not in SEED_SETS:
             raise bad("seed_set", f"unknown seed set {self.seed_set!r}; use one of {', '.join(SEED_SETS)}")
         if self.cube_region is not None and (
@@ -522,8 +530,10 @@ def _ceiling_cells() -> list[Cell]:
 
 def _lever_cells() -> list[Cell]:
     """Levers on the privileged rung at :data:`LEVER_MASTER` demonstrations: its own recording and
-    steps (``priv60``), four times the steps (``priv60_steps12000``), and demonstrations with
-    recoveries (``priv60_dart``, a recording with DART noise), each with training seeds 0 and 1."""
+    steps (``priv60``), four times the steps (``priv60_steps12000``), demonstrations with
+    recoveries (``priv60_dart``, a recording with DART noise), and actions relative to the state at
+    each chunk's start (``priv60_relative``, ``--action-frame relative``), each with training seeds
+    0 and 1."""
     base = dict(
         task="cube_in_box", policy="privileged", master=LEVER_MASTER, seed_set="selection", video=False
     )
@@ -535,6 +545,7 @@ def _lever_cells() -> list[Cell]:
             ("", {"steps": steps}),
             ("_dart", {"steps": steps, "dart": LEVER_DART}),
             (f"_steps{LEVER_STEPS}", {"steps": LEVER_STEPS}),
+            ("_relative", {"steps": steps, "overrides": (("action_frame", "relative"),)}),
         ):
             run = f"priv{LEVER_MASTER}{tag}_s{seed}"
             cells.append(Cell(run, trials=50, seed=seed, run=run, groups=g, **base, **extra))

@@ -151,6 +151,26 @@ def _stats(x: np.ndarray) -> dict:
     }
 
 
+def reference_index() -> np.ndarray:
+    """Where, in the rung's state (that of :data:`STATE_CONFIG`), each action's measured counterpart is:
+    ``<part>_qpos_<i>`` for the action ``<part>_target_<i>`` (the reference of a relative action)."""
+    names = list(parse(STATE_CONFIG).state_names)
+    return np.array([names.index(a.replace("_target_", "_qpos_")) for a in layout.ACTION_NAMES])
+
+
+def _relative_stats(
+    action: np.ndarray, state: np.ndarray, rows: np.ndarray, ends: np.ndarray, k: int
+) -> dict:
+    """Statistics of the chunks' offsets from the state at each row (every offset 0 .. k-1 within the
+    episode), for the normalisation of a relative-action run."""
+    ref = reference_index()
+    out = []
+    for j in range(k):
+        q = np.minimum(rows + j, ends)
+        out.append(action[q] - state[rows][:, ref])
+    return _stats(np.concatenate(out))
+
+
 def privileged_preset(
     preset: ActPreset | None = None, overrides: dict[str, Any] | None = None, steps: int | None = None
 ) -> ActPreset:
@@ -199,6 +219,7 @@ class _Run:
     train_rows: Any = None
     val_rows: Any = None
     ends: dict = field(default_factory=dict)
+    relative: bool = False  # actions as offsets from the state at the chunk's start
     recording: dict = field(default_factory=dict)
     policy: Any = None
     pre: Any = None
@@ -315,6 +336,7 @@ def _load(t: _Run) -> None:
             f"{t.p.batch_size}; pass a --batch-size of at most {len(t.train_rows)}"
         )
     t.ends = {int(e): int(np.nonzero(ep == e)[0].max()) for e in np.unique(ep)}
+    t.relative = t.p.action_frame == "relative"
     t.recording = recording_info(t.root)
     engine.scale_warning(t.recording, t.scale, t.root)
 
@@ -326,10 +348,13 @@ def _batch(t: _Run, rows: np.ndarray) -> dict:
     end = np.array([t.ends[int(ep[r])] for r in rows])[:, None]
     pad = q > end
     q = np.minimum(q, end)
+    chunk = action[q]
+    if t.relative:  # offsets from the joint positions measured at the chunk's first frame
+        chunk = chunk - state[rows][:, None, reference_index()]
     return {
         layout.STATE_KEY: torch.from_numpy(state[rows]),
         ENV_STATE_KEY: torch.from_numpy(env_state[rows]),
-        layout.ACTION_KEY: torch.from_numpy(action[q]),
+        layout.ACTION_KEY: torch.from_numpy(np.ascontiguousarray(chunk, dtype=np.float32)),
         f"{layout.ACTION_KEY}_is_pad": torch.from_numpy(pad),
     }
 
@@ -349,10 +374,14 @@ def _build(t: _Run, device: str) -> None:
         env_state_dim=env_state.shape[1],
     )
     rows = t.train_rows
+    _, _, _, ep, _ = t.frames
+    ends = np.array([t.ends[int(e)] for e in ep[rows]])
     stats = {
         layout.STATE_KEY: _stats(state[rows]),
         ENV_STATE_KEY: _stats(env_state[rows]),
-        layout.ACTION_KEY: _stats(action[rows]),
+        layout.ACTION_KEY: (
+            _relative_stats(action, state, rows, ends, t.p.chunk_size) if t.relative else _stats(action[rows])
+        ),
     }
     engine.seed_everything(t.seed)
     t.policy, t.pre, t.post = build_policy(config, stats, backbone_norm="frozen")
@@ -432,6 +461,7 @@ def _save_files(t: _Run, directory: Path) -> None:
         "state_config": STATE_CONFIG,
         "env_state": list(t.env_state_names),
         "env_state_source": t.env_state_source,
+        "action_frame": t.p.action_frame,
         "task": "cube_in_box",
         "dataset": str(t.root.resolve()),
     }
@@ -555,9 +585,18 @@ class PrivilegedAgents:
                 f"{checkpoint} was trained on the environment state {marker.get('env_state')}, the simulator "
                 f"gives {now}; train the privileged policy again on a dataset recorded with this code"
             )
+        self.relative = marker.get("action_frame", "absolute") == "relative"
         if temporal_ensemble_coeff is not None or n_action_steps is not None:
             set_chunk_execution(self.policy, temporal_ensemble_coeff, n_action_steps)
+        if self.relative and self.policy.config.temporal_ensemble_coeff is not None:
+            raise ValueError(
+                f"{checkpoint} predicts actions relative to the state at each chunk's start; temporal "
+                "ensembling would average chunks predicted from different states: evaluate it with "
+                "--ensemble off"
+            )
         self.index = state_indices(parse(STATE_CONFIG))
+        self.reference = torch.from_numpy(reference_index())
+        self.ref: torch.Tensor | None = None
         self.inference_s = 0.0
         self.inference_calls = 0
 
@@ -580,8 +619,15 @@ class PrivilegedAgents:
     def act_batch(self, observations) -> np.ndarray:
         t = time.perf_counter()
         state = torch.from_numpy(np.stack([np.asarray(o[layout.STATE_KEY]) for o in observations]))
-        batch = {layout.STATE_KEY: state.index_select(-1, self.index), ENV_STATE_KEY: self._env_state()}
-        out = self.post(self.policy.select_action(self.pre(batch))).reshape(-1, layout.ACTION_DIM).numpy()
+        own = state.index_select(-1, self.index)
+        batch = {layout.STATE_KEY: own, ENV_STATE_KEY: self._env_state()}
+        # a relative chunk is predicted now when the queue is empty: its reference is this state
+        if self.relative and len(self.policy._action_queue) == 0:
+            self.ref = own.index_select(-1, self.reference)
+        out = self.post(self.policy.select_action(self.pre(batch))).reshape(-1, layout.ACTION_DIM)
+        if self.relative:
+            out = out + self.ref
+        out = out.numpy()
         self.inference_s += time.perf_counter() - t
         self.inference_calls += 1
         return out.astype(np.float32)

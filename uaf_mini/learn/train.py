@@ -338,6 +338,11 @@ def _settings(
     cfg = as_config(policy_name)
     sc = get_scale(scale)
     p = resolve_preset(sc, preset, overrides, steps, cached_maps=encoder is not None)
+    if p.action_frame != "absolute":
+        raise ValueError(
+            f"--action-frame {p.action_frame}: implemented for the privileged rung only so far "
+            "(uaf train --policy privileged); train this policy with --action-frame absolute"
+        )
     dataset_root, run_dir = Path(dataset_root), Path(out_dir)
     enc_id = enc_info = None
     if encoder is not None:

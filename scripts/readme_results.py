@@ -164,12 +164,12 @@ def campaign_cost() -> str:
     )
 
 
-def scaling_cost() -> str:
-    """The projected cost of the data-scaling curves (uaf_mini.experiments.cost)."""
+def projected_cost(group: str) -> str:
+    """The projected cost of a registry group of the encoder recipe (uaf_mini.experiments.cost)."""
     from uaf_mini.experiments import cost
     from uaf_mini.experiments.registry import select
 
-    cells = select(patterns=["scaling"])
+    cells = select(patterns=[group])
     p = cost.project(cells)
     seed0 = sum(r["total_s"] for r in p["cells"] if r["name"].endswith("_s0")) + sum(p["once_s"].values())
     return (
@@ -209,7 +209,8 @@ def inline_values() -> dict[str, str]:
         "cube_reach": minutes(load(DATA / "cube_reach.json")["manifest"]["wall_time_s"]),
         "ceiling": group_cost("ceiling"),
         "levers": group_cost("levers"),
-        "scaling": scaling_cost(),
+        "scaling": projected_cost("scaling"),
+        "snr": projected_cost("snr"),
         "campaign": campaign_cost(),
         "course_results": f"about {hours(manifests_wall_time('cube_in_box'))} for `cube_in_box` and "
         f"{hours(manifests_wall_time('sort_cans'))} for `sort_cans` from the manifests' wall times",

@@ -446,6 +446,37 @@ def test_relative_actions_are_offsets_from_the_state_where_each_chunk_starts(tin
     assert out["trials"] == 1
 
 
+def test_a_policy_is_evaluated_with_the_pressure_noise_its_data_was_recorded_with(tmp_path):
+    from uaf_mini.learn import train
+
+    ds = record_dataset(
+        "sort_cans",
+        tmp_path / "ds",
+        episodes=1,
+        scale="smoke",
+        progress=False,
+        env_options={"pressure_noise": 4.0},
+    )
+    res = train.train_policy(
+        "A-P",
+        ds,
+        tmp_path / "A-P",
+        scale="smoke",
+        steps=2,
+        overrides=dict(batch_size=2, log_every=1, val_every=2, val_batches=0, checkpoint_every=2),
+        threads=1,
+        progress=False,
+        verbose=False,
+    )
+    target = ev.describe_target(res.final_dir)
+    assert target.sensor_info["pressure_noise"] == 4.0
+    sc = uaf_mini.get_scale("smoke")
+    assert ev._env_settings(target, "sort_cans", sc, None)["pressure_noise"] == 4.0
+    out = ev.evaluate(res.final_dir, "sort_cans", tmp_path / "eval", trials=1, progress=False, videos=False)
+    assert json.loads((tmp_path / "eval" / "eval.json").read_text())["env"]["pressure_noise"] == 4.0
+    assert out["trials"] == 1
+
+
 def test_the_environment_state_is_recorded_and_masked_away(tiny_checkpoint):
     import pyarrow.parquet as pq
 

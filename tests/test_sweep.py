@@ -106,6 +106,9 @@ def test_shared_prerequisites_are_planned_once():
             "cell 'x': overrides: optimizer_lr_backbone: not a setting of the privileged rung",
         ),
         (dict(policy="expert", overrides=(("dropout", 0.2),)), "cell 'x': policy: the operator (expert)"),
+        (dict(pressure_noise=1.0), "cell 'x': pressure_noise: 1.0 is not a factor >= 0 other than 1"),
+        (dict(pressure_noise=-2), "cell 'x': pressure_noise: -2 is not a factor"),
+        (dict(policy="expert", pressure_noise=2.0), "cell 'x': policy: the operator (expert) is not trained"),
         (dict(dart=-0.01), "cell 'x': dart: -0.01 is not a positive number of radians"),
         (dict(dart=float("nan")), "cell 'x': dart: nan is not a positive number of radians"),
         (dict(dart="0.02"), "cell 'x': dart: '0.02' is not a positive number of radians"),
@@ -161,6 +164,21 @@ def test_the_levers_share_one_base_recording_and_dart_records_its_own():
     plan_steps, _ = plan(cells, w)
     assert [s.kind for s in plan_steps].count("record") == 2  # the base recording and the DART one
     assert {c.seed_set for c in cells} == {"selection"}
+
+
+def test_the_snr_cells_record_their_own_master_dataset_per_noise_factor():
+    from uaf_mini.experiments.registry import SNR_NOISE, SNR_POLICIES
+
+    cells = select(patterns=["snr"], seeds=[0])
+    assert {(c.policy, c.pressure_noise) for c in cells} == {(p, k) for p in SNR_POLICIES for k in SNR_NOISE}
+    w = Path("w")
+    c = next(c for c in cells if c.pressure_noise == 8.0)
+    assert c.dataset(w) == w / "sort_cans_pn8" and c.record_command(w)[-2:] == ["--pressure-noise", "8"]
+    assert c.encoder(w) == w / "encoder" / "sort_cans_pn8"
+    steps, _ = plan(cells, w)
+    assert [s.kind for s in steps].count("record") == len(SNR_NOISE)
+    # the default factor is the campaign's own cells, not a second copy of them
+    assert 1.0 not in SNR_NOISE and all(c.task == "sort_cans" and c.recipe == "encoder" for c in cells)
 
 
 def test_duplicate_names_and_twins_are_refused():

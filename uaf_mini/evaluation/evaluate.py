@@ -659,6 +659,9 @@ def _checked_seeds(target: EvalTarget, n: int, batch: int, video_every: int, see
 
 def _env_settings(target: EvalTarget, task: str, sc, cube_region: str | None) -> dict:
     env_kw = {"scale": sc.name, "image_size": sc.image_size, "fps": sc.fps}
+    noise = target.sensor_info.get("pressure_noise")
+    if noise is not None and float(noise) != 1.0:  # the sensor model the policy was trained on
+        env_kw["pressure_noise"] = float(noise)
     if task == "sort_cans":
         env_kw["n_cans"] = int(target.sensor_info.get("n_cans") or sc.n_cans)
         if cube_region is not None:

@@ -60,6 +60,9 @@ class Cell:
         dart: Standard deviation (rad) of the DART noise the master dataset is recorded with
             (``uaf record --dart-noise``; ``None``: none). Such a recording is a master dataset of
             its own.
+        pressure_noise: Factor of the pressure sensors' noise the master dataset is recorded with
+            (``uaf record --pressure-noise``; ``None``: the default model, 1); the evaluation uses
+            the same. Such a recording is a master dataset of its own.
         steps: Training steps (``None``: the recipe's preset).
         checkpoint: Step of the checkpoint evaluated (``None``: the final one).
         overrides: Preset fields set otherwise, as ``(field, value)`` pairs.
@@ -86,6 +89,7 @@ class Cell:
     demos: int | None = None
     master: int | None = None
     dart: float | None = None
+    pressure_noise: float | None = None
     steps: int | None = None
     checkpoint: int | None = None
     overrides: tuple[tuple[str, object], ...] = ()
@@ -132,16 +136,32 @@ class Cell:
             or not (math.isfinite(self.dart) and self.dart > 0)
         ):
             raise bad("dart", f"{self.dart!r} is not a positive number of radians (None: no noise)")
+        if self.pressure_noise is not None and (
+            isinstance(self.pressure_noise, bool)
+            or not isinstance(self.pressure_noise, (int, float))
+            or not (math.isfinite(self.pressure_noise) and self.pressure_noise >= 0)
+            or self.pressure_noise == 1
+        ):
+            raise bad(
+                "pressure_noise",
+                f"{self.pressure_noise!r} is not a factor >= 0 other than 1 (None: the default model)",
+            )
         full = self.master_episodes
         if self.demos is not None and self.demos > full:
             raise bad("demos", f"{self.demos} exceeds the {full} episodes of the master dataset")
         if self.recipe == "expert" and (
-            self.steps or self.checkpoint or self.overrides or self.demos or self.master or self.dart
+            self.steps
+            or self.checkpoint
+            or self.overrides
+            or self.demos
+            or self.master
+            or self.dart
+            or self.pressure_noise is not None
         ):
             raise bad(
                 "policy",
-                "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart "
-                "or overrides",
+                "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart, "
+                "pressure_noise or overrides",
             )
         if self.ensemble is not None:
             from uaf_mini.learn.policy import ensemble_setting
@@ -209,6 +229,7 @@ class Cell:
             self.demos,
             self.master,
             self.dart,
+            self.pressure_noise,
             self.steps,
             self.overrides,
         )
@@ -231,7 +252,8 @@ class Cell:
         """The master dataset: the scale's (``<task>``) or one of ``master`` episodes (``<task>@N``),
         recorded with DART noise ``dart`` (``..._dart<rad>``)."""
         name = self.task if self.master is None else f"{self.task}@{self.master}"
-        return work / (name if self.dart is None else f"{name}_dart{self.dart:g}")
+        name += "" if self.dart is None else f"_dart{self.dart:g}"
+        return work / (name if self.pressure_noise is None else f"{name}_pn{self.pressure_noise:g}")
 
     def encoder(self, work: Path) -> Path:
         """The task's encoder: one per master dataset, and one per ``demos`` (trained on those episodes
@@ -259,7 +281,8 @@ class Cell:
     def record_command(self, work: Path) -> list[str]:
         cmd = ["uaf", "record", "--task", self.task, "--scale", self.scale, "--root", str(self.dataset(work))]
         cmd += [] if self.master is None else ["--episodes", str(self.master)]
-        return cmd + ([] if self.dart is None else ["--dart-noise", f"{self.dart:g}"])
+        cmd += [] if self.dart is None else ["--dart-noise", f"{self.dart:g}"]
+        return cmd + ([] if self.pressure_noise is None else ["--pressure-noise", f"{self.pressure_noise:g}"])
 
     def encoder_command(self, work: Path) -> list[str]:
         ds, enc = self.dataset(work), self.encoder(work)
@@ -599,6 +622,39 @@ def _scaling_cells() -> list[Cell]:
     return cells
 
 
+# --- the pressure sensors' signal-to-noise ratio (F2's mechanism) -------------------------------
+#: Factors of the pressure noise besides the default (1, the Table I cells): a recording per factor.
+SNR_NOISE = (0.0, 2.0, 8.0)
+#: The rows with pressure whose success is measured against the factor; their rows without
+#: pressure (``A``, ``WA``) see no pressure reading, so the Table I cells serve every factor.
+SNR_POLICIES = ("A-P", "WA-P")
+SNR_SEEDS = (0, 1)
+
+
+def _snr_cells() -> list[Cell]:
+    """``A-P`` and ``WA-P`` on the cans with the pressure noise scaled by each of :data:`SNR_NOISE`,
+    on the encoder recipe of the campaign, seeds 0 and 1, on the evaluation seeds with the Table I
+    trials; the factor 1 and the rows without pressure are the campaign's cells."""
+    cells = []
+    for seed in SNR_SEEDS:
+        for k in SNR_NOISE:
+            for policy in SNR_POLICIES:
+                cells.append(
+                    Cell(
+                        f"snr_{policy}_pn{k:g}_s{seed}",
+                        "sort_cans",
+                        policy,
+                        TABLE_I_TRIALS["sort_cans"],
+                        recipe="encoder",
+                        seed=seed,
+                        pressure_noise=k,
+                        video=False,
+                        groups=("snr",),
+                    )
+                )
+    return cells
+
+
 #: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
@@ -608,7 +664,7 @@ def _build() -> list[Cell]:
     campaign = _table_i_cells(course)
     shared = {c.name for c in campaign} & {c.name for c in course}
     merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]
-    extra = _ceiling_cells() + _scaling_cells()
+    extra = _ceiling_cells() + _scaling_cells() + _snr_cells()
     return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 
 

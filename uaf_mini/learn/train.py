@@ -468,6 +468,8 @@ def _build(t: _Session) -> None:
         "dataset_image_size": list(meta.features[cfg.image_keys[0]]["shape"][:2]) if cfg.image_keys else None,
         "fps": int(meta.fps),
         "n_cans": recording.get("n_cans") if recording.get("task") == "sort_cans" else None,
+        # the pressure sensors' noise the data was recorded with (evaluated with the same)
+        "pressure_noise": float((recording.get("env_options") or {}).get("pressure_noise", 1.0)),
     }
 
 

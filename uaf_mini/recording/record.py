@@ -752,6 +752,14 @@ def add_cli(subparsers) -> None:
         f"{SKIPPED_FILE})",
     )
     p.add_argument(
+        "--pressure-noise",
+        type=float,
+        default=None,
+        metavar="K",
+        help="multiply the pressure sensors' noise by K (default 1: the sensor model of the chapter "
+        "The simulated G1 and its sensors); a policy trained on the dataset is evaluated with the same",
+    )
+    p.add_argument(
         "--dart-noise",
         type=float,
         default=0.0,
@@ -773,6 +781,12 @@ def add_cli(subparsers) -> None:
 def _cli_record(args: argparse.Namespace) -> int:
     from uaf_mini.utils.manifest import command_line
 
+    env_options = None
+    if args.pressure_noise is not None:
+        k = float(args.pressure_noise)
+        if not (np.isfinite(k) and k >= 0):
+            raise ValueError(f"--pressure-noise must be a finite factor >= 0, got {args.pressure_noise}")
+        env_options = {"pressure_noise": k} if k != 1.0 else None
     root = record_dataset(
         args.task,
         args.root,
@@ -786,6 +800,7 @@ def _cli_record(args: argparse.Namespace) -> int:
         keep_failed=args.keep_failed,
         workers=args.workers,
         dart_noise=args.dart_noise,
+        env_options=env_options,
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
     )
     meta = load_episode_metadata(root)

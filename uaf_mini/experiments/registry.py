@@ -490,7 +490,7 @@ LEVER_MASTER = 60
 #: ... four times the steps on the same data (data against steps) ...
 LEVER_STEPS = 12000
 #: ... and a recording with DART noise of this standard deviation (rad) on the executed arm
-#: targets: about 1.1 cm of hand deviation on average, a third of the operator's takes then fail.
+#: targets: a noise that moves the hand by about a centimetre, so that some takes fail.
 LEVER_DART = 0.02
 LEVER_SEEDS = (0, 1)
 

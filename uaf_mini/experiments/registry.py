@@ -130,22 +130,7 @@ class Cell:
             if not isinstance(v, int) or isinstance(v, bool) or v < (0 if name == "seed" else 1):
                 why = "a non-negative integer" if name == "seed" else "a positive integer"
                 raise bad(name, f"{v!r} is not {why}")
-        if self.dart is not None and (
-            isinstance(self.dart, bool)
-            or not isinstance(self.dart, (int, float))
-            or not (math.isfinite(self.dart) and self.dart > 0)
-        ):
-            raise bad("dart", f"{self.dart!r} is not a positive number of radians (None: no noise)")
-        if self.pressure_noise is not None and (
-            isinstance(self.pressure_noise, bool)
-            or not isinstance(self.pressure_noise, (int, float))
-            or not (math.isfinite(self.pressure_noise) and self.pressure_noise >= 0)
-            or self.pressure_noise == 1
-        ):
-            raise bad(
-                "pressure_noise",
-                f"{self.pressure_noise!r} is not a factor >= 0 other than 1 (None: the default model)",
-            )
+        self._check_recording(bad)
         full = self.master_episodes
         if self.demos is not None and self.demos > full:
             raise bad("demos", f"{self.demos} exceeds the {full} episodes of the master dataset")
@@ -176,6 +161,30 @@ class Cell:
             raise bad("ensemble", "the operator executes no chunks")
         if self.checkpoint is not None and self.checkpoint > self.train_steps:
             raise bad("checkpoint", f"step {self.checkpoint} is past the run's {self.train_steps} steps")
+        self._check_overrides(bad)
+        if self.seed_set not in SEED_SETS:
+            raise bad("seed_set", f"unknown seed set {self.seed_set!r}; use one of {', '.join(SEED_SETS)}")
+        if self.cube_region is not None and (
+            self.task != "cube_in_box" or self.cube_region not in CUBE_REGIONS
+        ):
+            raise bad("cube_region", f"{self.cube_region!r}: only cube_in_box takes a region, held_out")
+        if not self.run:
+            object.__setattr__(self, "run", self.name)
+
+    def _check_recording(self, bad) -> None:
+        """The recording options (``dart``, ``pressure_noise``): numbers in range, or ``None``."""
+
+        def number(v) -> bool:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        if self.dart is not None and not (number(self.dart) and self.dart > 0):
+            raise bad("dart", f"{self.dart!r} is not a positive number of radians (None: no noise)")
+        k = self.pressure_noise
+        if k is not None and not (number(k) and k >= 0 and k != 1):
+            raise bad("pressure_noise", f"{k!r} is not a factor >= 0 other than 1 (None: the default model)")
+
+    def _check_overrides(self, bad) -> None:
+        """Preset overrides: ``(field, value)`` pairs of preset fields that the recipe has."""
         for pair in self.overrides:
             if not (isinstance(pair, tuple) and len(pair) == 2 and pair[0] in OVERRIDABLE):
                 raise bad("overrides", f"{pair!r} is not a (field, value) pair of a preset field")
@@ -189,14 +198,6 @@ class Cell:
                 raise bad(
                     "overrides", f"{', '.join(odd)}: not a setting of the privileged rung (it sees no image)"
                 )
-        if self.seed_set not in SEED_SETS:
-            raise bad("seed_set", f"unknown seed set {self.seed_set!r}; use one of {', '.join(SEED_SETS)}")
-        if self.cube_region is not None and (
-            self.task != "cube_in_box" or self.cube_region not in CUBE_REGIONS
-        ):
-            raise bad("cube_region", f"{self.cube_region!r}: only cube_in_box takes a region, held_out")
-        if not self.run:
-            object.__setattr__(self, "run", self.name)
 
     # -- what the cell trains ---------------------------------------------------------------
     @property

@@ -171,3 +171,23 @@ def carries_of_evaluation(folder: str | Path, rims: np.ndarray, bands: dict | No
                 row["mode"] = classify(row["rim_y"], bands)
             rows.append(row)
     return rows
+
+
+def mode_counts(folder: str | Path, rims: np.ndarray, bands: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per trial of a ``sort_cans`` evaluation, the carries between the modes and all its carries.
+
+    Every trial counts, also one that carried nothing (0 of 0), so that a fraction over trials is
+    resampled by trial (:func:`uaf_mini.analysis.stats.nested_ratio_bootstrap`).
+
+    Returns:
+        ``(between, carries)``: two integer arrays, one entry per trajectory file, in seed order.
+    """
+    folder = Path(folder)
+    seeds = sorted(int(p.stem.split("_")[1]) for p in folder.glob("trajectories/seed_*.npz"))
+    rows = carries_of_evaluation(folder, rims, bands)
+    between = {s: 0 for s in seeds}
+    total = {s: 0 for s in seeds}
+    for r in rows:
+        total[r["seed"]] += 1
+        between[r["seed"]] += r["mode"] == "between the modes"
+    return np.array([between[s] for s in seeds]), np.array([total[s] for s in seeds])

@@ -21,6 +21,12 @@ reproduced* or *inconclusive*:
 Anything else, and any comparison of a row not made yet, is inconclusive. A finding is reproduced
 when every one of its comparisons is, not reproduced when any one is not, and inconclusive
 otherwise (:func:`verdict`).
+
+F4, mode averaging, is not a comparison of success but a measure of the carries
+(:mod:`uaf_mini.analysis.carries`): the share of a row's carries that cross the far rim between
+the operator's two transport modes. :func:`mode_averaging` calls it reproduced when the nested
+interval of that share lies above :data:`FREQUENT` (a frequent failure, as the paper saw it), not
+reproduced when it lies below, each with the seeds an ordering needs, and inconclusive otherwise.
 """
 
 from __future__ import annotations
@@ -29,12 +35,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from uaf_mini.analysis.stats import MIN_SEEDS, Ordering, compare
+import numpy as np
+
+from uaf_mini.analysis.stats import MIN_SEEDS, Ordering, compare, nested_ratio_bootstrap
 
 #: The paper's Table I as printed.
 PAPER_TABLE_I = Path(__file__).resolve().parents[2] / "data" / "paper_table1.csv"
 #: How far (mean success, 0-1) a row may score above ``A`` with ``A`` still "near best".
 NEAR_BEST = 0.05
+#: F4: the share of carries between the operator's modes above which mode averaging is "frequent".
+FREQUENT = 0.05
 DIRECTIONS = ("lower", "not_higher")
 VERDICTS = ("reproduced", "not reproduced", "inconclusive")
 
@@ -167,3 +177,48 @@ def verdict(
     if "not reproduced" in words:
         return "not reproduced", judged
     return "inconclusive", judged
+
+
+@dataclass(frozen=True)
+class ModeAveraging:
+    """F4 on one row: the share of carries between the modes, its interval and the verdict."""
+
+    share: float
+    ci95: tuple[float, float]
+    seeds: int
+    carries: int
+    verdict: str
+
+
+def mode_averaging(
+    per_seed: Sequence[tuple[Sequence[float], Sequence[float]]] | None,
+    frequent: float = FREQUENT,
+    n_boot: int = 2000,
+    seed: int = 0,
+) -> ModeAveraging | None:
+    """The verdict on F4 for one can row (see the module docstring).
+
+    Args:
+        per_seed: Per training seed, ``(between, carries)``: per trial, the carries that crossed the
+            rim between the operator's modes and all its carries
+            (:func:`uaf_mini.analysis.carries.carries_of_evaluation`); ``None``: no seed made.
+        frequent: :data:`FREQUENT`.
+        n_boot: Resamples of the nested interval.
+        seed: Seed of the resampling.
+
+    Returns:
+        ``None`` when no seed is made or no seed carried a can (the verdict is then inconclusive).
+    """
+    if not per_seed or not any(np.sum(d) > 0 for _, d in per_seed):
+        return None
+    share, boot = nested_ratio_bootstrap(per_seed, n_boot=n_boot, seed=seed)
+    lo, hi = (float(v) for v in np.nanpercentile(boot, [2.5, 97.5]))
+    enough = len(per_seed) >= MIN_SEEDS
+    if enough and lo > frequent:
+        word = "reproduced"
+    elif enough and hi < frequent:
+        word = "not reproduced"
+    else:
+        word = "inconclusive"
+    carries = int(sum(np.sum(d) for _, d in per_seed))
+    return ModeAveraging(share, (lo, hi), len(per_seed), carries, word)

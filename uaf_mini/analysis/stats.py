@@ -67,6 +67,47 @@ def nested_bootstrap(per_seed: Sequence[Sequence[float]], n_boot: int = N_BOOT, 
     return out
 
 
+def nested_ratio_bootstrap(
+    per_seed: Sequence[tuple[Sequence[float], Sequence[float]]], n_boot: int = N_BOOT, seed: int = 0
+) -> tuple[float, np.ndarray]:
+    """A fraction of things that cluster within trials (carries, cans), over seeds and trials.
+
+    Each seed's value is ``sum(num) / sum(den)`` over its trials; the row's value is the mean of the
+    seed values. Resampling is nested as in :func:`nested_bootstrap`: seeds, then trials within
+    each seed (a trial's ``num`` and ``den`` together). A resampled seed with no things at all
+    (``den`` summing to 0) is left out of its resample's mean.
+
+    Args:
+        per_seed: Per training seed, ``(num, den)``: per-trial counts of the things counted and of
+            all things.
+        n_boot: Number of resamples.
+        seed: Seed of the resampling.
+
+    Returns:
+        ``(value, resampled)``: the row's fraction and ``(n_boot,)`` resampled fractions.
+
+    Raises:
+        ValueError: No seed, mismatched counts, or no thing in any seed.
+    """
+    pairs = [(np.asarray(n, float).ravel(), np.asarray(d, float).ravel()) for n, d in per_seed]
+    if not pairs or any(n.size != d.size or n.size == 0 for n, d in pairs):
+        raise ValueError("each seed needs per-trial counts (num, den) of the same, non-zero length")
+    if not any(d.sum() > 0 for _, d in pairs):
+        raise ValueError("no seed holds anything to count (every den sums to 0)")
+    value = float(np.mean([n.sum() / d.sum() for n, d in pairs if d.sum() > 0]))
+    rng = np.random.default_rng(seed)
+    out = np.full(n_boot, np.nan)
+    for b in range(n_boot):
+        vals = []
+        for i in rng.integers(0, len(pairs), len(pairs)):
+            n, d = pairs[i]
+            idx = rng.integers(0, n.size, n.size)
+            if d[idx].sum() > 0:
+                vals.append(n[idx].sum() / d[idx].sum())
+        out[b] = np.mean(vals) if vals else np.nan
+    return value, out
+
+
 @dataclass(frozen=True)
 class RowSummary:
     """A row over its seeds: the mean of seed means, its 95 % nested interval, each seed's mean."""

@@ -1,0 +1,134 @@
+"""The campaign's committed cells read back per row, Table I side by side, and F4 on the carries."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uaf_mini.analysis import campaign as cp
+from uaf_mini.analysis import carries as C
+from uaf_mini.analysis import findings as fd
+from uaf_mini.analysis import stats
+
+ROOT = Path(__file__).resolve().parents[1]
+CANS = ROOT / "data" / "course_eval" / "sort_cans"
+
+
+@dataclass(frozen=True)
+class FakeCell:
+    name: str
+    task: str
+    policy: str
+    seed: int
+
+    def out(self, root):
+        return Path(root) / self.task / self.name
+
+
+def _publish(root: Path, cell: FakeCell, success, completed, times, train_s=600.0) -> None:
+    """A published evaluation folder as `uaf eval` leaves it: trials.jsonl and summary.json."""
+    folder = cell.out(root)
+    folder.mkdir(parents=True)
+    with open(folder / "trials.jsonl", "w") as f:
+        for i, (s, c, t) in enumerate(zip(success, completed, times, strict=True)):
+            f.write(
+                json.dumps(
+                    {"trial": i, "seed": 900000000 + i, "success": s, "completed": c, "execution_time": t}
+                )
+            )
+            f.write("\n")
+    summary = {"trials": len(success), "mean_success": float(np.mean(success))}
+    summary["manifest"] = {"command": "uaf eval ...", "training": {"wall_time_s": train_s}}
+    (folder / "summary.json").write_text(json.dumps(summary))
+
+
+@pytest.fixture
+def committed(tmp_path):
+    a0 = FakeCell("T1_A_s0", "sort_cans", "A", 0)
+    a1 = FakeCell("T1_A_s1", "sort_cans", "A", 1)
+    ap = FakeCell("T1_A-P_s0", "sort_cans", "A-P", 0)
+    missing = FakeCell("T1_WA_s0", "sort_cans", "WA", 0)
+    _publish(
+        tmp_path, a1, [1.0, 0.5, 1.0, 0.5], [True, False, True, False], [200.0, None, 220.0, None], 900.0
+    )
+    _publish(
+        tmp_path, a0, [1.0, 1.0, 0.0, 0.0], [True, True, False, False], [100.0, 140.0, None, None], 600.0
+    )
+    _publish(tmp_path, ap, [0.25, 0.25], [False, False], [None, None])
+    return tmp_path, [a0, a1, ap, missing]
+
+
+def test_committed_cells_are_read_per_row_and_seed(committed):
+    root, cells = committed
+    c = cp.load(cells, root)
+    assert [r.name for r in c.row("sort_cans", "A")] == ["T1_A_s0", "T1_A_s1"]  # by seed
+    a0 = c.row("sort_cans", "A")[0]
+    np.testing.assert_array_equal(a0.success, [1.0, 1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(a0.execution_time_s, [100.0, 140.0])  # completed trials only
+    assert a0.training_time_s == 600.0
+    trials = c.trials("sort_cans", "A")
+    assert len(trials) == 2 and trials[1].tolist() == [1.0, 0.5, 1.0, 0.5]
+    assert c.trials("sort_cans", "WA") is None  # not made
+    with pytest.raises(FileNotFoundError, match="T1_WA_s0 is not made yet"):
+        cp.read_cell(cells[3].out(root), "T1_WA_s0", "sort_cans", "WA", 0)
+
+
+def test_side_by_side_follows_the_papers_rows_and_pools_seeds(committed):
+    root, cells = committed
+    table = cp.side_by_side(cp.load(cells, root), n_boot=500)
+    paper = cp.paper_rows()
+    assert list(zip(table.task, table.policy)) == list(zip(paper.task, paper.policy))
+    a = table.set_index(["task", "policy"]).loc[("sort_cans", "A")]
+    assert a.paper_success == 94.4 and a.paper_trials == 11
+    assert a.success == pytest.approx(100 * (0.5 + 0.75) / 2)  # the mean of the seed means
+    assert a.success_lo <= a.success <= a.success_hi
+    assert a.per_seed == [50.0, 75.0] and a.seeds == 2 and a.trials == 8
+    assert a.completed == 4 and a.completed_fraction == 50.0
+    assert a.execution_s == pytest.approx(165.0)  # pooled over the completed trials of both seeds
+    assert a.training_min == pytest.approx(12.5)
+    ap = table.set_index(["task", "policy"]).loc[("sort_cans", "A-P")]
+    assert ap.completed == 0 and np.isnan(ap.execution_s)  # no completed trial: no execution time
+    wa = table.set_index(["task", "policy"]).loc[("sort_cans", "WA")]
+    assert wa.seeds == 0 and np.isnan(wa.success)
+
+
+def test_the_nested_ratio_counts_things_per_trial_and_resamples_trials():
+    per_seed = [([1, 0, 2], [2, 2, 2]), ([0, 0], [3, 1])]
+    value, boot = stats.nested_ratio_bootstrap(per_seed, n_boot=300, seed=1)
+    assert value == pytest.approx((3 / 6 + 0) / 2)
+    assert boot.shape == (300,) and np.nanmin(boot) >= 0 and np.nanmax(boot) <= 1
+    again = stats.nested_ratio_bootstrap(per_seed, n_boot=300, seed=1)[1]
+    np.testing.assert_array_equal(boot, again)  # the same seed, the same interval
+    with pytest.raises(ValueError, match="same, non-zero length"):
+        stats.nested_ratio_bootstrap([([1, 2], [3])])
+    with pytest.raises(ValueError, match="anything to count"):
+        stats.nested_ratio_bootstrap([([0], [0])])
+
+
+def test_f4_is_judged_on_the_share_of_carries_between_the_modes():
+    always = [(np.full(20, 2), np.full(20, 2))] * 2  # two seeds, every carry between the modes
+    never = [(np.zeros(20), np.full(20, 4))] * 2
+    assert fd.mode_averaging(always).verdict == "reproduced"
+    assert fd.mode_averaging(always).share == 1.0
+    assert fd.mode_averaging(never).verdict == "not reproduced"
+    assert fd.mode_averaging(always[:1]).verdict == "inconclusive"  # one seed cannot carry it
+    some = [(np.r_[np.ones(2), np.zeros(18)], np.ones(20))] * 2  # 10 %: the interval holds 5 %
+    assert fd.mode_averaging(some).verdict == "inconclusive"
+    assert fd.mode_averaging(None) is None
+    assert fd.mode_averaging([(np.zeros(3), np.zeros(3))] * 2) is None  # nothing was carried
+
+
+def test_mode_counts_count_every_trial_of_a_committed_evaluation():
+    rims = C.sort_rims()
+    bands = C.operator_bands(C.carries_of_evaluation(CANS / "expert", rims))
+    between, total = C.mode_counts(CANS / "expert", rims, bands)
+    assert between.sum() == 0 and total.sum() == len(C.carries_of_evaluation(CANS / "expert", rims))
+    assert between.size == len(list((CANS / "expert").glob("trajectories/seed_*.npz")))
+    rows = C.carries_of_evaluation(CANS / "A", rims, bands)
+    between, total = C.mode_counts(CANS / "A", rims, bands)
+    assert between.sum() == sum(r["mode"] == "between the modes" for r in rows)
+    assert total.sum() == len(rows) and np.all(between <= total)

@@ -1,0 +1,212 @@
+"""The Table I campaign's committed cells, read back per row and set beside the paper's Table I.
+
+The campaign (group ``table-i`` of :mod:`uaf_mini.experiments.registry`) is 15 rows of the paper's
+Table I, each trained with seeds 0, 1 and 2 and evaluated on the shared evaluation seeds. Every
+finished cell is a folder under ``data/<scale>_eval/<task>/<name>`` with its ``summary.json``,
+``trials.jsonl`` and trajectories. This module reads those folders (and nothing else), so the
+ablation chapter, the guidelines chapter and the README all see the same numbers:
+
+* :func:`load`: one :class:`SeedResult` per committed cell of the campaign (the cells come from
+  the registry, which sits above this module);
+* :class:`Campaign`: the results grouped by row, with :meth:`Campaign.trials` in the form that
+  :func:`uaf_mini.analysis.findings.verdict` reads;
+* :func:`side_by_side`: Table I of the paper beside the simulation's rows: success with its
+  nested-bootstrap interval over seeds and trials, completed trials, the execution time of the
+  completed trials and the training time.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from uaf_mini.analysis import stats
+from uaf_mini.analysis.findings import PAPER_TABLE_I
+
+
+@dataclass(frozen=True)
+class SeedResult:
+    """One committed campaign cell: one training seed of one row, evaluated.
+
+    Attributes:
+        name: The cell's name (its folder), e.g. ``T1_A_s0``.
+        task: ``sort_cans`` or ``cube_in_box``.
+        policy: The Table I row (sensor configuration), e.g. ``A-P``.
+        seed: The training seed.
+        success: Each trial's score (0-1, the paper's partial-credit mean).
+        completed: Whether each trial completed the task.
+        execution_time_s: The execution time of each completed trial.
+        training_time_s: Wall time of the training run (``None`` where its manifest lacks it).
+        sorting: The ``sorting`` block of the summary (``sort_cans`` only).
+        folder: The cell's folder.
+        stale: The staleness note of its manifest (``None``: made with today's simulator).
+    """
+
+    name: str
+    task: str
+    policy: str
+    seed: int
+    success: np.ndarray
+    completed: np.ndarray
+    execution_time_s: np.ndarray
+    training_time_s: float | None
+    sorting: dict | None
+    folder: Path
+    stale: str | None
+
+
+def read_cell(folder: str | Path, name: str, task: str, policy: str, seed: int) -> SeedResult:
+    """The :class:`SeedResult` of one published evaluation folder.
+
+    Raises:
+        FileNotFoundError: The folder has no ``summary.json`` (the cell is not made).
+    """
+    from uaf_mini.evaluation import evaluate as ev
+    from uaf_mini.fingerprint import staleness_note
+
+    folder = Path(folder)
+    summary_file = folder / "summary.json"
+    if not summary_file.is_file():
+        raise FileNotFoundError(f"{folder} has no summary.json: the cell {name} is not made yet")
+    summary = json.loads(summary_file.read_text())
+    manifest = summary.get("manifest", {})
+    t = ev.load_trials(folder)
+    done = t["completed"].astype(bool).to_numpy()
+    times = t["execution_time"].to_numpy(dtype=float) if "execution_time" in t else np.full(len(t), np.nan)
+    train = (manifest.get("training") or {}).get("wall_time_s")
+    return SeedResult(
+        name=name,
+        task=task,
+        policy=policy,
+        seed=seed,
+        success=t["success"].astype(float).to_numpy(),
+        completed=done,
+        execution_time_s=times[done & np.isfinite(times)],
+        training_time_s=float(train) if train is not None else None,
+        sorting=summary.get("sorting"),
+        folder=folder,
+        stale=staleness_note(manifest, task=task),
+    )
+
+
+class Campaign:
+    """The committed results of the campaign, by row ``(task, policy)`` and training seed."""
+
+    def __init__(self, results: Sequence[SeedResult]):
+        self.results = list(results)
+        self.by_row: dict[tuple[str, str], list[SeedResult]] = {}
+        for r in sorted(self.results, key=lambda r: (r.task, r.policy, r.seed)):
+            self.by_row.setdefault((r.task, r.policy), []).append(r)
+
+    def row(self, task: str, policy: str) -> list[SeedResult]:
+        """The row's committed seeds (empty when none is made)."""
+        return self.by_row.get((task, policy), [])
+
+    def trials(self, task: str, policy: str) -> list[np.ndarray] | None:
+        """The row's trial scores, one array per committed seed; ``None`` when no seed is made."""
+        seeds = [r.success for r in self.row(task, policy)]
+        return seeds or None
+
+    def stale(self) -> list[str]:
+        """One line per committed cell made with another simulator than today's."""
+        return [f"{r.task}/{r.name}: {r.stale}" for r in self.results if r.stale]
+
+
+def load(cells, eval_root: str | Path | None = None) -> Campaign:
+    """The committed cells among ``cells`` under ``eval_root``.
+
+    Args:
+        cells: The registry cells to read, e.g. ``registry.select(patterns=["table-i"])`` (anything
+            with ``name``, ``task``, ``policy``, ``seed`` and ``out(root)``, the cell's folder).
+        eval_root: Results root (``data/course_eval``); ``None``: each cell's default.
+    """
+    found = []
+    for c in cells:
+        folder = c.out(eval_root)
+        if (folder / "summary.json").is_file():
+            found.append(read_cell(folder, c.name, c.task, c.policy, c.seed))
+    return Campaign(found)
+
+
+def _mean_ci(values: np.ndarray, n_boot: int, seed: int) -> tuple[float, float, float]:
+    """Mean of ``values`` with a percentile-bootstrap 95 % interval (NaNs when there are none)."""
+    if values.size == 0:
+        return (np.nan, np.nan, np.nan)
+    idx = np.random.default_rng(seed).integers(0, values.size, (n_boot, values.size))
+    lo, hi = np.percentile(values[idx].mean(axis=1), [2.5, 97.5])
+    return float(values.mean()), float(lo), float(hi)
+
+
+def row_numbers(seeds: Sequence[SeedResult], n_boot: int = 2000, seed: int = 0) -> dict:
+    """A row's numbers over its committed seeds.
+
+    Returns:
+        ``success`` / ``success_lo`` / ``success_hi`` (mean of seed means, nested 95 % interval),
+        ``per_seed`` (each seed's mean), ``seeds``, ``trials``, ``completed``,
+        ``completed_fraction``, ``execution_s`` with ``execution_lo`` / ``execution_hi`` (mean
+        execution time of the completed trials, pooled, bootstrap interval), ``training_min``
+        (mean over the seeds that record it).
+    """
+    summary = stats.row_summary([r.success for r in seeds], n_boot=n_boot, seed=seed)
+    times = np.concatenate([r.execution_time_s for r in seeds])
+    ex, ex_lo, ex_hi = _mean_ci(times, n_boot, seed)
+    train = [r.training_time_s for r in seeds if r.training_time_s is not None]
+    n = int(sum(r.success.size for r in seeds))
+    done = int(sum(int(r.completed.sum()) for r in seeds))
+    return {
+        "success": summary.mean,
+        "success_lo": summary.ci95[0],
+        "success_hi": summary.ci95[1],
+        "per_seed": summary.per_seed,
+        "seeds": len(seeds),
+        "trials": n,
+        "completed": done,
+        "completed_fraction": done / n,
+        "execution_s": ex,
+        "execution_lo": ex_lo,
+        "execution_hi": ex_hi,
+        "training_min": float(np.mean(train)) / 60 if train else np.nan,
+    }
+
+
+def paper_rows(path: str | Path = PAPER_TABLE_I):
+    """The paper's Table I as a DataFrame (one row per task and policy, in the file's order)."""
+    import pandas as pd
+
+    return pd.read_csv(path, comment="#")
+
+
+def side_by_side(campaign: Campaign, path: str | Path = PAPER_TABLE_I, n_boot: int = 2000):
+    """Table I of the paper beside the simulation, one row per Table I row (in the paper's order).
+
+    Columns ``paper_*`` are the paper's (success %, trials, execution time in min, training time in
+    h); the others are :func:`row_numbers` of the committed seeds in percent, seconds and minutes
+    (NaN, and ``seeds`` 0, for a row not made yet).
+    """
+    import pandas as pd
+
+    out = []
+    for p in paper_rows(path).itertuples():
+        row = {
+            "task": p.task,
+            "policy": p.policy,
+            "paper_success": p.success_rate_pct,
+            "paper_trials": p.trials,
+            "paper_execution_min": p.execution_time_min,
+            "paper_training_h": p.training_time_h,
+        }
+        seeds = campaign.row(p.task, p.policy)
+        if seeds:
+            nums = row_numbers(seeds, n_boot=n_boot)
+            for k in ("success", "success_lo", "success_hi", "completed_fraction"):
+                nums[k] = 100 * nums[k]
+            nums["per_seed"] = [100 * v for v in nums["per_seed"]]
+            row.update(nums)
+        else:
+            row.update(seeds=0, trials=0, completed=0)
+        out.append(row)
+    return pd.DataFrame(out)

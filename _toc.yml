@@ -22,6 +22,7 @@ chapters:
   - file: book/evaluation
     sections:
       - file: book/exercises/evaluation
+  - file: book/table_i
   - file: book/course_results
   - file: book/imitation_ceiling
   - file: book/hovering

@@ -132,3 +132,31 @@ def test_mode_counts_count_every_trial_of_a_committed_evaluation():
     between, total = C.mode_counts(CANS / "A", rims, bands)
     assert between.sum() == sum(r["mode"] == "between the modes" for r in rows)
     assert total.sum() == len(rows) and np.all(between <= total)
+
+
+def test_sorting_is_counted_per_can_and_agrees_with_the_summary():
+    a = cp.read_cell(CANS / "A", "A", "sort_cans", "A", 0)
+    s = cp.sorting_numbers([a, a], n_boot=300)  # the same seed twice: the same shares
+    block = a.sorting
+    assert s["cans"] == 2 * block["cans"] and s["lifted"] == 2 * block["lifted_cans"]
+    assert s["own_box"] == pytest.approx(block["in_correct_box_fraction"])
+    assert s["lifted_correct"] == pytest.approx(block["lifted_fraction"]["correct box"])
+    assert s["lifted_between"] == pytest.approx(block["lifted_fraction"]["between the boxes"])
+    assert s["own_box_lo"] <= s["own_box"] <= s["own_box_hi"]
+    cube = cp.read_cell(ROOT / "data/course_eval/cube_in_box/A", "A", "cube_in_box", "A", 0)
+    with pytest.raises(ValueError, match="sorting needs sort_cans"):
+        cp.sorting_numbers([cube])
+
+
+def test_judged_rows_give_the_numbers_of_each_comparison(committed):
+    root, cells = committed
+    c = cp.load(cells, root)
+    f2 = next(f for f in fd.findings() if f.key == "F2")
+    word, judged = fd.verdict(f2, c.trials, n_boot=300)
+    (row,) = fd.judged_rows(f2, judged)
+    assert row["comparison"] == "A-P vs A" and row["paper (points)"] == pytest.approx(67.3 - 94.4)
+    assert row["simulation (points)"] == pytest.approx(100 * (0.25 - 0.625))
+    assert row["seeds"] == "1 vs 2" and row["verdict"] == word == "inconclusive"  # A-P has one seed
+    f3 = next(f for f in fd.findings() if f.key == "F3")
+    rows = fd.judged_rows(f3, fd.verdict(f3, c.trials)[1])
+    assert all("not made" in r["verdict"] and np.isnan(r["simulation (points)"]) for r in rows)

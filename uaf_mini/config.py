@@ -287,6 +287,9 @@ class NotebookSizes:
             *What limits imitation* (its largest point; the smaller one takes half of them).
         ceiling_steps_per_demo: Training steps of the privileged rung per demonstration there.
         ceiling_trials: Evaluation trials per point there (on the selection seeds).
+        campaign_trials: Evaluation trials per cell of the live campaign of *Table I in
+            simulation* (two rows of the cans, two training seeds each, made by ``uaf sweep``).
+        campaign_steps: Training steps per cell there (``None``: the preset's).
     """
 
     g1_layouts: int = bounded(1)
@@ -302,6 +305,8 @@ class NotebookSizes:
     ceiling_episodes: int = bounded(2, default=4)
     ceiling_steps_per_demo: int = bounded(1, default=10)
     ceiling_trials: int = bounded(1, default=2)
+    campaign_trials: int = bounded(1, default=2)
+    campaign_steps: int | None = bounded(1, default=None)
 
     def __post_init__(self) -> None:
         problems = range_problems(self)

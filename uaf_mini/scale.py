@@ -166,6 +166,8 @@ SCALES: dict[str, Scale] = {
             ceiling_episodes=4,
             ceiling_steps_per_demo=10,
             ceiling_trials=2,
+            campaign_trials=2,
+            campaign_steps=2,
         ),
     ),
     "course": Scale(
@@ -233,6 +235,8 @@ SCALES: dict[str, Scale] = {
             ceiling_episodes=8,
             ceiling_steps_per_demo=25,
             ceiling_trials=6,
+            campaign_trials=4,
+            campaign_steps=200,
         ),
     ),
     "paper": Scale(
@@ -287,6 +291,8 @@ SCALES: dict[str, Scale] = {
             ceiling_episodes=8,
             ceiling_steps_per_demo=25,
             ceiling_trials=6,
+            campaign_trials=4,
+            campaign_steps=500,
         ),
     ),
 }

@@ -42,6 +42,8 @@ class SeedResult:
         execution_time_s: The execution time of each completed trial.
         training_time_s: Wall time of the training run (``None`` where its manifest lacks it).
         sorting: The ``sorting`` block of the summary (``sort_cans`` only).
+        sorting_per_trial: Each trial's ``sorting`` record (cans, cans in their own box, where the
+            lifted cans came down; ``sort_cans`` only, else ``None``).
         folder: The cell's folder.
         stale: The staleness note of its manifest (``None``: made with today's simulator).
     """
@@ -55,6 +57,7 @@ class SeedResult:
     execution_time_s: np.ndarray
     training_time_s: float | None
     sorting: dict | None
+    sorting_per_trial: list[dict] | None
     folder: Path
     stale: str | None
 
@@ -88,6 +91,7 @@ def read_cell(folder: str | Path, name: str, task: str, policy: str, seed: int) 
         execution_time_s=times[done & np.isfinite(times)],
         training_time_s=float(train) if train is not None else None,
         sorting=summary.get("sorting"),
+        sorting_per_trial=list(t["sorting"]) if "sorting" in t else None,
         folder=folder,
         stale=staleness_note(manifest, task=task),
     )
@@ -147,7 +151,7 @@ def row_numbers(seeds: Sequence[SeedResult], n_boot: int = 2000, seed: int = 0) 
     Returns:
         ``success`` / ``success_lo`` / ``success_hi`` (mean of seed means, nested 95 % interval),
         ``per_seed`` (each seed's mean), ``seeds``, ``trials``, ``completed``,
-        ``completed_fraction``, ``execution_s`` with ``execution_lo`` / ``execution_hi`` (mean
+        ``completed_fraction``, ``execution_s`` with ``execution_s_lo`` / ``execution_s_hi`` (mean
         execution time of the completed trials, pooled, bootstrap interval), ``training_min``
         (mean over the seeds that record it).
     """
@@ -167,10 +171,55 @@ def row_numbers(seeds: Sequence[SeedResult], n_boot: int = 2000, seed: int = 0) 
         "completed": done,
         "completed_fraction": done / n,
         "execution_s": ex,
-        "execution_lo": ex_lo,
-        "execution_hi": ex_hi,
+        "execution_s_lo": ex_lo,
+        "execution_s_hi": ex_hi,
         "training_min": float(np.mean(train)) / 60 if train else np.nan,
     }
+
+
+def _share(pairs: list[tuple[np.ndarray, np.ndarray]], n_boot: int, seed: int) -> tuple[float, float, float]:
+    """A nested-bootstrap share of things over seeds and trials, with its 95 % interval (NaNs: none)."""
+    if not any(d.sum() > 0 for _, d in pairs):
+        return (np.nan, np.nan, np.nan)
+    value, boot = stats.nested_ratio_bootstrap(pairs, n_boot=n_boot, seed=seed)
+    lo, hi = np.nanpercentile(boot, [2.5, 97.5])
+    return value, float(lo), float(hi)
+
+
+def sorting_numbers(seeds: Sequence[SeedResult], n_boot: int = 2000, seed: int = 0) -> dict:
+    """Colour-correct sorting of a can row over its seeds, counted per can, resampled per trial.
+
+    Returns:
+        ``cans``, ``lifted`` (counts over every seed and trial) and, each as a share with ``_lo`` and
+        ``_hi`` (nested bootstrap over seeds, then trials: :func:`stats.nested_ratio_bootstrap`):
+        ``own_box`` (cans resting in their own box at the end, of all cans) and, of the lifted
+        cans, ``lifted_correct``, ``lifted_wrong`` and ``lifted_between`` (came down in the correct
+        box, the wrong box, or between the boxes).
+
+    Raises:
+        ValueError: A seed without per-trial sorting records (not a ``sort_cans`` evaluation).
+    """
+    if any(r.sorting_per_trial is None for r in seeds):
+        raise ValueError("sorting needs sort_cans evaluations whose trials carry their sorting records")
+    recs = [r.sorting_per_trial for r in seeds]
+
+    cans = [np.array([t["cans"] for t in trials], float) for trials in recs]
+    own = [np.array([t["in_correct_box"] for t in trials], float) for trials in recs]
+    place = {
+        p: [np.array([t["lifted"].get(p, 0) for t in trials], float) for trials in recs]
+        for p in ("correct box", "wrong box", "between the boxes", "elsewhere")
+    }
+    lifted = [sum(place[p][i] for p in place) for i in range(len(recs))]
+    out = {"cans": int(sum(c.sum() for c in cans)), "lifted": int(sum(v.sum() for v in lifted))}
+    parts = {
+        "own_box": list(zip(own, cans, strict=True)),
+        "lifted_correct": list(zip(place["correct box"], lifted, strict=True)),
+        "lifted_wrong": list(zip(place["wrong box"], lifted, strict=True)),
+        "lifted_between": list(zip(place["between the boxes"], lifted, strict=True)),
+    }
+    for key, pairs in parts.items():
+        out[key], out[f"{key}_lo"], out[f"{key}_hi"] = _share(pairs, n_boot, seed)
+    return out
 
 
 def paper_rows(path: str | Path = PAPER_TABLE_I):

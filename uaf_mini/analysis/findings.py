@@ -222,3 +222,29 @@ def mode_averaging(
         word = "inconclusive"
     carries = int(sum(np.sum(d) for _, d in per_seed))
     return ModeAveraging(share, (lo, hi), len(per_seed), carries, word)
+
+
+def judged_rows(finding: Finding, judged: Sequence[Judged]) -> list[dict]:
+    """One table row per comparison of a finding, with the numbers that decide it (points, 0-100).
+
+    Keys: ``finding``, ``task``, ``comparison`` (``"X vs Y"``), ``direction``, ``paper (points)``,
+    ``simulation (points)`` (NaN for a row not made), ``95 % CI``, ``seeds`` and ``verdict`` (with the
+    rows not made yet).
+    """
+    out = []
+    for j in judged:
+        c, o = j.comparison, j.ordering
+        out.append(
+            {
+                "finding": finding.key,
+                "task": c.task,
+                "comparison": f"{c.x} vs {c.y}",
+                "direction": c.direction.replace("_", " "),
+                "paper (points)": 100 * c.paper_difference,
+                "simulation (points)": 100 * o.difference if o else float("nan"),
+                "95 % CI": f"{100 * o.ci95[0]:+.0f} to {100 * o.ci95[1]:+.0f}" if o else "",
+                "seeds": f"{o.seeds[0]} vs {o.seeds[1]}" if o else "",
+                "verdict": j.verdict + (f" (not made: {', '.join(j.missing)})" if j.missing else ""),
+            }
+        )
+    return out

@@ -157,10 +157,21 @@ def campaign_cost() -> str:
     seed0 = sum(r["total_s"] for r in p["cells"] if r["name"].endswith("_s0") or "_s" not in r["name"])
     per = [r["total_s"] for r in p["cells"] if r["train_s"] > 0]
     machine = sorted(set(p["machine"].values()))[0]
-    return (
-        f"{len(cells)} cells, {minutes(min(per))} to {minutes(max(per))} each, {hours(p['total_s'])} in all "
-        f"({hours(seed0 + sum(p['once_s'].values()))} for the seed-0 block with the recordings and "
-        f"encoders) on the machine that made them ({machine})"
+    made = [c for c in cells if (c.out(EVAL) / "summary.json").is_file()]
+    measured = []
+    for c in made:  # training and evaluation of each committed cell, from its manifest
+        m = load(c.out(EVAL) / "manifest.json")
+        measured.append(m["wall_time_s"] + (m.get("training") or {}).get("wall_time_s", 0.0))
+    done = (
+        f"{len(made)} of {len(cells)} committed, measured {minutes(min(measured))} to "
+        f"{minutes(max(measured))} per cell (training and evaluation, from their manifests); "
+        if measured
+        else f"none of {len(cells)} committed; "
+    )
+    return done + (
+        f"projected: {len(cells)} cells, {minutes(min(per))} to {minutes(max(per))} each, "
+        f"{hours(p['total_s'])} in all ({hours(seed0 + sum(p['once_s'].values()))} for the seed-0 block "
+        f"with the recordings and encoders) on the machine that made them ({machine})"
     )
 
 
@@ -211,6 +222,7 @@ def inline_values() -> dict[str, str]:
         "levers": group_cost("levers"),
         "scaling": projected_cost("scaling"),
         "snr": projected_cost("snr"),
+        "modes": projected_cost("modes"),
         "campaign": campaign_cost(),
         "course_results": f"about {hours(manifests_wall_time('cube_in_box'))} for `cube_in_box` and "
         f"{hours(manifests_wall_time('sort_cans'))} for `sort_cans` from the manifests' wall times",

@@ -160,3 +160,11 @@ def test_judged_rows_give_the_numbers_of_each_comparison(committed):
     f3 = next(f for f in fd.findings() if f.key == "F3")
     rows = fd.judged_rows(f3, fd.verdict(f3, c.trials)[1])
     assert all("not made" in r["verdict"] and np.isnan(r["simulation (points)"]) for r in rows)
+
+
+def test_stale_cells_are_listed_with_the_note_of_their_manifest(committed):
+    root, cells = committed
+    c = cp.load(cells, root)
+    assert c.stale(lambda manifest, task: None) == []
+    lines = c.stale(lambda manifest, task: "made with another simulator" if task == "sort_cans" else None)
+    assert lines == [f"sort_cans/{r.name}: made with another simulator" for r in c.results]

@@ -263,6 +263,34 @@ def test_ensembling_override(tiny_checkpoint):
     assert r.act_batch([obs, obs]).shape == (2, layout.ACTION_DIM)
 
 
+def test_sampled_latent_changes_the_chunk_and_repeats_with_the_seeds(tiny_checkpoint):
+    from uaf_mini.evaluation.runner import PolicyRunner
+
+    obs = {layout.image_key(c): np.zeros((48, 64, 3), np.uint8) for c in layout.CAMERAS}
+    obs[layout.STATE_KEY] = np.zeros(layout.STATE_DIM, np.float32)
+
+    def chunk(runner, seeds):
+        runner.reset(seeds)
+        return runner.act_batch([obs] * len(seeds))
+
+    zero = PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=1)
+    sample = PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=1, latent="sample")
+    assert "latent" not in zero.execution and sample.execution["latent"] == "sample"
+    proj = sample.policy.model.encoder_latent_input_proj
+    assert proj._forward_hooks  # a hook on lerobot's own module, not a copy of the model
+    a, b = chunk(zero, [1, 2]), chunk(zero, [1, 2])
+    np.testing.assert_array_equal(a, b)  # z = 0: no randomness at test time
+    s1, s2 = chunk(sample, [1, 2]), chunk(sample, [1, 2])
+    np.testing.assert_array_equal(s1, s2)  # the same trial seeds draw the same latents
+    assert not np.allclose(s1, a)  # a drawn latent moves the action away from z = 0's
+    assert not np.allclose(s1[0], s1[1])  # each trial of a group draws its own latent
+    assert not np.allclose(chunk(sample, [3, 4]), s1)  # other trials, other draws
+    with pytest.raises(ValueError, match="latent 'often'"):
+        PolicyRunner(tiny_checkpoint, latent="often")
+    with pytest.raises(ValueError, match="applies to a vision policy's ACT checkpoint"):
+        ev.evaluate("expert", "cube_in_box", "unused", trials=1, batch=1, latent="sample", progress=False)
+
+
 def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
     p = subprocess.run(
         [

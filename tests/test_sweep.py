@@ -181,6 +181,26 @@ def test_the_snr_cells_record_their_own_master_dataset_per_noise_factor():
     assert 1.0 not in SNR_NOISE and all(c.task == "sort_cans" and c.recipe == "encoder" for c in cells)
 
 
+def test_the_modes_cells_evaluate_the_campaigns_a_runs_again_or_train_other_chunks():
+    from uaf_mini.experiments.registry import MODES_CHUNKS
+
+    cells = select(patterns=["modes"], seeds=[0])
+    by = {c.name: c for c in cells}
+    w = Path("w")
+    campaign_a = next(c for c in CELLS if c.name == "T1_A_s0" and c.task == "sort_cans")
+    for name in ("modes_A_ens_off_s0", "modes_A_latent_s0"):  # the campaign's run, evaluated again
+        assert by[name].run == "T1_A_s0" and by[name].training() == campaign_a.training()
+    assert by["modes_A_latent_s0"].eval_command(w)[-5:-1] == ["--ensemble", "off", "--latent", "sample"]
+    assert "--latent" not in by["modes_A_ens_off_s0"].eval_command(w)
+    for k in MODES_CHUNKS:
+        assert by[f"modes_A_chunk{k}_s0"].train_command(w)[-2:] == ["--chunk-size", str(k)]
+    assert {c.trials for c in cells} == {30} and {c.seed_set for c in cells} == {"evaluation"}
+    with pytest.raises(CellError, match="cell 'x': latent: 'often': give 'sample'"):
+        Cell("x", "sort_cans", "A", 5, latent="often")
+    with pytest.raises(CellError, match="cell 'x': latent: the privileged recipe has no ACT latent"):
+        Cell("x", "cube_in_box", "privileged", 5, latent="sample")
+
+
 def test_duplicate_names_and_twins_are_refused():
     a = Cell("x", "cube_in_box", "A", 5)
     with pytest.raises(CellError, match="cell 'x': name: defined twice"):

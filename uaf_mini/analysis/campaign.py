@@ -45,7 +45,8 @@ class SeedResult:
         sorting_per_trial: Each trial's ``sorting`` record (cans, cans in their own box, where the
             lifted cans came down; ``sort_cans`` only, else ``None``).
         folder: The cell's folder.
-        stale: The staleness note of its manifest (``None``: made with today's simulator).
+        manifest: The evaluation's manifest (with its training's; ``fingerprint.staleness_note``
+            says whether it was made with today's simulator).
     """
 
     name: str
@@ -59,7 +60,7 @@ class SeedResult:
     sorting: dict | None
     sorting_per_trial: list[dict] | None
     folder: Path
-    stale: str | None
+    manifest: dict
 
 
 def read_cell(folder: str | Path, name: str, task: str, policy: str, seed: int) -> SeedResult:
@@ -69,7 +70,6 @@ def read_cell(folder: str | Path, name: str, task: str, policy: str, seed: int) 
         FileNotFoundError: The folder has no ``summary.json`` (the cell is not made).
     """
     from uaf_mini.evaluation import evaluate as ev
-    from uaf_mini.fingerprint import staleness_note
 
     folder = Path(folder)
     summary_file = folder / "summary.json"
@@ -93,7 +93,7 @@ def read_cell(folder: str | Path, name: str, task: str, policy: str, seed: int) 
         sorting=summary.get("sorting"),
         sorting_per_trial=list(t["sorting"]) if "sorting" in t else None,
         folder=folder,
-        stale=staleness_note(manifest, task=task),
+        manifest=manifest,
     )
 
 
@@ -115,9 +115,15 @@ class Campaign:
         seeds = [r.success for r in self.row(task, policy)]
         return seeds or None
 
-    def stale(self) -> list[str]:
-        """One line per committed cell made with another simulator than today's."""
-        return [f"{r.task}/{r.name}: {r.stale}" for r in self.results if r.stale]
+    def stale(self, note) -> list[str]:
+        """One line per committed cell made with another simulator than today's.
+
+        Args:
+            note: ``note(manifest, task)``: a line for a stale manifest, else ``None``
+                (:func:`uaf_mini.fingerprint.staleness_note`).
+        """
+        lines = ((r, note(r.manifest, task=r.task)) for r in self.results)
+        return [f"{r.task}/{r.name}: {n}" for r, n in lines if n]
 
 
 def load(cells, eval_root: str | Path | None = None) -> Campaign:

@@ -447,8 +447,17 @@ class _Agents:
         return 1000 * model.inference_s / model.inference_calls / group
 
 
-def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps) -> _Agents:
-    from uaf_mini.evaluation.runner import ensemble_setting
+def _make_agents(
+    target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps, latent: str = "zero"
+) -> _Agents:
+    from uaf_mini.evaluation.runner import LATENTS, ensemble_setting
+
+    if latent not in LATENTS:
+        raise ValueError(f"--latent {latent!r}: use one of {', '.join(LATENTS)}")
+    if latent != "zero" and (target.name == "privileged" or target.checkpoint is None):
+        raise ValueError(
+            f"--latent {latent} applies to a vision policy's ACT checkpoint, not to {target.name}"
+        )
 
     temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
     overrides = temporal_ensemble_coeff is not None or n_action_steps is not None
@@ -473,6 +482,7 @@ def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_act
                 device=device,
                 temporal_ensemble_coeff=temporal_ensemble_coeff,
                 n_action_steps=n_action_steps,
+                latent=latent,
             )
         )
     if overrides:
@@ -578,6 +588,7 @@ def evaluate(
     command: str | None = None,
     cube_region: str | None = None,
     seed_set: str = "evaluation",
+    latent: str = "zero",
 ) -> dict:
     """Evaluate a checkpoint (or ``"expert"``) on ``trials`` trials of ``task``.
 
@@ -609,6 +620,8 @@ def evaluate(
         seed_set: ``evaluation`` (default; the reported results) or
             ``selection`` (a disjoint list for choosing a checkpoint or a
             setting before evaluating it); see :data:`SEED_SETS`.
+        latent: ACT's test-time latent: ``zero`` (lerobot's) or ``sample`` (drawn from the prior;
+            :class:`uaf_mini.evaluation.runner.PolicyRunner`).
 
     Returns:
         The contents of ``summary.json``.
@@ -627,7 +640,7 @@ def evaluate(
     env_kw = _env_settings(target, task, sc, cube_region)
     _check_target(target, task, sc.image_size, sc.fps)
     out = check_folder_arg(out_dir, "--out", "the evaluation")
-    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps)
+    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps, latent)
     identity = _identity(target, task, sc, env_kw, seeds, batch, agents)
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_lock(
@@ -1029,6 +1042,13 @@ def add_cli(subparsers) -> None:
         help="actions per query with --ensemble off (1 to the chunk size)",
     )
     p.add_argument(
+        "--latent",
+        choices=("zero", "sample"),
+        default="zero",
+        help="ACT's test-time latent: zero (lerobot's, the prior's mean) or sample (a draw from the prior "
+        "per query, seeded by the trials' seeds)",
+    )
+    p.add_argument(
         "--device", type=torch_device, default="auto", help="torch device (auto: a GPU if there is one)"
     )
     p.add_argument(
@@ -1096,6 +1116,7 @@ def _cli_eval(args: argparse.Namespace) -> int:
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
         cube_region=args.cube_region,
         seed_set=args.seed_set,
+        latent=args.latent,
     )
     print(format_summary(s))
     print(f"wrote {args.out}/{SUMMARY_FILE}", file=sys.stderr)

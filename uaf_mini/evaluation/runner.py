@@ -8,6 +8,15 @@ function that prepared the training batches) and returns 30-D actions. It
 implements both agent protocols of :mod:`uaf_mini.rollout`: one trial
 (``reset`` / ``act``) and several trials in lockstep (``reset(seeds)`` /
 ``act_batch``), where one forward pass answers all of them.
+
+ACT is a conditional VAE: at training time its decoder sees a latent ``z`` that the VAE encoder
+infers from the demonstrated chunk; at test time lerobot sets ``z = 0``, the mean of the prior.
+``PolicyRunner(..., latent="sample")`` draws ``z`` from the prior N(0, I) instead, with a forward
+hook on lerobot's own ``encoder_latent_input_proj`` (the layer that turns ``z`` into the
+transformer's latent token): a policy that has learnt several modes then picks one per chunk,
+where ``z = 0`` gives their average (chapter *Mode averaging*). The draws come from a generator
+seeded at every :meth:`PolicyRunner.reset` from the trials' seeds, so the same seeds give the same
+evaluation.
 """
 
 from __future__ import annotations
@@ -31,6 +40,9 @@ from uaf_mini.learn.policy import (  # noqa: F401  (ensemble_setting: part of th
 )
 from uaf_mini.utils.arguments import resolve_device
 from uaf_mini.utils.files import read_json
+
+#: How the CVAE latent is set at test time: lerobot's ``zero`` (the prior's mean) or ``sample``.
+LATENTS = ("zero", "sample")
 
 
 def read_sensor_file(checkpoint: str | Path) -> dict:
@@ -56,6 +68,10 @@ class PolicyRunner:
             time. ``None`` keeps the checkpoint's setting.
         n_action_steps: Actions executed per query when ensembling is off
             (default: the whole chunk).
+        latent: ``zero`` (lerobot's test-time latent) or ``sample`` (one draw from the prior per
+            query; see the module docs).
+        latent_seed: Seed of the latent draws; every :meth:`reset` restarts them from it and the
+            trials' seeds, so a trial group draws the same latents in every run.
 
     Example:
         >>> runner = PolicyRunner("runs/WA-P/final")        # doctest: +SKIP
@@ -69,7 +85,11 @@ class PolicyRunner:
         device: str = "cpu",
         temporal_ensemble_coeff: float | str | None = None,
         n_action_steps: int | None = None,
+        latent: str = "zero",
+        latent_seed: int = 0,
     ) -> None:
+        if latent not in LATENTS:
+            raise ValueError(f"latent {latent!r}: use one of {', '.join(LATENTS)}")
 
         path = Path(checkpoint)
         if not (path / "config.json").is_file():
@@ -109,6 +129,10 @@ class PolicyRunner:
         self.image_size: tuple[int, int] | None = shapes.pop() if len(shapes) == 1 else None
         if temporal_ensemble_coeff is not None or n_action_steps is not None:
             self.set_execution(temporal_ensemble_coeff, n_action_steps)
+        self.latent, self.latent_seed = latent, int(latent_seed)
+        self._latent_draws = torch.Generator().manual_seed(self.latent_seed)
+        if latent == "sample":
+            self._sample_latent()
         #: Seconds spent in inference (mask, pre-process, select_action, post-process).
         self.inference_s = 0.0
         self.inference_calls = 0
@@ -121,8 +145,29 @@ class PolicyRunner:
 
     @property
     def execution(self) -> dict:
-        """How chunks are executed: ``temporal_ensemble_coeff``, ``n_action_steps`` and ``chunk_size``."""
-        return chunk_execution(self.policy)
+        """How chunks are executed: ``temporal_ensemble_coeff``, ``n_action_steps`` and ``chunk_size``,
+        with ``latent`` and ``latent_seed`` when the latent is sampled."""
+        out = chunk_execution(self.policy)
+        if self.latent != "zero":
+            out |= {"latent": self.latent, "latent_seed": self.latent_seed}
+        return out
+
+    def _sample_latent(self) -> None:
+        """Replace lerobot's test-time ``z = 0`` by draws from the prior, with a forward hook."""
+        import torch.nn.functional as F
+
+        proj = getattr(getattr(self.policy, "model", None), "encoder_latent_input_proj", None)
+        if proj is None:
+            raise ValueError("latent 'sample' needs an ACT policy (no encoder_latent_input_proj found)")
+
+        def hook(module, inputs, output):
+            if module.training:  # training infers z from the chunk: leave it alone
+                return output
+            (z,) = inputs
+            drawn = torch.randn(z.shape, generator=self._latent_draws, dtype=z.dtype).to(z.device)
+            return F.linear(drawn, module.weight, module.bias)
+
+        proj.register_forward_hook(hook)
 
     def set_execution(
         self, temporal_ensemble_coeff: float | str | None, n_action_steps: int | None = None
@@ -132,8 +177,11 @@ class PolicyRunner:
 
     # ---------------------------------------------------------------- agent
     def reset(self, seed=None) -> None:
-        """Clear the action queue / ensembler; call at every episode start."""
+        """Clear the action queue / ensembler (and restart the latent draws); call at every episode start."""
         self.policy.reset()
+        trials = [] if seed is None else [int(x) for x in np.atleast_1d(seed)]
+        state = np.random.SeedSequence([self.latent_seed, *trials]).generate_state(1)[0]
+        self._latent_draws.manual_seed(int(state))
 
     @torch.no_grad()
     def act_batch(self, observations: Sequence[Mapping] | Mapping) -> np.ndarray:

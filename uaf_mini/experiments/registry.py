@@ -71,6 +71,8 @@ class Cell:
             ``"off"`` or a temporal-ensembling coefficient (``uaf eval --ensemble``).
         n_action_steps: Actions executed per query with ensembling off (``uaf eval
             --n-action-steps``; ``None``: the checkpoint's).
+        latent: ACT's test-time latent: ``None`` (lerobot's ``z = 0``) or ``"sample"`` (drawn from
+            the prior, ``uaf eval --latent sample``; vision policies only).
         cube_region: ``None`` (the scale's region) or ``held_out``.
         video: Whether the evaluation writes its two GIFs.
         shown: Whether its GIFs are published with it (the book shows them); the others stay in the
@@ -96,6 +98,7 @@ class Cell:
     seed_set: str = "evaluation"
     ensemble: str | None = None
     n_action_steps: int | None = None
+    latent: str | None = None
     cube_region: str | None = None
     video: bool = True
     shown: bool = False
@@ -148,17 +151,7 @@ class Cell:
                 "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart, "
                 "pressure_noise or overrides",
             )
-        if self.ensemble is not None:
-            from uaf_mini.learn.policy import ensemble_setting
-
-            try:
-                ensemble_setting(self.ensemble)
-            except ValueError as err:
-                raise bad("ensemble", str(err)) from None
-            if self.n_action_steps is not None and str(self.ensemble).lower() != "off":
-                raise bad("n_action_steps", "applies only with ensemble 'off'")
-        if self.recipe == "expert" and (self.ensemble is not None or self.n_action_steps is not None):
-            raise bad("ensemble", "the operator executes no chunks")
+        self._check_execution(bad)
         if self.checkpoint is not None and self.checkpoint > self.train_steps:
             raise bad("checkpoint", f"step {self.checkpoint} is past the run's {self.train_steps} steps")
         self._check_overrides(bad)
@@ -182,6 +175,24 @@ class Cell:
         k = self.pressure_noise
         if k is not None and not (number(k) and k >= 0 and k != 1):
             raise bad("pressure_noise", f"{k!r} is not a factor >= 0 other than 1 (None: the default model)")
+
+    def _check_execution(self, bad) -> None:
+        """How the evaluation executes the policy: ``ensemble``, ``n_action_steps``, ``latent``."""
+        if self.ensemble is not None:
+            from uaf_mini.learn.policy import ensemble_setting
+
+            try:
+                ensemble_setting(self.ensemble)
+            except ValueError as err:
+                raise bad("ensemble", str(err)) from None
+            if self.n_action_steps is not None and str(self.ensemble).lower() != "off":
+                raise bad("n_action_steps", "applies only with ensemble 'off'")
+        if self.recipe == "expert" and (self.ensemble is not None or self.n_action_steps is not None):
+            raise bad("ensemble", "the operator executes no chunks")
+        if self.latent is not None and self.latent != "sample":
+            raise bad("latent", f"{self.latent!r}: give 'sample' (None: lerobot's z = 0)")
+        if self.latent is not None and self.recipe in ("expert", "privileged"):
+            raise bad("latent", f"the {self.recipe} recipe has no ACT latent to sample")
 
     def _check_overrides(self, bad) -> None:
         """Preset overrides: ``(field, value)`` pairs of preset fields that the recipe has."""
@@ -323,6 +334,8 @@ class Cell:
             cmd += ["--ensemble", str(self.ensemble)]
         if self.n_action_steps is not None:
             cmd += ["--n-action-steps", str(self.n_action_steps)]
+        if self.latent is not None:
+            cmd += ["--latent", self.latent]
         if self.cube_region:
             cmd += ["--cube-region", self.cube_region]
         if not self.video:
@@ -656,6 +669,42 @@ def _snr_cells() -> list[Cell]:
     return cells
 
 
+# --- what changes mode averaging on the cans (chapter *Mode averaging*) -------------------------
+#: Training seeds of the mode-averaging interventions (the campaign's ``A`` runs of the cans).
+MODES_SEEDS = (0, 1)
+#: Chunk sizes trained besides the preset's (20) for the interventions.
+MODES_CHUNKS = (10, 40)
+
+
+def _modes_cells() -> list[Cell]:
+    """Interventions on the campaign's ``A`` row of the cans, seeds 0 and 1, on the evaluation seeds
+    with the Table I trials. On the campaign's own runs (``T1_A_s<seed>``, evaluated again): temporal
+    ensembling off (each chunk executed open loop), and ensembling off with the CVAE latent drawn from
+    the prior once per chunk instead of lerobot's ``z = 0``. Trained anew: chunk sizes 10 and 40
+    (ensembling as the preset)."""
+    cells = []
+    for seed in MODES_SEEDS:
+        run = dict(task="sort_cans", policy="A", recipe="encoder", seed=seed, run=f"T1_A_s{seed}")
+        base = dict(trials=TABLE_I_TRIALS["sort_cans"], video=False, groups=("modes",))
+        cells += [
+            Cell(f"modes_A_ens_off_s{seed}", ensemble="off", **run, **base),
+            Cell(f"modes_A_latent_s{seed}", ensemble="off", latent="sample", **run, **base),
+        ]
+        for chunk in MODES_CHUNKS:
+            cells.append(
+                Cell(
+                    f"modes_A_chunk{chunk}_s{seed}",
+                    "sort_cans",
+                    "A",
+                    recipe="encoder",
+                    seed=seed,
+                    overrides=(("chunk_size", chunk),),
+                    **base,
+                )
+            )
+    return cells
+
+
 #: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
@@ -665,7 +714,7 @@ def _build() -> list[Cell]:
     campaign = _table_i_cells(course)
     shared = {c.name for c in campaign} & {c.name for c in course}
     merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]
-    extra = _ceiling_cells() + _scaling_cells() + _snr_cells()
+    extra = _ceiling_cells() + _scaling_cells() + _snr_cells() + _modes_cells()
     return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 
 

@@ -606,9 +606,9 @@ def evaluate(
         trials: Number of trials (default: the scale's ``eval_trials``).
         scale: Scale of the simulator (default: the checkpoint's, else ``UAF_SCALE``).
         batch: Trials run in lockstep per group (one batched forward pass).
-        temporal_ensemble_coeff: Override the checkpoint's chunk execution
-            (a coefficient, or ``"off"``); see :class:`uaf_mini.evaluation.runner.PolicyRunner`.
-        n_action_steps: Actions per query with ensembling off (1 to the chunk size).
+        temporal_ensemble_coeff, n_action_steps, latent: How the policy is executed: temporal
+            ensembling (a coefficient, or ``"off"``), actions per query with it off, and ACT's
+            test-time latent (``zero`` or ``sample``); see :class:`~uaf_mini.evaluation.runner.PolicyRunner`.
         device: Torch device for the policy (``auto``: GPU if there is one).
         videos: Write ``videos/success.gif`` and ``videos/failure.gif``.
         video_every: Ticks between video frames.
@@ -620,8 +620,6 @@ def evaluate(
         seed_set: ``evaluation`` (default; the reported results) or
             ``selection`` (a disjoint list for choosing a checkpoint or a
             setting before evaluating it); see :data:`SEED_SETS`.
-        latent: ACT's test-time latent: ``zero`` (lerobot's) or ``sample`` (drawn from the prior;
-            :class:`uaf_mini.evaluation.runner.PolicyRunner`).
 
     Returns:
         The contents of ``summary.json``.
@@ -647,11 +645,10 @@ def evaluate(
         out / LOCK_FILE, f"another uaf eval (pid {{pid}}) is writing {out}; wait for it or give another --out"
     ):
         done = _open_folder(out, identity, batch)
-        desc = f"eval {target.name} on {task}"
-        wall = _run_trials(
-            out, task, env_kw, seeds, batch, agents, done, sc.fps, videos, video_every, progress, desc
-        )
         command = command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}"
+        wall = _run_trials(
+            out, task, env_kw, seeds, batch, agents, done, sc.fps, videos, video_every, progress, target.name
+        )
         return _write_summary(
             out, target, task, sc, env_kw, seed_set, n, batch, agents, list(done.values()), wall, command
         )
@@ -699,7 +696,7 @@ def _run_trials(
     videos: bool,
     video_every: int,
     progress: bool,
-    desc: str,
+    name: str,
 ) -> float:
     """Run the groups not yet in ``done`` (which it extends); the wall time of all sessions, in s."""
     from tqdm import tqdm
@@ -716,7 +713,7 @@ def _run_trials(
         wall_before = float(read_json(progress_file, f"delete {progress_file}").get("wall_time_s", 0.0))
     todo = [i for i in range(n) if i not in done]
     envs = [make_env(task, **env_kw) for _ in range(min(batch, n))] if todo else []
-    bar = tqdm(total=n, initial=len(done), desc=desc, unit="trial", disable=not progress)
+    bar = tqdm(total=n, initial=len(done), desc=f"eval {name} on {task}", unit="trial", disable=not progress)
     t0 = time.time()
     try:
         for g0 in range(0, n, batch):

@@ -291,6 +291,40 @@ def test_sampled_latent_changes_the_chunk_and_repeats_with_the_seeds(tiny_checkp
         ev.evaluate("expert", "cube_in_box", "unused", trials=1, batch=1, latent="sample", progress=False)
 
 
+def test_blanked_cameras_change_the_action_for_the_runners_life(tiny_checkpoint):
+    from uaf_mini.evaluation.runner import PolicyRunner
+
+    rng = np.random.default_rng(0)
+    obs = {layout.image_key(c): rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for c in layout.CAMERAS}
+    obs[layout.STATE_KEY] = np.zeros(layout.STATE_DIM, np.float32)
+    seeing = PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=1)
+    blind = PolicyRunner(
+        tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=1, blank_cameras=["cam_left_active"]
+    )
+    assert blind.execution["blank_cameras"] == ["cam_left_active"] and "blank_cameras" not in seeing.execution
+    first = blind.act(obs)
+    assert not np.allclose(first, seeing.act(obs))  # the blanked camera's tokens carried something
+    blind.reset()
+    np.testing.assert_array_equal(blind.act(obs), first)  # still blanked after a reset: deterministic
+    with pytest.raises(ValueError, match="not cam_left_high"):
+        PolicyRunner(tiny_checkpoint, blank_cameras=["cam_left_high"])  # A sees no static camera
+
+
+def test_cli_eval_bad_blank_camera_gives_one_line(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "uaf_mini.cli", "eval", "--checkpoint", "expert", "--task", "cube_in_box"]
+        + ["--out", str(tmp_path / "e"), "--blank-cameras", "cam_nose"],
+        capture_output=True,
+        text=True,
+    )
+    assert p.returncode == 2 and "cam_nose: give camera names of cam_left_high" in p.stderr
+    assert not (tmp_path / "e").exists()
+    with pytest.raises(ValueError, match="--blank-cameras applies to a vision policy"):
+        ev.evaluate(
+            "expert", "cube_in_box", tmp_path / "x", trials=1, batch=1, blank_cameras=["cam_left_high"]
+        )
+
+
 def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
     p = subprocess.run(
         [

@@ -201,6 +201,22 @@ def test_the_modes_cells_evaluate_the_campaigns_a_runs_again_or_train_other_chun
         Cell("x", "cube_in_box", "privileged", 5, latent="sample")
 
 
+def test_the_hover_cells_blank_the_static_camera_of_the_campaigns_runs():
+    from uaf_mini.experiments.registry import HOVER_BLANK, HOVER_ROWS
+
+    cells = select(patterns=["hover"])
+    assert {(c.policy, c.seed) for c in cells} == {(p, s) for p in HOVER_ROWS for s in (0, 1)}
+    w = Path("w")
+    for c in cells:
+        twin = next(t for t in CELLS if t.name == f"T1_{c.policy}_s{c.seed}" and t.task == "cube_in_box")
+        assert c.run == twin.run and c.training() == twin.training()  # the campaign's run, made once
+        assert c.eval_command(w)[-3:-1] == ["--blank-cameras", ",".join(HOVER_BLANK)]
+    with pytest.raises(CellError, match="cell 'x': blank: cam_left_high: not a camera the policy sees"):
+        Cell("x", "cube_in_box", "A", 5, blank=("cam_left_high",))
+    with pytest.raises(CellError, match="cell 'x': blank: .*none"):
+        Cell("x", "cube_in_box", "expert", 5, blank=("cam_left_high",))
+
+
 def test_duplicate_names_and_twins_are_refused():
     a = Cell("x", "cube_in_box", "A", 5)
     with pytest.raises(CellError, match="cell 'x': name: defined twice"):

@@ -10,17 +10,18 @@ the attention.
 :func:`attention_shares` reads those weights with forward hooks on lerobot's own modules while the
 policy predicts a chunk (no copy of the model), averages them over heads, queries and decoder layers,
 and sums them per group: ``latent``, ``state``, ``env_state`` (where the policy has one) and one entry
-per camera. :func:`blank_cameras` is the intervention of the hovering analysis: it zeroes the projected
-tokens of some cameras while the policy runs, so that they carry no content (their position
-embeddings remain).
+per camera. :func:`blank_cameras` (:func:`uaf_mini.evaluation.runner.blank_camera_tokens`) is the
+intervention of the hovering analysis: it zeroes the projected tokens of some cameras while the
+policy runs, so that they carry no content (their position embeddings remain).
 """
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 
 import torch
+
+from uaf_mini.evaluation.runner import blank_camera_tokens
 
 
 def token_groups(policy) -> list[tuple[str, int]]:
@@ -82,31 +83,6 @@ def attention_shares(policy, batch: Mapping[str, torch.Tensor]) -> dict[str, tor
     return out
 
 
-@contextlib.contextmanager
-def blank_cameras(policy, cameras: Iterable[str]):
-    """Zero the projected tokens of the given cameras while the block runs (a test-time intervention).
-
-    Args:
-        policy: A lerobot ``ACTPolicy``.
-        cameras: Camera names (``cam_left_high``, ...) among the policy's.
-
-    Raises:
-        ValueError: A camera the policy does not see.
-    """
-    names = [key.rsplit(".", 1)[-1] for key in policy.config.image_features]
-    blank = set(cameras)
-    unknown = sorted(blank - set(names))
-    if unknown:
-        raise ValueError(f"the policy sees {', '.join(names) or 'no camera'}, not {', '.join(unknown)}")
-    calls = [0]
-
-    def zero(module, args, output):
-        k = calls[0] % len(names)  # the backbone runs once per camera, in the config's order
-        calls[0] += 1
-        return torch.zeros_like(output) if names[k] in blank else output
-
-    hook = policy.model.encoder_img_feat_input_proj.register_forward_hook(zero)
-    try:
-        yield
-    finally:
-        hook.remove()
+#: The test-time intervention of the hovering analysis (it lives with the runner, which applies it
+#: to whole evaluations: ``uaf eval --blank-cameras``).
+blank_cameras = blank_camera_tokens

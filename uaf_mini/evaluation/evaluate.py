@@ -34,6 +34,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -448,16 +449,16 @@ class _Agents:
 
 
 def _make_agents(
-    target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps, latent: str = "zero"
+    target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps, latent="zero", blank=()
 ) -> _Agents:
     from uaf_mini.evaluation.runner import LATENTS, ensemble_setting
 
     if latent not in LATENTS:
         raise ValueError(f"--latent {latent!r}: use one of {', '.join(LATENTS)}")
-    if latent != "zero" and (target.name == "privileged" or target.checkpoint is None):
-        raise ValueError(
-            f"--latent {latent} applies to a vision policy's ACT checkpoint, not to {target.name}"
-        )
+    vision = target.name != "privileged" and target.checkpoint is not None
+    for flag, used in (("--latent", latent != "zero"), ("--blank-cameras", bool(blank))):
+        if used and not vision:
+            raise ValueError(f"{flag} applies to a vision policy's ACT checkpoint, not to {target.name}")
 
     temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
     overrides = temporal_ensemble_coeff is not None or n_action_steps is not None
@@ -483,6 +484,7 @@ def _make_agents(
                 temporal_ensemble_coeff=temporal_ensemble_coeff,
                 n_action_steps=n_action_steps,
                 latent=latent,
+                blank_cameras=tuple(blank),
             )
         )
     if overrides:
@@ -589,6 +591,7 @@ def evaluate(
     cube_region: str | None = None,
     seed_set: str = "evaluation",
     latent: str = "zero",
+    blank_cameras: Sequence[str] = (),
 ) -> dict:
     """Evaluate a checkpoint (or ``"expert"``) on ``trials`` trials of ``task``.
 
@@ -606,20 +609,19 @@ def evaluate(
         trials: Number of trials (default: the scale's ``eval_trials``).
         scale: Scale of the simulator (default: the checkpoint's, else ``UAF_SCALE``).
         batch: Trials run in lockstep per group (one batched forward pass).
-        temporal_ensemble_coeff, n_action_steps, latent: How the policy is executed: temporal
-            ensembling (a coefficient, or ``"off"``), actions per query with it off, and ACT's
-            test-time latent (``zero`` or ``sample``); see :class:`~uaf_mini.evaluation.runner.PolicyRunner`.
+        temporal_ensemble_coeff, n_action_steps, latent, blank_cameras: How the policy is executed:
+            temporal ensembling (a coefficient, or ``"off"``), actions per query with it off, ACT's
+            test-time latent (``zero`` or ``sample``) and cameras whose tokens are zeroed; see
+            :class:`~uaf_mini.evaluation.runner.PolicyRunner`.
         device: Torch device for the policy (``auto``: GPU if there is one).
         videos: Write ``videos/success.gif`` and ``videos/failure.gif``.
         video_every: Ticks between video frames.
         progress: Show a progress bar.
         command: The command line, for the manifest.
-        cube_region: Where the cube starts (``cube_in_box``): a name in
-            :data:`uaf_mini.sim.scene.CUBE_REGIONS`; default the scale's
-            training region. ``held_out`` is the out-of-distribution check.
-        seed_set: ``evaluation`` (default; the reported results) or
-            ``selection`` (a disjoint list for choosing a checkpoint or a
-            setting before evaluating it); see :data:`SEED_SETS`.
+        cube_region: Where the cube starts (cube_in_box): a name of :data:`~uaf_mini.sim.scene.CUBE_REGIONS`;
+            default the scale's training region. ``held_out`` is the out-of-distribution check.
+        seed_set: ``evaluation`` (default; the reported results) or ``selection`` (a disjoint list for
+            choosing a checkpoint or a setting before evaluating it); see :data:`SEED_SETS`.
 
     Returns:
         The contents of ``summary.json``.
@@ -638,7 +640,7 @@ def evaluate(
     env_kw = _env_settings(target, task, sc, cube_region)
     _check_target(target, task, sc.image_size, sc.fps)
     out = check_folder_arg(out_dir, "--out", "the evaluation")
-    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps, latent)
+    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps, latent, blank_cameras)
     identity = _identity(target, task, sc, env_kw, seeds, batch, agents)
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_lock(
@@ -1046,6 +1048,13 @@ def add_cli(subparsers) -> None:
         "per query, seeded by the trials' seeds)",
     )
     p.add_argument(
+        "--blank-cameras",
+        type=_camera_list,
+        default=(),
+        help="cameras whose tokens are zeroed at test time, a comma list (the hovering analysis's "
+        "intervention; default: none)",
+    )
+    p.add_argument(
         "--device", type=torch_device, default="auto", help="torch device (auto: a GPU if there is one)"
     )
     p.add_argument(
@@ -1095,6 +1104,19 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _camera_list(text: str) -> tuple[str, ...]:
+    """``--blank-cameras``: a comma list of camera names of the master layout."""
+    from uaf_mini import layout
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in layout.CAMERAS]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f"{', '.join(unknown) or repr(text)}: give camera names of {', '.join(layout.CAMERAS)}"
+        )
+    return names
+
+
 def _cli_eval(args: argparse.Namespace) -> int:
     from uaf_mini.utils.manifest import command_line
 
@@ -1114,6 +1136,7 @@ def _cli_eval(args: argparse.Namespace) -> int:
         cube_region=args.cube_region,
         seed_set=args.seed_set,
         latent=args.latent,
+        blank_cameras=args.blank_cameras,
     )
     print(format_summary(s))
     print(f"wrote {args.out}/{SUMMARY_FILE}", file=sys.stderr)

@@ -21,8 +21,9 @@ evaluation.
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,36 @@ def read_sensor_file(checkpoint: str | Path) -> dict:
     return read_json(path, "retrain or restore the checkpoint")
 
 
+@contextlib.contextmanager
+def blank_camera_tokens(policy, cameras: Iterable[str]):
+    """Zero the projected tokens of the given cameras while the block runs (a test-time intervention).
+
+    Args:
+        policy: A lerobot ``ACTPolicy``.
+        cameras: Camera names (``cam_left_high``, ...) among the policy's.
+
+    Raises:
+        ValueError: A camera the policy does not see.
+    """
+    names = [key.rsplit(".", 1)[-1] for key in policy.config.image_features]
+    blank = set(cameras)
+    unknown = sorted(blank - set(names))
+    if unknown:
+        raise ValueError(f"the policy sees {', '.join(names) or 'no camera'}, not {', '.join(unknown)}")
+    calls = [0]
+
+    def zero(module, args, output):
+        k = calls[0] % len(names)  # the backbone runs once per camera, in the config's order
+        calls[0] += 1
+        return torch.zeros_like(output) if names[k] in blank else output
+
+    hook = policy.model.encoder_img_feat_input_proj.register_forward_hook(zero)
+    try:
+        yield
+    finally:
+        hook.remove()
+
+
 class PolicyRunner:
     """Run a trained checkpoint on full master-layout observations.
 
@@ -70,6 +101,8 @@ class PolicyRunner:
             (default: the whole chunk).
         latent: ``zero`` (lerobot's test-time latent) or ``sample`` (one draw from the prior per
             query; see the module docs).
+        blank_cameras: Cameras whose tokens are zeroed for the runner's whole life
+            (:func:`blank_camera_tokens`; the hovering analysis's intervention).
         latent_seed: Seed of the latent draws; every :meth:`reset` restarts them from it and the
             trials' seeds, so a trial group draws the same latents in every run.
 
@@ -87,6 +120,7 @@ class PolicyRunner:
         n_action_steps: int | None = None,
         latent: str = "zero",
         latent_seed: int = 0,
+        blank_cameras: Sequence[str] = (),
     ) -> None:
         if latent not in LATENTS:
             raise ValueError(f"latent {latent!r}: use one of {', '.join(LATENTS)}")
@@ -133,6 +167,10 @@ class PolicyRunner:
         self._latent_draws = torch.Generator().manual_seed(self.latent_seed)
         if latent == "sample":
             self._sample_latent()
+        self.blank_cameras = tuple(blank_cameras)
+        self._interventions = contextlib.ExitStack()  # hooks kept for the runner's life
+        if self.blank_cameras:
+            self._interventions.enter_context(blank_camera_tokens(self.policy, self.blank_cameras))
         #: Seconds spent in inference (mask, pre-process, select_action, post-process).
         self.inference_s = 0.0
         self.inference_calls = 0
@@ -146,10 +184,13 @@ class PolicyRunner:
     @property
     def execution(self) -> dict:
         """How chunks are executed: ``temporal_ensemble_coeff``, ``n_action_steps`` and ``chunk_size``,
-        with ``latent`` and ``latent_seed`` when the latent is sampled."""
+        with ``latent`` and ``latent_seed`` when the latent is sampled and ``blank_cameras`` when some
+        are blanked."""
         out = chunk_execution(self.policy)
         if self.latent != "zero":
             out |= {"latent": self.latent, "latent_seed": self.latent_seed}
+        if self.blank_cameras:
+            out["blank_cameras"] = list(self.blank_cameras)
         return out
 
     def _sample_latent(self) -> None:

@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from uaf_mini.ablation.naming import canonical
+from uaf_mini.ablation.naming import canonical, parse
 from uaf_mini.learn.presets import ActPreset, get_preset
 from uaf_mini.scale import SCALES, TASKS, get_scale
 
@@ -73,6 +73,8 @@ class Cell:
             --n-action-steps``; ``None``: the checkpoint's).
         latent: ACT's test-time latent: ``None`` (lerobot's ``z = 0``) or ``"sample"`` (drawn from
             the prior, ``uaf eval --latent sample``; vision policies only).
+        blank: Cameras of the policy whose tokens the evaluation zeroes (``uaf eval
+            --blank-cameras``; the hovering analysis's intervention; vision policies only).
         cube_region: ``None`` (the scale's region) or ``held_out``.
         video: Whether the evaluation writes its two GIFs.
         shown: Whether its GIFs are published with it (the book shows them); the others stay in the
@@ -99,6 +101,7 @@ class Cell:
     ensemble: str | None = None
     n_action_steps: int | None = None
     latent: str | None = None
+    blank: tuple[str, ...] = ()
     cube_region: str | None = None
     video: bool = True
     shown: bool = False
@@ -193,6 +196,14 @@ class Cell:
             raise bad("latent", f"{self.latent!r}: give 'sample' (None: lerobot's z = 0)")
         if self.latent is not None and self.recipe in ("expert", "privileged"):
             raise bad("latent", f"the {self.recipe} recipe has no ACT latent to sample")
+        if self.blank:
+            seen = () if self.recipe in ("expert", "privileged") else parse(self.policy).cameras
+            odd = [c for c in self.blank if c not in seen] if isinstance(self.blank, tuple) else [self.blank]
+            if odd:
+                raise bad(
+                    "blank",
+                    f"{', '.join(map(str, odd))}: not a camera the policy sees ({', '.join(seen) or 'none'})",
+                )
 
     def _check_overrides(self, bad) -> None:
         """Preset overrides: ``(field, value)`` pairs of preset fields that the recipe has."""
@@ -336,6 +347,8 @@ class Cell:
             cmd += ["--n-action-steps", str(self.n_action_steps)]
         if self.latent is not None:
             cmd += ["--latent", self.latent]
+        if self.blank:
+            cmd += ["--blank-cameras", ",".join(self.blank)]
         if self.cube_region:
             cmd += ["--cube-region", self.cube_region]
         if not self.video:
@@ -705,6 +718,35 @@ def _modes_cells() -> list[Cell]:
     return cells
 
 
+# --- what causes hovering on the cube (chapter *Hovering*) ---------------------------------------
+#: The campaign's rows that put the static wide-angle camera beside the active ones, and that camera.
+HOVER_ROWS = ("S_LWA-P", "S_LWA-PV_AT_A")
+HOVER_BLANK = ("cam_left_high",)
+HOVER_SEEDS = (0, 1)
+
+
+def _hover_cells() -> list[Cell]:
+    """The campaign's static-camera rows of the cube, seeds 0 and 1, evaluated again with the static
+    camera's tokens zeroed at test time (``uaf eval --blank-cameras``): if the static view causes the
+    stall, the hover rate falls without it."""
+    return [
+        Cell(
+            f"hover_{policy}_blank_s{seed}",
+            "cube_in_box",
+            policy,
+            TABLE_I_TRIALS["cube_in_box"],
+            recipe="encoder",
+            seed=seed,
+            run=f"T1_{policy}_s{seed}",
+            blank=HOVER_BLANK,
+            video=False,
+            groups=("hover",),
+        )
+        for seed in HOVER_SEEDS
+        for policy in HOVER_ROWS
+    ]
+
+
 #: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
@@ -714,7 +756,7 @@ def _build() -> list[Cell]:
     campaign = _table_i_cells(course)
     shared = {c.name for c in campaign} & {c.name for c in course}
     merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]
-    extra = _ceiling_cells() + _scaling_cells() + _snr_cells() + _modes_cells()
+    extra = _ceiling_cells() + _scaling_cells() + _snr_cells() + _modes_cells() + _hover_cells()
     return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 
 

@@ -27,6 +27,7 @@ chapters:
   - file: book/imitation_ceiling
   - file: book/hovering
   - file: book/mode_averaging
+  - file: book/pressure_snr
   - file: book/guidelines
   - file: book/instructors
   - file: book/course_history

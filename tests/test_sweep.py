@@ -217,6 +217,18 @@ def test_the_hover_cells_blank_the_static_camera_of_the_campaigns_runs():
         Cell("x", "cube_in_box", "expert", 5, blank=("cam_left_high",))
 
 
+def test_a_reader_that_leaves_early_gets_no_error_line():
+    p = subprocess.run(
+        f"{sys.executable} -m uaf_mini.cli sweep --cells table-i --dry-run | head -n 1",
+        shell=True,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert p.stdout.startswith("[sweep]") and p.stdout.count("\n") == 1
+    assert p.stderr == ""  # no "Broken pipe" error, no traceback
+
+
 def test_duplicate_names_and_twins_are_refused():
     a = Cell("x", "cube_in_box", "A", 5)
     with pytest.raises(CellError, match="cell 'x': name: defined twice"):

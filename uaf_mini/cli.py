@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 #: What ``uaf`` prints after Ctrl-C, per command: how to go on from where it stopped.
@@ -101,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
 
     Returns:
         The exit status: 0 on success (and after ``--help``); 2 for an error: one line on stderr,
-        after the command's usage lines when ``argparse`` refused an argument; 130 after Ctrl-C.
+        after the command's usage lines when ``argparse`` refused an argument; 130 after Ctrl-C;
+        141, silently, when the reader of its output went away (``uaf sweep --dry-run | head``).
     """
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -119,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         after = AFTER_INTERRUPT.get(args.command, "")
         print(f"\nuaf {args.command}: interrupted. {after}".rstrip(), file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader left (uaf ... | head): stop quietly, as the shell's tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 141  # 128 + SIGPIPE
     except (ValueError, OSError) as err:
         if args.debug:
             raise

@@ -229,6 +229,16 @@ def test_a_reader_that_leaves_early_gets_no_error_line():
     assert p.stderr == ""  # no "Broken pipe" error, no traceback
 
 
+def test_the_vision_steps_cells_set_the_campaigns_a_runs_against_four_times_the_steps():
+    cells = {c.name: c for c in select(patterns=["vision-steps"], seeds=[0])}
+    assert set(cells) == {"vsteps_A_s0", "vsteps_A_steps16000_s0"}
+    base, more = cells["vsteps_A_s0"], cells["vsteps_A_steps16000_s0"]
+    campaign_a = next(c for c in CELLS if c.name == "T1_A_s0" and c.task == "cube_in_box")
+    assert base.run == "T1_A_s0" and base.training() == campaign_a.training()  # evaluated again
+    assert more.train_steps == 4 * campaign_a.train_steps and more.recipe == "encoder"
+    assert base.seed_set == more.seed_set == "selection"  # a recipe is chosen off the evaluation seeds
+
+
 def test_duplicate_names_and_twins_are_refused():
     a = Cell("x", "cube_in_box", "A", 5)
     with pytest.raises(CellError, match="cell 'x': name: defined twice"):

@@ -718,6 +718,28 @@ def _modes_cells() -> list[Cell]:
     return cells
 
 
+# --- the steps lever on the vision rung (chapter *What limits imitation*) ------------------------
+#: Steps per run of the lever: four times the course preset's on cached maps, as on the privileged rung.
+VISION_STEPS_FACTOR = 4
+VISION_STEPS_SEEDS = (0, 1)
+
+
+def _vision_steps_cells() -> list[Cell]:
+    """``A`` on the cube with the frozen encoder, seeds 0 and 1, on the selection seeds: the campaign's
+    own runs (``T1_A_s<seed>``, evaluated again there) against runs with four times the steps. The
+    levers of the privileged rung established the steps; this measures them where the campaign's
+    recipe is decided."""
+    steps = VISION_STEPS_FACTOR * get_preset("course", cached_maps=True).steps
+    base = dict(recipe="encoder", seed_set="selection", video=False, groups=("vision-steps",))
+    cells = []
+    for seed in VISION_STEPS_SEEDS:
+        cells += [
+            Cell(f"vsteps_A_s{seed}", "cube_in_box", "A", 50, seed=seed, run=f"T1_A_s{seed}", **base),
+            Cell(f"vsteps_A_steps{steps}_s{seed}", "cube_in_box", "A", 50, seed=seed, steps=steps, **base),
+        ]
+    return cells
+
+
 # --- what causes hovering on the cube (chapter *Hovering*) ---------------------------------------
 #: The campaign's rows that put the static wide-angle camera beside the active ones, and that camera.
 HOVER_ROWS = ("S_LWA-P", "S_LWA-PV_AT_A")
@@ -756,7 +778,14 @@ def _build() -> list[Cell]:
     campaign = _table_i_cells(course)
     shared = {c.name for c in campaign} & {c.name for c in course}
     merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]
-    extra = _ceiling_cells() + _scaling_cells() + _snr_cells() + _modes_cells() + _hover_cells()
+    extra = (
+        _ceiling_cells()
+        + _scaling_cells()
+        + _snr_cells()
+        + _modes_cells()
+        + _hover_cells()
+        + _vision_steps_cells()
+    )
     return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 
 

@@ -325,6 +325,20 @@ def test_cli_eval_bad_blank_camera_gives_one_line(tmp_path):
         )
 
 
+def test_a_vision_policys_trajectories_hold_its_attention_per_action(first_eval):
+    out, s = first_eval
+    files = sorted((out / "trajectories").glob("seed_*.npz"))
+    assert files
+    for f in files:
+        z = np.load(f)
+        groups = list(z["attention_groups"])
+        assert groups == ["latent", "state", "cam_left_active", "cam_right_active"]
+        a = z["attention"]
+        assert a.shape == (len(z["t"]) - 1, len(groups))  # one row per action the trial executed
+        np.testing.assert_allclose(a.sum(axis=1), 1.0, atol=1e-4)  # a query's shares sum to 1
+        assert np.all(a >= 0) and np.all(a[:, 2:].sum(axis=1) > 0)  # the cameras get some of it
+
+
 def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
     p = subprocess.run(
         [

@@ -7,7 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uaf_mini.analysis.hovering import HoverParams, detect_hover, hover_of_evaluation, hover_of_trajectory
+from uaf_mini.analysis.hovering import (
+    HoverParams,
+    attention_while_hovering,
+    detect_hover,
+    hover_of_evaluation,
+    hover_of_trajectory,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 FPS = 10
@@ -89,3 +95,36 @@ def test_bad_input_is_refused():
     cans = next((ROOT / "data" / "course_eval" / "sort_cans" / "expert" / "trajectories").glob("*.npz"))
     with pytest.raises(ValueError, match="holds no cube"):
         hover_of_trajectory(cans)
+
+
+def test_attention_is_split_into_hovering_and_other_ticks(tmp_path):
+    fps = 10
+    d = np.concatenate(
+        [np.full(10, 0.25), np.linspace(0.25, 0.08, 20), 0.08 + 0.01 * np.sin(np.linspace(0, 8 * np.pi, 50))]
+    )
+    t = np.arange(len(d)) / fps
+    cube = np.tile([0.30, -0.15, 0.7675], (len(t), 1))
+    right = cube - np.outer(d, [1.0, 0.0, 0.0])
+    left = np.tile([0.30, 0.20, 0.87], (len(t), 1))
+    frames = detect_hover(t, left, right, cube).frames
+    assert frames.any() and not frames.all()
+    # the static camera takes 0.6 of the attention while hovering, 0.1 otherwise
+    static = np.where(frames[:-1], 0.6, 0.1)
+    att = np.stack([0.1 * np.ones_like(static), 0.9 - static, static], axis=1).astype(np.float32)
+    f = tmp_path / "seed_1.npz"
+    np.savez(
+        f,
+        t=t,
+        ee_left=left,
+        ee_right=right,
+        object_cube=cube,
+        attention=att,
+        attention_groups=np.array(["latent", "cam_left_active", "cam_left_high"]),
+    )
+    out = attention_while_hovering(f)
+    assert out["hovered"] and out["groups"][-1] == "cam_left_high"
+    assert out["hovering"]["cam_left_high"] == pytest.approx(0.6)
+    assert out["other"]["cam_left_high"] == pytest.approx(0.1)
+    g = tmp_path / "seed_2.npz"
+    np.savez(g, t=t, ee_left=left, ee_right=right, object_cube=cube)
+    assert attention_while_hovering(g) is None  # no attention recorded (the operator)

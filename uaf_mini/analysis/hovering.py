@@ -161,3 +161,29 @@ def hover_of_evaluation(folder: str | Path, params: HoverParams = DEFAULT) -> li
         h = hover_of_trajectory(folder / trial["trajectory"], params)
         rows.append({"seed": trial["seed"], "success": trial["success"], **h.as_dict()})
     return rows
+
+
+def attention_while_hovering(path: str | Path, params: HoverParams = DEFAULT) -> dict | None:
+    """Where a trial's policy looked while it hovered and while it did not.
+
+    ``uaf eval`` stores, for a vision policy, each action's share of the decoder's attention per
+    token group (``attention``, ``attention_groups`` in the trajectory file; the action at tick
+    ``k`` was predicted from the observation of tick ``k``). This averages those shares over the
+    ticks the detector marks as hovering and over the others.
+
+    Returns:
+        ``{"hovered", "groups", "hovering", "other"}`` (the two are ``{group: mean share}``, ``None``
+        where there are no such ticks), or ``None`` for a trajectory without attention (the operator,
+        the privileged rung, an evaluation made before attention was recorded).
+    """
+    z = np.load(path)
+    if "attention" not in z.files:
+        return None
+    h = hover_of_trajectory(path, params)
+    a, groups = z["attention"], [str(g) for g in z["attention_groups"]]
+    frames = h.frames[: len(a)]
+
+    def mean(mask):
+        return {g: float(v) for g, v in zip(groups, a[mask].mean(axis=0))} if mask.any() else None
+
+    return {"hovered": h.hovered, "groups": groups, "hovering": mean(frames), "other": mean(~frames)}

@@ -441,6 +441,16 @@ class _Agents:
 
         return {"agents": [OperatorAgent(e) for e in envs]}
 
+    def trajectory_extras(self, k: int, steps: int) -> dict:
+        """What the agent adds to trial ``k``'s trajectory file of the group just run: a vision
+        policy's ``attention`` (``(steps, groups)``: each token group's share of the decoder's
+        attention in the prediction behind each action) and ``attention_groups`` (their names)."""
+        trace = self.runner.attention_trace() if self.runner is not None else None
+        if trace is None:
+            return {}
+        names, shares = trace
+        return {"attention": shares[:steps, k], "attention_groups": np.array(names)}
+
     def batched_ms_per_trial_step(self, group: int) -> float | None:
         model = self.runner or self.privileged
         if model is None or not model.inference_calls:
@@ -485,6 +495,7 @@ def _make_agents(
                 n_action_steps=n_action_steps,
                 latent=latent,
                 blank_cameras=tuple(blank),
+                record_attention=True,
             )
         )
     if overrides:
@@ -733,9 +744,11 @@ def _run_trials(
             )
             records = []
             (out / "trajectories").mkdir(exist_ok=True)
-            for i, r, env in zip(idx, res, group_envs):
+            for k, (i, r, env) in enumerate(zip(idx, res, group_envs)):
                 fname = f"trajectories/seed_{r.seed}.npz"
-                np.savez_compressed(out / fname, **r.trajectory.arrays())
+                arrays = r.trajectory.arrays()
+                arrays |= agents.trajectory_extras(k, len(arrays["t"]) - 1)
+                np.savez_compressed(out / fname, **arrays)
                 colours = env.episode_meta["colours"] if task == "sort_cans" else None
                 rec = _trial_record(i, r, fname, colours)
                 records.append(rec)

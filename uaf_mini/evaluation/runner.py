@@ -54,6 +54,75 @@ def read_sensor_file(checkpoint: str | Path) -> dict:
     return read_json(path, "retrain or restore the checkpoint")
 
 
+def token_groups(policy) -> list[tuple[str, int]]:
+    """The groups of an ACT policy's encoder tokens in order, with their sizes: ``latent``, ``state``,
+    ``env_state`` (where the policy has them) and one per camera (size 0: known only once the
+    backbone has run, from its feature maps)."""
+    c = policy.config
+    groups = [("latent", 1)]
+    if c.robot_state_feature is not None:
+        groups.append(("state", 1))
+    if c.env_state_feature is not None:
+        groups.append(("env_state", 1))
+    groups += [(key.rsplit(".", 1)[-1], 0) for key in c.image_features]
+    return groups
+
+
+class AttentionHooks:
+    """Forward hooks on lerobot's ACT that keep the decoder's cross-attention of every forward pass.
+
+    ``model.decoder.layers[i].multihead_attn`` (a ``torch.nn.MultiheadAttention``) returns the
+    weights of every action query over the encoder's tokens, averaged over the heads; summed over
+    one group of tokens (:func:`token_groups`) they give that group's share of the attention, and a
+    query's shares sum to 1. :meth:`pop` returns the shares of the passes since the last call,
+    averaged over decoder layers and queries.
+    """
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+        self.weights: list[torch.Tensor] = []
+        self.sizes: list[int] = []
+        model = policy.model
+
+        def keep(module, args, output):
+            self.weights.append(output[1].detach())  # (B, queries, tokens)
+
+        def count(module, args, output):
+            self.sizes.append(int(output.shape[-2] * output.shape[-1]))  # one call per camera
+
+        self.handles = [layer.multihead_attn.register_forward_hook(keep) for layer in model.decoder.layers]
+        if policy.config.image_features:
+            self.handles.append(model.encoder_img_feat_input_proj.register_forward_hook(count))
+
+    @property
+    def names(self) -> list[str]:
+        return [name for name, _ in token_groups(self.policy)]
+
+    def pop(self) -> dict[str, torch.Tensor] | None:
+        """Group name -> ``(B,)`` share, for the passes since the last call (``None``: none ran)."""
+        if not self.weights:
+            return None
+        n_layers = len(self.policy.model.decoder.layers)
+        w = torch.stack(self.weights[-n_layers:]).mean(dim=(0, 2))  # the last pass: mean over layers, queries
+        n_cams = len(self.policy.config.image_features)
+        cams, out, start = iter(self.sizes[len(self.sizes) - n_cams :]), {}, 0
+        for name, n in token_groups(self.policy):
+            n = n or next(cams)
+            out[name] = w[:, start : start + n].sum(dim=1)
+            start += n
+        self.weights.clear()
+        self.sizes.clear()
+        if start != w.shape[1]:
+            raise RuntimeError(
+                f"the policy has {w.shape[1]} tokens, the groups {start}; lerobot's ACT changed"
+            )
+        return out
+
+    def remove(self) -> None:
+        for h in self.handles:
+            h.remove()
+
+
 @contextlib.contextmanager
 def blank_camera_tokens(policy, cameras: Iterable[str]):
     """Zero the projected tokens of the given cameras while the block runs (a test-time intervention).
@@ -103,6 +172,9 @@ class PolicyRunner:
             query; see the module docs).
         blank_cameras: Cameras whose tokens are zeroed for the runner's whole life
             (:func:`blank_camera_tokens`; the hovering analysis's intervention).
+        record_attention: Keep, for every action, each token group's share of the decoder's
+            attention in the prediction that produced it (:class:`AttentionHooks`;
+            :meth:`attention_trace`).
         latent_seed: Seed of the latent draws; every :meth:`reset` restarts them from it and the
             trials' seeds, so a trial group draws the same latents in every run.
 
@@ -121,6 +193,7 @@ class PolicyRunner:
         latent: str = "zero",
         latent_seed: int = 0,
         blank_cameras: Sequence[str] = (),
+        record_attention: bool = False,
     ) -> None:
         if latent not in LATENTS:
             raise ValueError(f"latent {latent!r}: use one of {', '.join(LATENTS)}")
@@ -171,6 +244,9 @@ class PolicyRunner:
         self._interventions = contextlib.ExitStack()  # hooks kept for the runner's life
         if self.blank_cameras:
             self._interventions.enter_context(blank_camera_tokens(self.policy, self.blank_cameras))
+        self._attention = AttentionHooks(self.policy) if record_attention else None
+        self._attention_log: list[np.ndarray] = []
+        self._attention_last: np.ndarray | None = None
         #: Seconds spent in inference (mask, pre-process, select_action, post-process).
         self.inference_s = 0.0
         self.inference_calls = 0
@@ -220,6 +296,7 @@ class PolicyRunner:
     def reset(self, seed=None) -> None:
         """Clear the action queue / ensembler (and restart the latent draws); call at every episode start."""
         self.policy.reset()
+        self._attention_log, self._attention_last = [], None
         trials = [] if seed is None else [int(x) for x in np.atleast_1d(seed)]
         state = np.random.SeedSequence([self.latent_seed, *trials]).generate_state(1)[0]
         self._latent_draws.manual_seed(int(state))
@@ -240,9 +317,29 @@ class PolicyRunner:
         batch = mask_observation(stacked, self.cfg, self.source_state_names, self._index, self.image_size)
         action = self.post(self.policy.select_action(self.pre(batch)))
         out = action.reshape(-1, layout.ACTION_DIM).detach().cpu().numpy().astype(np.float32)
+        if self._attention is not None:
+            self._log_attention(len(out))
         self.inference_s += time.perf_counter() - t
         self.inference_calls += 1
         return out
+
+    def _log_attention(self, rows: int) -> None:
+        shares = self._attention.pop()  # None: this action came from a chunk predicted earlier
+        if shares is not None:
+            names = self._attention.names
+            self._attention_last = np.stack([shares[n].cpu().numpy() for n in names], axis=1)
+        last = self._attention_last
+        self._attention_log.append(last if last is not None else np.full((rows, 0), np.nan))
+
+    def attention_trace(self) -> tuple[list[str], np.ndarray] | None:
+        """Since the last :meth:`reset`: the token groups and, per action, each group's share of the
+        attention in the prediction that produced it, ``(actions, B, groups)``; ``None`` when the
+        runner does not record attention."""
+        if self._attention is None:
+            return None
+        names = self._attention.names
+        rows = [r if r.shape[1] else np.full((r.shape[0], len(names)), np.nan) for r in self._attention_log]
+        return names, (np.stack(rows) if rows else np.zeros((0, 0, len(names)))).astype(np.float32)
 
     def act(self, observation: Mapping) -> np.ndarray:
         """The 30-D action (float32) for one full observation."""

@@ -9,8 +9,9 @@ the attention.
 
 :func:`attention_shares` reads those weights with forward hooks on lerobot's own modules
 (:class:`uaf_mini.evaluation.runner.AttentionHooks`, which ``uaf eval`` also uses to store every
-action's shares in the trajectory files) while the policy predicts a chunk (no copy of the model), averages them over heads, queries and decoder layers,
-and sums them per group: ``latent``, ``state``, ``env_state`` (where the policy has one) and one entry
+action's shares in the trajectory files) while the policy predicts a chunk (no copy of the model),
+averages them over heads, queries and decoder layers, and sums them per group: ``latent``,
+``state``, ``env_state`` (where the policy has one) and one entry
 per camera. :func:`blank_cameras` (:func:`uaf_mini.evaluation.runner.blank_camera_tokens`) is the
 intervention of the hovering analysis: it zeroes the projected tokens of some cameras while the
 policy runs, so that they carry no content (their position embeddings remain).

@@ -168,3 +168,18 @@ def test_stale_cells_are_listed_with_the_note_of_their_manifest(committed):
     assert c.stale(lambda manifest, task: None) == []
     lines = c.stale(lambda manifest, task: "made with another simulator" if task == "sort_cans" else None)
     assert lines == [f"sort_cans/{r.name}: made with another simulator" for r in c.results]
+
+
+def test_rank_agreement_compares_the_orders_of_the_made_rows():
+    import pandas as pd
+
+    rows = [("A", 90, 80), ("B", 70, 60), ("C", 50, 40), ("D", 30, 20)]
+    table = pd.DataFrame(
+        [{"task": "t", "policy": p, "paper_success": ps, "success": s, "seeds": 2} for p, ps, s in rows]
+    )
+    same = cp.rank_agreement(table, "t")
+    assert same["rows"] == 4 and same["tau"] == pytest.approx(1.0)
+    reversed_ = table.assign(success=table.success[::-1].to_numpy())
+    assert cp.rank_agreement(reversed_, "t")["tau"] == pytest.approx(-1.0)
+    few = table.assign(seeds=[2, 2, 0, 0])  # two rows made: an order of two says nothing
+    assert cp.rank_agreement(few, "t")["rows"] == 2 and np.isnan(cp.rank_agreement(few, "t")["tau"])

@@ -265,3 +265,24 @@ def side_by_side(campaign: Campaign, path: str | Path = PAPER_TABLE_I, n_boot: i
             row.update(seeds=0, trials=0, completed=0)
         out.append(row)
     return pd.DataFrame(out)
+
+
+def rank_agreement(table, task: str) -> dict:
+    """Whether the simulation orders a task's rows as the paper does: Kendall's tau between the
+    paper's success and the simulation's mean success over the rows made so far.
+
+    Args:
+        table: :func:`side_by_side`.
+        task: ``sort_cans`` or ``cube_in_box``.
+
+    Returns:
+        ``{"rows", "tau", "p_value"}`` (``scipy.stats.kendalltau``, two-sided; NaN with fewer than 3
+        rows, where an order says nothing).
+    """
+    from scipy.stats import kendalltau
+
+    part = table[(table.task == task) & (table.seeds > 0)]
+    if len(part) < 3:
+        return {"rows": len(part), "tau": float("nan"), "p_value": float("nan")}
+    tau, p = kendalltau(part.paper_success, part.success)
+    return {"rows": len(part), "tau": float(tau), "p_value": float(p)}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -339,6 +340,16 @@ def test_a_vision_policys_trajectories_hold_its_attention_per_action(first_eval)
         assert np.all(a >= 0) and np.all(a[:, 2:].sum(axis=1) > 0)  # the cameras get some of it
 
 
+def test_a_policy_is_evaluated_at_the_control_rate_it_was_trained_at():
+    from uaf_mini.scale import get_scale
+
+    sc = get_scale("smoke")
+    faster = ev.EvalTarget("privileged", Path("ck"), {"fps": 2 * sc.fps}, {}, {})
+    assert ev._env_settings(faster, "cube_in_box", sc, None)["fps"] == 2 * sc.fps
+    unknown = ev.EvalTarget("expert", None, {}, {}, {})  # the operator, or a checkpoint without a rate
+    assert ev._env_settings(unknown, "cube_in_box", sc, None)["fps"] == sc.fps
+
+
 def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
     p = subprocess.run(
         [
@@ -447,6 +458,7 @@ def test_privileged_agents_read_the_current_pose_at_every_step(tiny_checkpoint, 
     assert agents.act_batch([obs]).shape == (1, layout.ACTION_DIM)
     # A checkpoint trained on other environment-state entries is refused in one line.
     marker = json.loads((final / MARKER_FILE).read_text())
+    assert marker["fps"] == json.loads((ds / "meta" / "info.json").read_text())["fps"]  # uaf eval runs at it
     (final / MARKER_FILE).write_text(json.dumps(dict(marker, env_state=["cube_x"])))
     with pytest.raises(ValueError, match="was trained on the environment state"):
         PrivilegedAgents(final, [env])

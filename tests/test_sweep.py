@@ -145,11 +145,32 @@ def test_a_data_scaling_point_trains_on_the_first_episodes_of_one_shared_master_
 
 
 def test_the_levers_share_one_base_recording_and_dart_records_its_own():
-    from uaf_mini.experiments.registry import LEVER_DART, LEVER_MASTER, LEVER_STEPS
+    from uaf_mini.experiments.registry import LEVER_DART, LEVER_FPS, LEVER_MASTER, LEVER_STEPS
 
     cells = select(patterns=["levers"], seeds=[0])
     by = {c.name: c for c in cells}
-    assert set(by) == {"priv60_s0", "priv60_dart_s0", f"priv60_steps{LEVER_STEPS}_s0", "priv60_relative_s0"}
+    assert set(by) == {
+        "priv60_s0",
+        "priv60_dart_s0",
+        f"priv60_steps{LEVER_STEPS}_s0",
+        "priv60_relative_s0",
+        f"priv60_fps{LEVER_FPS}_s0",
+    }
+    fast = by[f"priv60_fps{LEVER_FPS}_s0"]  # the same seconds of chunk at twice the rate, twice the steps
+    assert fast.dataset(Path("w")) == Path("w") / f"cube_in_box@{LEVER_MASTER}_fps{LEVER_FPS}"
+    assert fast.record_command(Path("w"))[-2:] == ["--fps", str(LEVER_FPS)]
+    assert fast.train_command(Path("w"))[-6:] == [
+        "--steps",
+        "6000",
+        "--chunk-size",
+        "40",
+        "--n-action-steps",
+        "20",
+    ]
+    with pytest.raises(CellError, match="cell 'x': fps: 0 is not a positive integer"):
+        Cell("x", "cube_in_box", "privileged", 5, fps=0)
+    with pytest.raises(CellError, match="give no steps, checkpoint, demos, master, dart, fps"):
+        Cell("x", "cube_in_box", "expert", 5, fps=20)
     rel = by["priv60_relative_s0"]
     assert rel.train_command(Path("w"))[-2:] == ["--action-frame", "relative"] and rel.dataset(Path("w")) == (
         Path("w") / f"cube_in_box@{LEVER_MASTER}"
@@ -162,7 +183,9 @@ def test_the_levers_share_one_base_recording_and_dart_records_its_own():
     assert "--dart-noise" not in base.record_command(w)
     assert base.train_steps == dart.train_steps == 3000 and steps.train_steps == LEVER_STEPS
     plan_steps, _ = plan(cells, w)
-    assert [s.kind for s in plan_steps].count("record") == 2  # the base recording and the DART one
+    assert [s.kind for s in plan_steps].count(
+        "record"
+    ) == 3  # the base recording, the DART one, the 20 Hz one
     assert {c.seed_set for c in cells} == {"selection"}
 
 

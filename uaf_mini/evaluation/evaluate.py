@@ -649,7 +649,7 @@ def evaluate(
     n = int(trials if trials is not None else sc.eval_trials[task])
     seeds = _checked_seeds(target, n, batch, video_every, seed_set)
     env_kw = _env_settings(target, task, sc, cube_region)
-    _check_target(target, task, sc.image_size, sc.fps)
+    _check_target(target, task, sc.image_size, env_kw["fps"])
     out = check_folder_arg(out_dir, "--out", "the evaluation")
     agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps, latent, blank_cameras)
     identity = _identity(target, task, sc, env_kw, seeds, batch, agents)
@@ -660,7 +660,18 @@ def evaluate(
         done = _open_folder(out, identity, batch)
         command = command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}"
         wall = _run_trials(
-            out, task, env_kw, seeds, batch, agents, done, sc.fps, videos, video_every, progress, target.name
+            out,
+            task,
+            env_kw,
+            seeds,
+            batch,
+            agents,
+            done,
+            env_kw["fps"],
+            videos,
+            video_every,
+            progress,
+            target.name,
         )
         return _write_summary(
             out, target, task, sc, env_kw, seed_set, n, batch, agents, list(done.values()), wall, command
@@ -681,7 +692,12 @@ def _checked_seeds(target: EvalTarget, n: int, batch: int, video_every: int, see
 
 
 def _env_settings(target: EvalTarget, task: str, sc, cube_region: str | None) -> dict:
-    env_kw = {"scale": sc.name, "image_size": sc.image_size, "fps": sc.fps}
+    # the control rate the policy was trained at (a recording at another rate than the scale's)
+    env_kw = {
+        "scale": sc.name,
+        "image_size": sc.image_size,
+        "fps": int(target.sensor_info.get("fps") or sc.fps),
+    }
     noise = target.sensor_info.get("pressure_noise")
     if noise is not None and float(noise) != 1.0:  # the sensor model the policy was trained on
         env_kw["pressure_noise"] = float(noise)

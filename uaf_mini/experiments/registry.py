@@ -63,6 +63,9 @@ class Cell:
         pressure_noise: Factor of the pressure sensors' noise the master dataset is recorded with
             (``uaf record --pressure-noise``; ``None``: the default model, 1); the evaluation uses
             the same. Such a recording is a master dataset of its own.
+        fps: Control and recording rate (Hz) of the master dataset (``uaf record --fps``; ``None``: the
+            scale's). Such a recording is a master dataset of its own; the policy is evaluated at
+            the rate it was trained at.
         steps: Training steps (``None``: the recipe's preset).
         checkpoint: Step of the checkpoint evaluated (``None``: the final one).
         overrides: Preset fields set otherwise, as ``(field, value)`` pairs.
@@ -94,6 +97,7 @@ class Cell:
     master: int | None = None
     dart: float | None = None
     pressure_noise: float | None = None
+    fps: int | None = None
     steps: int | None = None
     checkpoint: int | None = None
     overrides: tuple[tuple[str, object], ...] = ()
@@ -129,7 +133,7 @@ class Cell:
                 raise bad("policy", f"{first} (uaf train --help shows the policy-name grammar)") from None
             if self.recipe not in RECIPES[:2]:
                 raise bad("recipe", f"unknown recipe {self.recipe!r}; use end_to_end or encoder")
-        for name in ("trials", "seed", "demos", "master", "steps", "checkpoint", "n_action_steps"):
+        for name in ("trials", "seed", "demos", "master", "fps", "steps", "checkpoint", "n_action_steps"):
             v = getattr(self, name)
             if v is None and name != "trials" and name != "seed":
                 continue
@@ -147,11 +151,12 @@ class Cell:
             or self.demos
             or self.master
             or self.dart
+            or self.fps
             or self.pressure_noise is not None
         ):
             raise bad(
                 "policy",
-                "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart, "
+                "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart, fps, "
                 "pressure_noise or overrides",
             )
         self._check_execution(bad)
@@ -252,6 +257,7 @@ class Cell:
             self.demos,
             self.master,
             self.dart,
+            self.fps,
             self.pressure_noise,
             self.steps,
             self.overrides,
@@ -273,9 +279,11 @@ class Cell:
 
     def dataset(self, work: Path) -> Path:
         """The master dataset: the scale's (``<task>``) or one of ``master`` episodes (``<task>@N``),
-        recorded with DART noise ``dart`` (``..._dart<rad>``)."""
+        recorded with DART noise ``dart`` (``..._dart<rad>``), at another rate ``fps`` (``..._fps<Hz>``)
+        or with another pressure noise (``..._pn<k>``)."""
         name = self.task if self.master is None else f"{self.task}@{self.master}"
         name += "" if self.dart is None else f"_dart{self.dart:g}"
+        name += "" if self.fps is None else f"_fps{self.fps}"
         return work / (name if self.pressure_noise is None else f"{name}_pn{self.pressure_noise:g}")
 
     def encoder(self, work: Path) -> Path:
@@ -305,6 +313,7 @@ class Cell:
         cmd = ["uaf", "record", "--task", self.task, "--scale", self.scale, "--root", str(self.dataset(work))]
         cmd += [] if self.master is None else ["--episodes", str(self.master)]
         cmd += [] if self.dart is None else ["--dart-noise", f"{self.dart:g}"]
+        cmd += [] if self.fps is None else ["--fps", str(self.fps)]
         return cmd + ([] if self.pressure_noise is None else ["--pressure-noise", f"{self.pressure_noise:g}"])
 
     def encoder_command(self, work: Path) -> list[str]:
@@ -578,12 +587,29 @@ def _ceiling_cells() -> list[Cell]:
     return cells + _lever_cells()
 
 
+#: The control rate of the rate lever (Hz; the course records at 10, the paper at 30).
+LEVER_FPS = 20
+
+
+def _faster(steps: int) -> dict:
+    """The rate lever: a recording at :data:`LEVER_FPS`, with the chunk and its executed part covering
+    the same seconds as the preset's and the steps in proportion to the frames."""
+    course = get_scale("course")
+    k = LEVER_FPS // course.fps
+    p = course.privileged
+    return {
+        "steps": k * steps,
+        "fps": LEVER_FPS,
+        "overrides": (("chunk_size", k * p.chunk_size), ("n_action_steps", k * p.n_action_steps)),
+    }
+
+
 def _lever_cells() -> list[Cell]:
     """Levers on the privileged rung at :data:`LEVER_MASTER` demonstrations: its own recording and
     steps (``priv60``), four times the steps (``priv60_steps12000``), demonstrations with
-    recoveries (``priv60_dart``, a recording with DART noise), and actions relative to the state at
-    each chunk's start (``priv60_relative``, ``--action-frame relative``), each with training seeds
-    0 and 1."""
+    recoveries (``priv60_dart``, a recording with DART noise), actions relative to the state at
+    each chunk's start (``priv60_relative``, ``--action-frame relative``) and a faster control rate
+    (``priv60_fps20``, :func:`_faster`), each with training seeds 0 and 1."""
     base = dict(
         task="cube_in_box", policy="privileged", master=LEVER_MASTER, seed_set="selection", video=False
     )
@@ -596,6 +622,7 @@ def _lever_cells() -> list[Cell]:
             ("_dart", {"steps": steps, "dart": LEVER_DART}),
             (f"_steps{LEVER_STEPS}", {"steps": LEVER_STEPS}),
             ("_relative", {"steps": steps, "overrides": (("action_frame", "relative"),)}),
+            (f"_fps{LEVER_FPS}", _faster(steps)),
         ):
             run = f"priv{LEVER_MASTER}{tag}_s{seed}"
             cells.append(Cell(run, trials=50, seed=seed, run=run, groups=g, **base, **extra))

@@ -464,6 +464,8 @@ def _save_files(t: _Run, directory: Path) -> None:
         "action_frame": t.p.action_frame,
         "task": "cube_in_box",
         "dataset": str(t.root.resolve()),
+        # the control rate of the demonstrations: uaf eval runs the rung at it
+        "fps": int(json.loads((t.root / "meta" / "info.json").read_text())["fps"]),
     }
     (directory / MARKER_FILE).write_text(json.dumps(marker))
 

@@ -660,18 +660,7 @@ def evaluate(
         done = _open_folder(out, identity, batch)
         command = command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}"
         wall = _run_trials(
-            out,
-            task,
-            env_kw,
-            seeds,
-            batch,
-            agents,
-            done,
-            env_kw["fps"],
-            videos,
-            video_every,
-            progress,
-            target.name,
+            out, task, env_kw, seeds, batch, agents, done, videos, video_every, progress, target.name
         )
         return _write_summary(
             out, target, task, sc, env_kw, seed_set, n, batch, agents, list(done.values()), wall, command
@@ -721,7 +710,6 @@ def _run_trials(
     batch: int,
     agents: _Agents,
     done: dict[int, dict],
-    fps: int,
     videos: bool,
     video_every: int,
     progress: bool,
@@ -770,7 +758,7 @@ def _run_trials(
                 records.append(rec)
                 kind = "success" if rec["completed"] else "failure"
                 if r.frames and not have_video[kind]:
-                    _write_gif(out / "videos" / f"{kind}.gif", r.frames, fps=fps / video_every)
+                    _write_gif(out / "videos" / f"{kind}.gif", r.frames, fps=env_kw["fps"] / video_every)
                     have_video[kind] = True
                     (out / "videos" / f"{kind}.json").write_text(
                         json.dumps({"seed": r.seed, "trial": i, "success": rec["success"]})

@@ -22,10 +22,12 @@ chapters:
   - file: book/evaluation
     sections:
       - file: book/exercises/evaluation
+  - file: book/table_i
   - file: book/course_results
   - file: book/imitation_ceiling
   - file: book/hovering
   - file: book/mode_averaging
+  - file: book/pressure_snr
   - file: book/guidelines
   - file: book/instructors
   - file: book/course_history

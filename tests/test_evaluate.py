@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -263,6 +264,92 @@ def test_ensembling_override(tiny_checkpoint):
     assert r.act_batch([obs, obs]).shape == (2, layout.ACTION_DIM)
 
 
+def test_sampled_latent_changes_the_chunk_and_repeats_with_the_seeds(tiny_checkpoint):
+    from uaf_mini.evaluation.runner import PolicyRunner
+
+    obs = {layout.image_key(c): np.zeros((48, 64, 3), np.uint8) for c in layout.CAMERAS}
+    obs[layout.STATE_KEY] = np.zeros(layout.STATE_DIM, np.float32)
+
+    def chunk(runner, seeds):
+        runner.reset(seeds)
+        return runner.act_batch([obs] * len(seeds))
+
+    zero = PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=1)
+    sample = PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=1, latent="sample")
+    assert "latent" not in zero.execution and sample.execution["latent"] == "sample"
+    proj = sample.policy.model.encoder_latent_input_proj
+    assert proj._forward_hooks  # a hook on lerobot's own module, not a copy of the model
+    a, b = chunk(zero, [1, 2]), chunk(zero, [1, 2])
+    np.testing.assert_array_equal(a, b)  # z = 0: no randomness at test time
+    s1, s2 = chunk(sample, [1, 2]), chunk(sample, [1, 2])
+    np.testing.assert_array_equal(s1, s2)  # the same trial seeds draw the same latents
+    assert not np.allclose(s1, a)  # a drawn latent moves the action away from z = 0's
+    assert not np.allclose(s1[0], s1[1])  # each trial of a group draws its own latent
+    assert not np.allclose(chunk(sample, [3, 4]), s1)  # other trials, other draws
+    with pytest.raises(ValueError, match="latent 'often'"):
+        PolicyRunner(tiny_checkpoint, latent="often")
+    with pytest.raises(ValueError, match="applies to a vision policy's ACT checkpoint"):
+        ev.evaluate("expert", "cube_in_box", "unused", trials=1, batch=1, latent="sample", progress=False)
+
+
+def test_blanked_cameras_change_the_action_for_the_runners_life(tiny_checkpoint):
+    from uaf_mini.evaluation.runner import PolicyRunner
+
+    rng = np.random.default_rng(0)
+    obs = {layout.image_key(c): rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for c in layout.CAMERAS}
+    obs[layout.STATE_KEY] = np.zeros(layout.STATE_DIM, np.float32)
+    seeing = PolicyRunner(tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=1)
+    blind = PolicyRunner(
+        tiny_checkpoint, temporal_ensemble_coeff="off", n_action_steps=1, blank_cameras=["cam_left_active"]
+    )
+    assert blind.execution["blank_cameras"] == ["cam_left_active"] and "blank_cameras" not in seeing.execution
+    first = blind.act(obs)
+    assert not np.allclose(first, seeing.act(obs))  # the blanked camera's tokens carried something
+    blind.reset()
+    np.testing.assert_array_equal(blind.act(obs), first)  # still blanked after a reset: deterministic
+    with pytest.raises(ValueError, match="not cam_left_high"):
+        PolicyRunner(tiny_checkpoint, blank_cameras=["cam_left_high"])  # A sees no static camera
+
+
+def test_cli_eval_bad_blank_camera_gives_one_line(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "uaf_mini.cli", "eval", "--checkpoint", "expert", "--task", "cube_in_box"]
+        + ["--out", str(tmp_path / "e"), "--blank-cameras", "cam_nose"],
+        capture_output=True,
+        text=True,
+    )
+    assert p.returncode == 2 and "cam_nose: give camera names of cam_left_high" in p.stderr
+    assert not (tmp_path / "e").exists()
+    with pytest.raises(ValueError, match="--blank-cameras applies to a vision policy"):
+        ev.evaluate(
+            "expert", "cube_in_box", tmp_path / "x", trials=1, batch=1, blank_cameras=["cam_left_high"]
+        )
+
+
+def test_a_vision_policys_trajectories_hold_its_attention_per_action(first_eval):
+    out, s = first_eval
+    files = sorted((out / "trajectories").glob("seed_*.npz"))
+    assert files
+    for f in files:
+        z = np.load(f)
+        groups = list(z["attention_groups"])
+        assert groups == ["latent", "state", "cam_left_active", "cam_right_active"]
+        a = z["attention"]
+        assert a.shape == (len(z["t"]) - 1, len(groups))  # one row per action the trial executed
+        np.testing.assert_allclose(a.sum(axis=1), 1.0, atol=1e-4)  # a query's shares sum to 1
+        assert np.all(a >= 0) and np.all(a[:, 2:].sum(axis=1) > 0)  # the cameras get some of it
+
+
+def test_a_policy_is_evaluated_at_the_control_rate_it_was_trained_at():
+    from uaf_mini.scale import get_scale
+
+    sc = get_scale("smoke")
+    faster = ev.EvalTarget("privileged", Path("ck"), {"fps": 2 * sc.fps}, {}, {})
+    assert ev._env_settings(faster, "cube_in_box", sc, None)["fps"] == 2 * sc.fps
+    unknown = ev.EvalTarget("expert", None, {}, {}, {})  # the operator, or a checkpoint without a rate
+    assert ev._env_settings(unknown, "cube_in_box", sc, None)["fps"] == sc.fps
+
+
 def test_cli_eval_bad_checkpoint_gives_one_line(tmp_path):
     p = subprocess.run(
         [
@@ -371,6 +458,7 @@ def test_privileged_agents_read_the_current_pose_at_every_step(tiny_checkpoint, 
     assert agents.act_batch([obs]).shape == (1, layout.ACTION_DIM)
     # A checkpoint trained on other environment-state entries is refused in one line.
     marker = json.loads((final / MARKER_FILE).read_text())
+    assert marker["fps"] == json.loads((ds / "meta" / "info.json").read_text())["fps"]  # uaf eval runs at it
     (final / MARKER_FILE).write_text(json.dumps(dict(marker, env_state=["cube_x"])))
     with pytest.raises(ValueError, match="was trained on the environment state"):
         PrivilegedAgents(final, [env])

@@ -145,11 +145,32 @@ def test_a_data_scaling_point_trains_on_the_first_episodes_of_one_shared_master_
 
 
 def test_the_levers_share_one_base_recording_and_dart_records_its_own():
-    from uaf_mini.experiments.registry import LEVER_DART, LEVER_MASTER, LEVER_STEPS
+    from uaf_mini.experiments.registry import LEVER_DART, LEVER_FPS, LEVER_MASTER, LEVER_STEPS
 
     cells = select(patterns=["levers"], seeds=[0])
     by = {c.name: c for c in cells}
-    assert set(by) == {"priv60_s0", "priv60_dart_s0", f"priv60_steps{LEVER_STEPS}_s0", "priv60_relative_s0"}
+    assert set(by) == {
+        "priv60_s0",
+        "priv60_dart_s0",
+        f"priv60_steps{LEVER_STEPS}_s0",
+        "priv60_relative_s0",
+        f"priv60_fps{LEVER_FPS}_s0",
+    }
+    fast = by[f"priv60_fps{LEVER_FPS}_s0"]  # the same seconds of chunk at twice the rate, twice the steps
+    assert fast.dataset(Path("w")) == Path("w") / f"cube_in_box@{LEVER_MASTER}_fps{LEVER_FPS}"
+    assert fast.record_command(Path("w"))[-2:] == ["--fps", str(LEVER_FPS)]
+    assert fast.train_command(Path("w"))[-6:] == [
+        "--steps",
+        "6000",
+        "--chunk-size",
+        "40",
+        "--n-action-steps",
+        "20",
+    ]
+    with pytest.raises(CellError, match="cell 'x': fps: 0 is not a positive integer"):
+        Cell("x", "cube_in_box", "privileged", 5, fps=0)
+    with pytest.raises(CellError, match="give no steps, checkpoint, demos, master, dart, fps"):
+        Cell("x", "cube_in_box", "expert", 5, fps=20)
     rel = by["priv60_relative_s0"]
     assert rel.train_command(Path("w"))[-2:] == ["--action-frame", "relative"] and rel.dataset(Path("w")) == (
         Path("w") / f"cube_in_box@{LEVER_MASTER}"
@@ -162,7 +183,9 @@ def test_the_levers_share_one_base_recording_and_dart_records_its_own():
     assert "--dart-noise" not in base.record_command(w)
     assert base.train_steps == dart.train_steps == 3000 and steps.train_steps == LEVER_STEPS
     plan_steps, _ = plan(cells, w)
-    assert [s.kind for s in plan_steps].count("record") == 2  # the base recording and the DART one
+    assert [s.kind for s in plan_steps].count(
+        "record"
+    ) == 3  # the base recording, the DART one, the 20 Hz one
     assert {c.seed_set for c in cells} == {"selection"}
 
 
@@ -179,6 +202,64 @@ def test_the_snr_cells_record_their_own_master_dataset_per_noise_factor():
     assert [s.kind for s in steps].count("record") == len(SNR_NOISE)
     # the default factor is the campaign's own cells, not a second copy of them
     assert 1.0 not in SNR_NOISE and all(c.task == "sort_cans" and c.recipe == "encoder" for c in cells)
+
+
+def test_the_modes_cells_evaluate_the_campaigns_a_runs_again_or_train_other_chunks():
+    from uaf_mini.experiments.registry import MODES_CHUNKS
+
+    cells = select(patterns=["modes"], seeds=[0])
+    by = {c.name: c for c in cells}
+    w = Path("w")
+    campaign_a = next(c for c in CELLS if c.name == "T1_A_s0" and c.task == "sort_cans")
+    for name in ("modes_A_ens_off_s0", "modes_A_latent_s0"):  # the campaign's run, evaluated again
+        assert by[name].run == "T1_A_s0" and by[name].training() == campaign_a.training()
+    assert by["modes_A_latent_s0"].eval_command(w)[-5:-1] == ["--ensemble", "off", "--latent", "sample"]
+    assert "--latent" not in by["modes_A_ens_off_s0"].eval_command(w)
+    for k in MODES_CHUNKS:
+        assert by[f"modes_A_chunk{k}_s0"].train_command(w)[-2:] == ["--chunk-size", str(k)]
+    assert {c.trials for c in cells} == {30} and {c.seed_set for c in cells} == {"evaluation"}
+    with pytest.raises(CellError, match="cell 'x': latent: 'often': give 'sample'"):
+        Cell("x", "sort_cans", "A", 5, latent="often")
+    with pytest.raises(CellError, match="cell 'x': latent: the privileged recipe has no ACT latent"):
+        Cell("x", "cube_in_box", "privileged", 5, latent="sample")
+
+
+def test_the_hover_cells_blank_the_static_camera_of_the_campaigns_runs():
+    from uaf_mini.experiments.registry import HOVER_BLANK, HOVER_ROWS
+
+    cells = select(patterns=["hover"])
+    assert {(c.policy, c.seed) for c in cells} == {(p, s) for p in HOVER_ROWS for s in (0, 1)}
+    w = Path("w")
+    for c in cells:
+        twin = next(t for t in CELLS if t.name == f"T1_{c.policy}_s{c.seed}" and t.task == "cube_in_box")
+        assert c.run == twin.run and c.training() == twin.training()  # the campaign's run, made once
+        assert c.eval_command(w)[-3:-1] == ["--blank-cameras", ",".join(HOVER_BLANK)]
+    with pytest.raises(CellError, match="cell 'x': blank: cam_left_high: not a camera the policy sees"):
+        Cell("x", "cube_in_box", "A", 5, blank=("cam_left_high",))
+    with pytest.raises(CellError, match="cell 'x': blank: .*none"):
+        Cell("x", "cube_in_box", "expert", 5, blank=("cam_left_high",))
+
+
+def test_a_reader_that_leaves_early_gets_no_error_line():
+    p = subprocess.run(
+        f"{sys.executable} -m uaf_mini.cli sweep --cells table-i --dry-run | head -n 1",
+        shell=True,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert p.stdout.startswith("[sweep]") and p.stdout.count("\n") == 1
+    assert p.stderr == ""  # no "Broken pipe" error, no traceback
+
+
+def test_the_vision_steps_cells_set_the_campaigns_a_runs_against_four_times_the_steps():
+    cells = {c.name: c for c in select(patterns=["vision-steps"], seeds=[0])}
+    assert set(cells) == {"vsteps_A_s0", "vsteps_A_steps16000_s0"}
+    base, more = cells["vsteps_A_s0"], cells["vsteps_A_steps16000_s0"]
+    campaign_a = next(c for c in CELLS if c.name == "T1_A_s0" and c.task == "cube_in_box")
+    assert base.run == "T1_A_s0" and base.training() == campaign_a.training()  # evaluated again
+    assert more.train_steps == 4 * campaign_a.train_steps and more.recipe == "encoder"
+    assert base.seed_set == more.seed_set == "selection"  # a recipe is chosen off the evaluation seeds
 
 
 def test_duplicate_names_and_twins_are_refused():

@@ -34,6 +34,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -440,6 +441,16 @@ class _Agents:
 
         return {"agents": [OperatorAgent(e) for e in envs]}
 
+    def trajectory_extras(self, k: int, steps: int) -> dict:
+        """What the agent adds to trial ``k``'s trajectory file of the group just run: a vision
+        policy's ``attention`` (``(steps, groups)``: each token group's share of the decoder's
+        attention in the prediction behind each action) and ``attention_groups`` (their names)."""
+        trace = self.runner.attention_trace() if self.runner is not None else None
+        if trace is None:
+            return {}
+        names, shares = trace
+        return {"attention": shares[:steps, k], "attention_groups": np.array(names)}
+
     def batched_ms_per_trial_step(self, group: int) -> float | None:
         model = self.runner or self.privileged
         if model is None or not model.inference_calls:
@@ -447,8 +458,17 @@ class _Agents:
         return 1000 * model.inference_s / model.inference_calls / group
 
 
-def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps) -> _Agents:
-    from uaf_mini.evaluation.runner import ensemble_setting
+def _make_agents(
+    target: EvalTarget, device: str, temporal_ensemble_coeff, n_action_steps, latent="zero", blank=()
+) -> _Agents:
+    from uaf_mini.evaluation.runner import LATENTS, ensemble_setting
+
+    if latent not in LATENTS:
+        raise ValueError(f"--latent {latent!r}: use one of {', '.join(LATENTS)}")
+    vision = target.name != "privileged" and target.checkpoint is not None
+    for flag, used in (("--latent", latent != "zero"), ("--blank-cameras", bool(blank))):
+        if used and not vision:
+            raise ValueError(f"{flag} applies to a vision policy's ACT checkpoint, not to {target.name}")
 
     temporal_ensemble_coeff = ensemble_setting(temporal_ensemble_coeff)
     overrides = temporal_ensemble_coeff is not None or n_action_steps is not None
@@ -473,6 +493,9 @@ def _make_agents(target: EvalTarget, device: str, temporal_ensemble_coeff, n_act
                 device=device,
                 temporal_ensemble_coeff=temporal_ensemble_coeff,
                 n_action_steps=n_action_steps,
+                latent=latent,
+                blank_cameras=tuple(blank),
+                record_attention=True,
             )
         )
     if overrides:
@@ -578,6 +601,8 @@ def evaluate(
     command: str | None = None,
     cube_region: str | None = None,
     seed_set: str = "evaluation",
+    latent: str = "zero",
+    blank_cameras: Sequence[str] = (),
 ) -> dict:
     """Evaluate a checkpoint (or ``"expert"``) on ``trials`` trials of ``task``.
 
@@ -595,20 +620,19 @@ def evaluate(
         trials: Number of trials (default: the scale's ``eval_trials``).
         scale: Scale of the simulator (default: the checkpoint's, else ``UAF_SCALE``).
         batch: Trials run in lockstep per group (one batched forward pass).
-        temporal_ensemble_coeff: Override the checkpoint's chunk execution
-            (a coefficient, or ``"off"``); see :class:`uaf_mini.evaluation.runner.PolicyRunner`.
-        n_action_steps: Actions per query with ensembling off (1 to the chunk size).
+        temporal_ensemble_coeff, n_action_steps, latent, blank_cameras: How the policy is executed:
+            temporal ensembling (a coefficient, or ``"off"``), actions per query with it off, ACT's
+            test-time latent (``zero`` or ``sample``) and cameras whose tokens are zeroed; see
+            :class:`~uaf_mini.evaluation.runner.PolicyRunner`.
         device: Torch device for the policy (``auto``: GPU if there is one).
         videos: Write ``videos/success.gif`` and ``videos/failure.gif``.
         video_every: Ticks between video frames.
         progress: Show a progress bar.
         command: The command line, for the manifest.
-        cube_region: Where the cube starts (``cube_in_box``): a name in
-            :data:`uaf_mini.sim.scene.CUBE_REGIONS`; default the scale's
-            training region. ``held_out`` is the out-of-distribution check.
-        seed_set: ``evaluation`` (default; the reported results) or
-            ``selection`` (a disjoint list for choosing a checkpoint or a
-            setting before evaluating it); see :data:`SEED_SETS`.
+        cube_region: Where the cube starts (cube_in_box): a name of :data:`~uaf_mini.sim.scene.CUBE_REGIONS`;
+            default the scale's training region. ``held_out`` is the out-of-distribution check.
+        seed_set: ``evaluation`` (default; the reported results) or ``selection`` (a disjoint list for
+            choosing a checkpoint or a setting before evaluating it); see :data:`SEED_SETS`.
 
     Returns:
         The contents of ``summary.json``.
@@ -625,20 +649,19 @@ def evaluate(
     n = int(trials if trials is not None else sc.eval_trials[task])
     seeds = _checked_seeds(target, n, batch, video_every, seed_set)
     env_kw = _env_settings(target, task, sc, cube_region)
-    _check_target(target, task, sc.image_size, sc.fps)
+    _check_target(target, task, sc.image_size, env_kw["fps"])
     out = check_folder_arg(out_dir, "--out", "the evaluation")
-    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps)
+    agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps, latent, blank_cameras)
     identity = _identity(target, task, sc, env_kw, seeds, batch, agents)
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_lock(
         out / LOCK_FILE, f"another uaf eval (pid {{pid}}) is writing {out}; wait for it or give another --out"
     ):
         done = _open_folder(out, identity, batch)
-        desc = f"eval {target.name} on {task}"
-        wall = _run_trials(
-            out, task, env_kw, seeds, batch, agents, done, sc.fps, videos, video_every, progress, desc
-        )
         command = command or f"uaf eval --checkpoint {checkpoint} --task {task} --out {out}"
+        wall = _run_trials(
+            out, task, env_kw, seeds, batch, agents, done, videos, video_every, progress, target.name
+        )
         return _write_summary(
             out, target, task, sc, env_kw, seed_set, n, batch, agents, list(done.values()), wall, command
         )
@@ -658,7 +681,12 @@ def _checked_seeds(target: EvalTarget, n: int, batch: int, video_every: int, see
 
 
 def _env_settings(target: EvalTarget, task: str, sc, cube_region: str | None) -> dict:
-    env_kw = {"scale": sc.name, "image_size": sc.image_size, "fps": sc.fps}
+    # the control rate the policy was trained at (a recording at another rate than the scale's)
+    env_kw = {
+        "scale": sc.name,
+        "image_size": sc.image_size,
+        "fps": int(target.sensor_info.get("fps") or sc.fps),
+    }
     noise = target.sensor_info.get("pressure_noise")
     if noise is not None and float(noise) != 1.0:  # the sensor model the policy was trained on
         env_kw["pressure_noise"] = float(noise)
@@ -682,11 +710,10 @@ def _run_trials(
     batch: int,
     agents: _Agents,
     done: dict[int, dict],
-    fps: int,
     videos: bool,
     video_every: int,
     progress: bool,
-    desc: str,
+    name: str,
 ) -> float:
     """Run the groups not yet in ``done`` (which it extends); the wall time of all sessions, in s."""
     from tqdm import tqdm
@@ -703,7 +730,7 @@ def _run_trials(
         wall_before = float(read_json(progress_file, f"delete {progress_file}").get("wall_time_s", 0.0))
     todo = [i for i in range(n) if i not in done]
     envs = [make_env(task, **env_kw) for _ in range(min(batch, n))] if todo else []
-    bar = tqdm(total=n, initial=len(done), desc=desc, unit="trial", disable=not progress)
+    bar = tqdm(total=n, initial=len(done), desc=f"eval {name} on {task}", unit="trial", disable=not progress)
     t0 = time.time()
     try:
         for g0 in range(0, n, batch):
@@ -721,15 +748,17 @@ def _run_trials(
             )
             records = []
             (out / "trajectories").mkdir(exist_ok=True)
-            for i, r, env in zip(idx, res, group_envs):
+            for k, (i, r, env) in enumerate(zip(idx, res, group_envs)):
                 fname = f"trajectories/seed_{r.seed}.npz"
-                np.savez_compressed(out / fname, **r.trajectory.arrays())
+                arrays = r.trajectory.arrays()
+                arrays |= agents.trajectory_extras(k, len(arrays["t"]) - 1)
+                np.savez_compressed(out / fname, **arrays)
                 colours = env.episode_meta["colours"] if task == "sort_cans" else None
                 rec = _trial_record(i, r, fname, colours)
                 records.append(rec)
                 kind = "success" if rec["completed"] else "failure"
                 if r.frames and not have_video[kind]:
-                    _write_gif(out / "videos" / f"{kind}.gif", r.frames, fps=fps / video_every)
+                    _write_gif(out / "videos" / f"{kind}.gif", r.frames, fps=env_kw["fps"] / video_every)
                     have_video[kind] = True
                     (out / "videos" / f"{kind}.json").write_text(
                         json.dumps({"seed": r.seed, "trial": i, "success": rec["success"]})
@@ -1029,6 +1058,20 @@ def add_cli(subparsers) -> None:
         help="actions per query with --ensemble off (1 to the chunk size)",
     )
     p.add_argument(
+        "--latent",
+        choices=("zero", "sample"),
+        default="zero",
+        help="ACT's test-time latent: zero (lerobot's, the prior's mean) or sample (a draw from the prior "
+        "per query, seeded by the trials' seeds)",
+    )
+    p.add_argument(
+        "--blank-cameras",
+        type=_camera_list,
+        default=(),
+        help="cameras whose tokens are zeroed at test time, a comma list (the hovering analysis's "
+        "intervention; default: none)",
+    )
+    p.add_argument(
         "--device", type=torch_device, default="auto", help="torch device (auto: a GPU if there is one)"
     )
     p.add_argument(
@@ -1078,6 +1121,19 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _camera_list(text: str) -> tuple[str, ...]:
+    """``--blank-cameras``: a comma list of camera names of the master layout."""
+    from uaf_mini import layout
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in layout.CAMERAS]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f"{', '.join(unknown) or repr(text)}: give camera names of {', '.join(layout.CAMERAS)}"
+        )
+    return names
+
+
 def _cli_eval(args: argparse.Namespace) -> int:
     from uaf_mini.utils.manifest import command_line
 
@@ -1096,6 +1152,8 @@ def _cli_eval(args: argparse.Namespace) -> int:
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
         cube_region=args.cube_region,
         seed_set=args.seed_set,
+        latent=args.latent,
+        blank_cameras=args.blank_cameras,
     )
     print(format_summary(s))
     print(f"wrote {args.out}/{SUMMARY_FILE}", file=sys.stderr)

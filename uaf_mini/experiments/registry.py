@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from uaf_mini.ablation.naming import canonical
+from uaf_mini.ablation.naming import canonical, parse
 from uaf_mini.learn.presets import ActPreset, get_preset
 from uaf_mini.scale import SCALES, TASKS, get_scale
 
@@ -63,6 +63,9 @@ class Cell:
         pressure_noise: Factor of the pressure sensors' noise the master dataset is recorded with
             (``uaf record --pressure-noise``; ``None``: the default model, 1); the evaluation uses
             the same. Such a recording is a master dataset of its own.
+        fps: Control and recording rate (Hz) of the master dataset (``uaf record --fps``; ``None``: the
+            scale's). Such a recording is a master dataset of its own; the policy is evaluated at
+            the rate it was trained at.
         steps: Training steps (``None``: the recipe's preset).
         checkpoint: Step of the checkpoint evaluated (``None``: the final one).
         overrides: Preset fields set otherwise, as ``(field, value)`` pairs.
@@ -71,6 +74,10 @@ class Cell:
             ``"off"`` or a temporal-ensembling coefficient (``uaf eval --ensemble``).
         n_action_steps: Actions executed per query with ensembling off (``uaf eval
             --n-action-steps``; ``None``: the checkpoint's).
+        latent: ACT's test-time latent: ``None`` (lerobot's ``z = 0``) or ``"sample"`` (drawn from
+            the prior, ``uaf eval --latent sample``; vision policies only).
+        blank: Cameras of the policy whose tokens the evaluation zeroes (``uaf eval
+            --blank-cameras``; the hovering analysis's intervention; vision policies only).
         cube_region: ``None`` (the scale's region) or ``held_out``.
         video: Whether the evaluation writes its two GIFs.
         shown: Whether its GIFs are published with it (the book shows them); the others stay in the
@@ -90,12 +97,15 @@ class Cell:
     master: int | None = None
     dart: float | None = None
     pressure_noise: float | None = None
+    fps: int | None = None
     steps: int | None = None
     checkpoint: int | None = None
     overrides: tuple[tuple[str, object], ...] = ()
     seed_set: str = "evaluation"
     ensemble: str | None = None
     n_action_steps: int | None = None
+    latent: str | None = None
+    blank: tuple[str, ...] = ()
     cube_region: str | None = None
     video: bool = True
     shown: bool = False
@@ -123,7 +133,7 @@ class Cell:
                 raise bad("policy", f"{first} (uaf train --help shows the policy-name grammar)") from None
             if self.recipe not in RECIPES[:2]:
                 raise bad("recipe", f"unknown recipe {self.recipe!r}; use end_to_end or encoder")
-        for name in ("trials", "seed", "demos", "master", "steps", "checkpoint", "n_action_steps"):
+        for name in ("trials", "seed", "demos", "master", "fps", "steps", "checkpoint", "n_action_steps"):
             v = getattr(self, name)
             if v is None and name != "trials" and name != "seed":
                 continue
@@ -141,24 +151,15 @@ class Cell:
             or self.demos
             or self.master
             or self.dart
+            or self.fps
             or self.pressure_noise is not None
         ):
             raise bad(
                 "policy",
-                "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart, "
+                "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart, fps, "
                 "pressure_noise or overrides",
             )
-        if self.ensemble is not None:
-            from uaf_mini.learn.policy import ensemble_setting
-
-            try:
-                ensemble_setting(self.ensemble)
-            except ValueError as err:
-                raise bad("ensemble", str(err)) from None
-            if self.n_action_steps is not None and str(self.ensemble).lower() != "off":
-                raise bad("n_action_steps", "applies only with ensemble 'off'")
-        if self.recipe == "expert" and (self.ensemble is not None or self.n_action_steps is not None):
-            raise bad("ensemble", "the operator executes no chunks")
+        self._check_execution(bad)
         if self.checkpoint is not None and self.checkpoint > self.train_steps:
             raise bad("checkpoint", f"step {self.checkpoint} is past the run's {self.train_steps} steps")
         self._check_overrides(bad)
@@ -182,6 +183,32 @@ class Cell:
         k = self.pressure_noise
         if k is not None and not (number(k) and k >= 0 and k != 1):
             raise bad("pressure_noise", f"{k!r} is not a factor >= 0 other than 1 (None: the default model)")
+
+    def _check_execution(self, bad) -> None:
+        """How the evaluation executes the policy: ``ensemble``, ``n_action_steps``, ``latent``."""
+        if self.ensemble is not None:
+            from uaf_mini.learn.policy import ensemble_setting
+
+            try:
+                ensemble_setting(self.ensemble)
+            except ValueError as err:
+                raise bad("ensemble", str(err)) from None
+            if self.n_action_steps is not None and str(self.ensemble).lower() != "off":
+                raise bad("n_action_steps", "applies only with ensemble 'off'")
+        if self.recipe == "expert" and (self.ensemble is not None or self.n_action_steps is not None):
+            raise bad("ensemble", "the operator executes no chunks")
+        if self.latent is not None and self.latent != "sample":
+            raise bad("latent", f"{self.latent!r}: give 'sample' (None: lerobot's z = 0)")
+        if self.latent is not None and self.recipe in ("expert", "privileged"):
+            raise bad("latent", f"the {self.recipe} recipe has no ACT latent to sample")
+        if self.blank:
+            seen = () if self.recipe in ("expert", "privileged") else parse(self.policy).cameras
+            odd = [c for c in self.blank if c not in seen] if isinstance(self.blank, tuple) else [self.blank]
+            if odd:
+                raise bad(
+                    "blank",
+                    f"{', '.join(map(str, odd))}: not a camera the policy sees ({', '.join(seen) or 'none'})",
+                )
 
     def _check_overrides(self, bad) -> None:
         """Preset overrides: ``(field, value)`` pairs of preset fields that the recipe has."""
@@ -230,6 +257,7 @@ class Cell:
             self.demos,
             self.master,
             self.dart,
+            self.fps,
             self.pressure_noise,
             self.steps,
             self.overrides,
@@ -251,9 +279,11 @@ class Cell:
 
     def dataset(self, work: Path) -> Path:
         """The master dataset: the scale's (``<task>``) or one of ``master`` episodes (``<task>@N``),
-        recorded with DART noise ``dart`` (``..._dart<rad>``)."""
+        recorded with DART noise ``dart`` (``..._dart<rad>``), at another rate ``fps`` (``..._fps<Hz>``)
+        or with another pressure noise (``..._pn<k>``)."""
         name = self.task if self.master is None else f"{self.task}@{self.master}"
         name += "" if self.dart is None else f"_dart{self.dart:g}"
+        name += "" if self.fps is None else f"_fps{self.fps}"
         return work / (name if self.pressure_noise is None else f"{name}_pn{self.pressure_noise:g}")
 
     def encoder(self, work: Path) -> Path:
@@ -283,6 +313,7 @@ class Cell:
         cmd = ["uaf", "record", "--task", self.task, "--scale", self.scale, "--root", str(self.dataset(work))]
         cmd += [] if self.master is None else ["--episodes", str(self.master)]
         cmd += [] if self.dart is None else ["--dart-noise", f"{self.dart:g}"]
+        cmd += [] if self.fps is None else ["--fps", str(self.fps)]
         return cmd + ([] if self.pressure_noise is None else ["--pressure-noise", f"{self.pressure_noise:g}"])
 
     def encoder_command(self, work: Path) -> list[str]:
@@ -323,6 +354,10 @@ class Cell:
             cmd += ["--ensemble", str(self.ensemble)]
         if self.n_action_steps is not None:
             cmd += ["--n-action-steps", str(self.n_action_steps)]
+        if self.latent is not None:
+            cmd += ["--latent", self.latent]
+        if self.blank:
+            cmd += ["--blank-cameras", ",".join(self.blank)]
         if self.cube_region:
             cmd += ["--cube-region", self.cube_region]
         if not self.video:
@@ -552,12 +587,29 @@ def _ceiling_cells() -> list[Cell]:
     return cells + _lever_cells()
 
 
+#: The control rate of the rate lever (Hz; the course records at 10, the paper at 30).
+LEVER_FPS = 20
+
+
+def _faster(steps: int) -> dict:
+    """The rate lever: a recording at :data:`LEVER_FPS`, with the chunk and its executed part covering
+    the same seconds as the preset's and the steps in proportion to the frames."""
+    course = get_scale("course")
+    k = LEVER_FPS // course.fps
+    p = course.privileged
+    return {
+        "steps": k * steps,
+        "fps": LEVER_FPS,
+        "overrides": (("chunk_size", k * p.chunk_size), ("n_action_steps", k * p.n_action_steps)),
+    }
+
+
 def _lever_cells() -> list[Cell]:
     """Levers on the privileged rung at :data:`LEVER_MASTER` demonstrations: its own recording and
     steps (``priv60``), four times the steps (``priv60_steps12000``), demonstrations with
-    recoveries (``priv60_dart``, a recording with DART noise), and actions relative to the state at
-    each chunk's start (``priv60_relative``, ``--action-frame relative``), each with training seeds
-    0 and 1."""
+    recoveries (``priv60_dart``, a recording with DART noise), actions relative to the state at
+    each chunk's start (``priv60_relative``, ``--action-frame relative``) and a faster control rate
+    (``priv60_fps20``, :func:`_faster`), each with training seeds 0 and 1."""
     base = dict(
         task="cube_in_box", policy="privileged", master=LEVER_MASTER, seed_set="selection", video=False
     )
@@ -570,6 +622,7 @@ def _lever_cells() -> list[Cell]:
             ("_dart", {"steps": steps, "dart": LEVER_DART}),
             (f"_steps{LEVER_STEPS}", {"steps": LEVER_STEPS}),
             ("_relative", {"steps": steps, "overrides": (("action_frame", "relative"),)}),
+            (f"_fps{LEVER_FPS}", _faster(steps)),
         ):
             run = f"priv{LEVER_MASTER}{tag}_s{seed}"
             cells.append(Cell(run, trials=50, seed=seed, run=run, groups=g, **base, **extra))
@@ -656,6 +709,93 @@ def _snr_cells() -> list[Cell]:
     return cells
 
 
+# --- what changes mode averaging on the cans (chapter *Mode averaging*) -------------------------
+#: Training seeds of the mode-averaging interventions (the campaign's ``A`` runs of the cans).
+MODES_SEEDS = (0, 1)
+#: Chunk sizes trained besides the preset's (20) for the interventions.
+MODES_CHUNKS = (10, 40)
+
+
+def _modes_cells() -> list[Cell]:
+    """Interventions on the campaign's ``A`` row of the cans, seeds 0 and 1, on the evaluation seeds
+    with the Table I trials. On the campaign's own runs (``T1_A_s<seed>``, evaluated again): temporal
+    ensembling off (each chunk executed open loop), and ensembling off with the CVAE latent drawn from
+    the prior once per chunk instead of lerobot's ``z = 0``. Trained anew: chunk sizes 10 and 40
+    (ensembling as the preset)."""
+    cells = []
+    for seed in MODES_SEEDS:
+        run = dict(task="sort_cans", policy="A", recipe="encoder", seed=seed, run=f"T1_A_s{seed}")
+        base = dict(trials=TABLE_I_TRIALS["sort_cans"], video=False, groups=("modes",))
+        cells += [
+            Cell(f"modes_A_ens_off_s{seed}", ensemble="off", **run, **base),
+            Cell(f"modes_A_latent_s{seed}", ensemble="off", latent="sample", **run, **base),
+        ]
+        for chunk in MODES_CHUNKS:
+            cells.append(
+                Cell(
+                    f"modes_A_chunk{chunk}_s{seed}",
+                    "sort_cans",
+                    "A",
+                    recipe="encoder",
+                    seed=seed,
+                    overrides=(("chunk_size", chunk),),
+                    **base,
+                )
+            )
+    return cells
+
+
+# --- the steps lever on the vision rung (chapter *What limits imitation*) ------------------------
+#: Steps per run of the lever: four times the course preset's on cached maps, as on the privileged rung.
+VISION_STEPS_FACTOR = 4
+VISION_STEPS_SEEDS = (0, 1)
+
+
+def _vision_steps_cells() -> list[Cell]:
+    """``A`` on the cube with the frozen encoder, seeds 0 and 1, on the selection seeds: the campaign's
+    own runs (``T1_A_s<seed>``, evaluated again there) against runs with four times the steps. The
+    levers of the privileged rung established the steps; this measures them where the campaign's
+    recipe is decided."""
+    steps = VISION_STEPS_FACTOR * get_preset("course", cached_maps=True).steps
+    base = dict(recipe="encoder", seed_set="selection", video=False, groups=("vision-steps",))
+    cells = []
+    for seed in VISION_STEPS_SEEDS:
+        cells += [
+            Cell(f"vsteps_A_s{seed}", "cube_in_box", "A", 50, seed=seed, run=f"T1_A_s{seed}", **base),
+            Cell(f"vsteps_A_steps{steps}_s{seed}", "cube_in_box", "A", 50, seed=seed, steps=steps, **base),
+        ]
+    return cells
+
+
+# --- what causes hovering on the cube (chapter *Hovering*) ---------------------------------------
+#: The campaign's rows that put the static wide-angle camera beside the active ones, and that camera.
+HOVER_ROWS = ("S_LWA-P", "S_LWA-PV_AT_A")
+HOVER_BLANK = ("cam_left_high",)
+HOVER_SEEDS = (0, 1)
+
+
+def _hover_cells() -> list[Cell]:
+    """The campaign's static-camera rows of the cube, seeds 0 and 1, evaluated again with the static
+    camera's tokens zeroed at test time (``uaf eval --blank-cameras``): if the static view causes the
+    stall, the hover rate falls without it."""
+    return [
+        Cell(
+            f"hover_{policy}_blank_s{seed}",
+            "cube_in_box",
+            policy,
+            TABLE_I_TRIALS["cube_in_box"],
+            recipe="encoder",
+            seed=seed,
+            run=f"T1_{policy}_s{seed}",
+            blank=HOVER_BLANK,
+            video=False,
+            groups=("hover",),
+        )
+        for seed in HOVER_SEEDS
+        for policy in HOVER_ROWS
+    ]
+
+
 #: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
@@ -665,7 +805,14 @@ def _build() -> list[Cell]:
     campaign = _table_i_cells(course)
     shared = {c.name for c in campaign} & {c.name for c in course}
     merged = [next((t for t in campaign if t.name == c.name and t.task == c.task), c) for c in course]
-    extra = _ceiling_cells() + _scaling_cells() + _snr_cells()
+    extra = (
+        _ceiling_cells()
+        + _scaling_cells()
+        + _snr_cells()
+        + _modes_cells()
+        + _hover_cells()
+        + _vision_steps_cells()
+    )
     return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 
 

@@ -315,3 +315,26 @@ def test_a_bad_dart_noise_is_refused_before_any_file(tmp_path, bad):
             "cube_in_box", tmp_path / "x", episodes=1, image_size=SIZE, progress=False, dart_noise=bad
         )
     assert not (tmp_path / "x").exists()
+
+
+def test_the_pressure_noise_changes_the_pressure_readings_and_nothing_else(tmp_path):
+    """The sweep over the pressure noise records one master dataset per factor; the rows without
+    pressure are read from the campaign's cells at the default factor. That holds only if the
+    factor changes the pressure readings alone: the same images, the same other state, the same
+    operator actions."""
+    ds = {}
+    for k in (0.0, 8.0):
+        root = tmp_path / f"pn{k:g}"
+        record_dataset(
+            "sort_cans", root, episodes=1, seed=3, image_size=SIZE, progress=False,
+            env_options={"pressure_noise": k}, keep_failed=True,
+        )  # fmt: skip
+        ds[k] = _load(root, "sort_cans")
+    (s0, a0, _), (s8, a8, _) = _arrays(ds[0.0]), _arrays(ds[8.0])
+    pressure = np.array(["pressure" in name for name in layout.STATE_NAMES])
+    np.testing.assert_array_equal(a0, a8)
+    np.testing.assert_array_equal(s0[:, ~pressure], s8[:, ~pressure])
+    assert np.abs(s0[:, pressure] - s8[:, pressure]).max() > 0  # the readings themselves differ
+    for key in (layout.image_key(c) for c in layout.CAMERAS):
+        for i in (0, len(ds[0.0]) // 2, len(ds[0.0]) - 1):
+            assert torch.equal(ds[0.0][i][key], ds[8.0][i][key])

@@ -236,6 +236,8 @@ def test_the_hover_cells_blank_the_static_camera_of_the_campaigns_runs():
         assert c.eval_command(w)[-3:-1] == ["--blank-cameras", ",".join(HOVER_BLANK)]
     with pytest.raises(CellError, match="cell 'x': blank: cam_left_high: not a camera the policy sees"):
         Cell("x", "cube_in_box", "A", 5, blank=("cam_left_high",))
+    with pytest.raises(CellError, match="cell 'x': blank: 'cam_left_high': give a tuple of camera names"):
+        Cell("x", "cube_in_box", "S", 5, blank="cam_left_high")
     with pytest.raises(CellError, match="cell 'x': blank: .*none"):
         Cell("x", "cube_in_box", "expert", 5, blank=("cam_left_high",))
 

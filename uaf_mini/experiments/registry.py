@@ -185,7 +185,7 @@ class Cell:
             raise bad("pressure_noise", f"{k!r} is not a factor >= 0 other than 1 (None: the default model)")
 
     def _check_execution(self, bad) -> None:
-        """How the evaluation executes the policy: ``ensemble``, ``n_action_steps``, ``latent``."""
+        """How the evaluation executes the policy: ``ensemble``, ``n_action_steps``, ``latent``, ``blank``."""
         if self.ensemble is not None:
             from uaf_mini.learn.policy import ensemble_setting
 
@@ -201,9 +201,11 @@ class Cell:
             raise bad("latent", f"{self.latent!r}: give 'sample' (None: lerobot's z = 0)")
         if self.latent is not None and self.recipe in ("expert", "privileged"):
             raise bad("latent", f"the {self.recipe} recipe has no ACT latent to sample")
+        if not isinstance(self.blank, tuple) or not all(isinstance(c, str) for c in self.blank):
+            raise bad("blank", f"{self.blank!r}: give a tuple of camera names")
         if self.blank:
             seen = () if self.recipe in ("expert", "privileged") else parse(self.policy).cameras
-            odd = [c for c in self.blank if c not in seen] if isinstance(self.blank, tuple) else [self.blank]
+            odd = [c for c in self.blank if c not in seen]
             if odd:
                 raise bad(
                     "blank",

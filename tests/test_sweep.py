@@ -354,6 +354,56 @@ def test_a_killed_sweep_resumes_and_makes_each_cell_once(tmp_path):
     assert [e["step"] for e in _journal(tmp_path)[n:]] == ["publish cube_in_box/A"]
 
 
+SLOW_DRIVER = """
+import sys
+from pathlib import Path
+from uaf_mini.experiments.registry import Cell, validate
+from uaf_mini.experiments.sweep import sweep
+root = Path(sys.argv[1])
+cells = validate([Cell("expert", "cube_in_box", "expert", 40, scale="smoke", video=False)])
+sys.exit(sweep(cells, root / "results", root / "work", 1))
+"""
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_sweep_at_once_and_a_rerun_finishes_it(tmp_path):
+    """SIGINT while a long step runs (40 operator trials): the sweep stops within seconds, not when
+    the step ends, and the same command run again finishes the cell."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), UAF_SCALE="smoke", RAY_ADDRESS="")
+
+    def run():
+        return subprocess.Popen(
+            [sys.executable, "-c", SLOW_DRIVER, str(tmp_path)],
+            cwd=tmp_path,
+            env=env,
+            stdout=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+
+    proc = run()
+    journal = tmp_path / "work" / "sweep.jsonl"
+    deadline = time.time() + 300
+    while proc.poll() is None and time.time() < deadline:
+        if journal.is_file() and any(e["event"] == "start" for e in _journal(tmp_path)):
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the sweep ended before it could be interrupted"
+    time.sleep(2)
+    asked = time.time()
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal reaches the whole process group
+    proc.communicate(timeout=300)
+    stopped = time.time() - asked
+    results = tmp_path / "results" / "cube_in_box" / "expert"
+    assert proc.returncode != 0 and not (results / "summary.json").is_file()
+    assert stopped < 15, f"the sweep took {stopped:.0f} s to stop after Ctrl-C"
+    time.sleep(3)
+    again = run()
+    out, _ = again.communicate(timeout=900)
+    assert again.returncode == 0, out
+    assert len((results / "trials.jsonl").read_text().splitlines()) == 40
+
+
 def test_finished_work_made_by_other_simulator_code_is_stale(tmp_path):
     cell = next(c for c in CELLS if c.task == "cube_in_box" and c.name == "A")
     steps, _ = plan([cell], tmp_path)

@@ -362,7 +362,10 @@ def sweep(
         failed, done = [], 0
         pending = list(cell_refs)
         while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
+            # a short timeout returns to Python often, so that Ctrl-C (SIGINT) stops the sweep at once
+            ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
+            if not ready:
+                continue
             c = cell_refs[ready[0]]
             try:
                 ray.get(ready[0])

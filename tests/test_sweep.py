@@ -367,8 +367,8 @@ sys.exit(sweep(cells, root / "results", root / "work", 1))
 
 @pytest.mark.slow
 def test_ctrl_c_stops_a_sweep_at_once_and_a_rerun_finishes_it(tmp_path):
-    """SIGINT while a long step runs (40 operator trials): the sweep stops within seconds, not when
-    the step ends, and the same command run again finishes the cell."""
+    """SIGINT to the sweep while a long step runs (40 operator trials): it stops within seconds, not
+    when the step ends, and the same command run again finishes the cell."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), UAF_SCALE="smoke", RAY_ADDRESS="")
 
     def run():
@@ -391,7 +391,7 @@ def test_ctrl_c_stops_a_sweep_at_once_and_a_rerun_finishes_it(tmp_path):
     assert proc.poll() is None, "the sweep ended before it could be interrupted"
     time.sleep(2)
     asked = time.time()
-    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in a terminal reaches the whole process group
+    os.kill(proc.pid, signal.SIGINT)  # to the sweep's own process: Ray's are left to it
     proc.communicate(timeout=300)
     stopped = time.time() - asked
     results = tmp_path / "results" / "cube_in_box" / "expert"

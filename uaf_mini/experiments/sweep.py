@@ -362,7 +362,7 @@ def sweep(
         failed, done = [], 0
         pending = list(cell_refs)
         while pending:
-            # a short timeout returns to Python often, so that Ctrl-C (SIGINT) stops the sweep at once
+            # return to Python every second, so that a SIGINT is handled between the waits
             ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
             if not ready:
                 continue

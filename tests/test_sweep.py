@@ -297,9 +297,9 @@ def _journal(root: Path) -> list[dict]:
     return [json.loads(line) for line in (root / "work" / "sweep.jsonl").read_text().splitlines()]
 
 
-def _run(root: Path, env: dict) -> subprocess.Popen:
+def _run(root: Path, env: dict, driver: str = DRIVER) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-c", DRIVER, str(root)],
+        [sys.executable, "-c", driver, str(root)],
         cwd=root,
         env=env,
         stdout=subprocess.PIPE,
@@ -370,18 +370,7 @@ def test_ctrl_c_stops_a_sweep_at_once_and_a_rerun_finishes_it(tmp_path):
     """SIGINT to the sweep while a long step runs (40 operator trials): it stops within seconds, not
     when the step ends, and the same command run again finishes the cell."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), UAF_SCALE="smoke", RAY_ADDRESS="")
-
-    def run():
-        return subprocess.Popen(
-            [sys.executable, "-c", SLOW_DRIVER, str(tmp_path)],
-            cwd=tmp_path,
-            env=env,
-            stdout=subprocess.PIPE,
-            text=True,
-            start_new_session=True,
-        )
-
-    proc = run()
+    proc = _run(tmp_path, env, SLOW_DRIVER)
     journal = tmp_path / "work" / "sweep.jsonl"
     deadline = time.time() + 300
     while proc.poll() is None and time.time() < deadline:
@@ -398,7 +387,7 @@ def test_ctrl_c_stops_a_sweep_at_once_and_a_rerun_finishes_it(tmp_path):
     assert proc.returncode != 0 and not (results / "summary.json").is_file()
     assert stopped < 15, f"the sweep took {stopped:.0f} s to stop after Ctrl-C"
     time.sleep(3)
-    again = run()
+    again = _run(tmp_path, env, SLOW_DRIVER)
     out, _ = again.communicate(timeout=900)
     assert again.returncode == 0, out
     assert len((results / "trials.jsonl").read_text().splitlines()) == 40

@@ -142,15 +142,6 @@ def load(cells, eval_root: str | Path | None = None) -> Campaign:
     return Campaign(found)
 
 
-def _mean_ci(values: np.ndarray, n_boot: int, seed: int) -> tuple[float, float, float]:
-    """Mean of ``values`` with a percentile-bootstrap 95 % interval (NaNs when there are none)."""
-    if values.size == 0:
-        return (np.nan, np.nan, np.nan)
-    idx = np.random.default_rng(seed).integers(0, values.size, (n_boot, values.size))
-    lo, hi = np.percentile(values[idx].mean(axis=1), [2.5, 97.5])
-    return float(values.mean()), float(lo), float(hi)
-
-
 def row_numbers(seeds: Sequence[SeedResult], n_boot: int = 2000, seed: int = 0) -> dict:
     """A row's numbers over its committed seeds.
 
@@ -162,8 +153,11 @@ def row_numbers(seeds: Sequence[SeedResult], n_boot: int = 2000, seed: int = 0) 
         (mean over the seeds that record it).
     """
     summary = stats.row_summary([r.success for r in seeds], n_boot=n_boot, seed=seed)
+    from uaf_mini.evaluation.evaluate import bootstrap_ci
+
     times = np.concatenate([r.execution_time_s for r in seeds])
-    ex, ex_lo, ex_hi = _mean_ci(times, n_boot, seed)
+    ex = float(times.mean()) if times.size else np.nan
+    ex_lo, ex_hi = bootstrap_ci(times, resamples=n_boot, seed=seed)
     train = [r.training_time_s for r in seeds if r.training_time_s is not None]
     n = int(sum(r.success.size for r in seeds))
     done = int(sum(int(r.completed.sum()) for r in seeds))

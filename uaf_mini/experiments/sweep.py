@@ -362,8 +362,7 @@ def sweep(
         failed, done = [], 0
         pending = list(cell_refs)
         while pending:
-            # return to Python every second, so that a SIGINT is handled between the waits
-            ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
+            ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)  # SIGINT handled between waits
             if not ready:
                 continue
             c = cell_refs[ready[0]]

@@ -97,7 +97,7 @@ def test_every_history_entry_names_its_verification():
     record = fingerprint.history()
     entries = [*record["missing_parts"].values(), *record["equivalent_operator_code"]]
     entries += record["equivalent_operator"]
-    assert len(entries) == 6
+    assert len(entries) == 8
     assert all(len(e["verification"]) > 40 for e in entries)
 
 
@@ -194,6 +194,29 @@ def test_an_old_operator_hash_verified_equivalent_is_not_stale(monkeypatch):
     monkeypatch.setattr(fingerprint, "history", lambda: {"equivalent_operator": [entry]})
     assert fingerprint.stale_reason(old, task="cube_in_box") is None
     assert "operator differ" in fingerprint.stale_reason(old, task="sort_cans")  # verified for the cube only
+
+
+def test_operator_code_verifications_chain(monkeypatch):
+    """Code verified to drive as a hash that was later verified to drive as today's is current."""
+    fp = fingerprint.sim_fingerprint("smoke")
+    now = fp["operator_code"]["sort_cans"]
+    old = dict(fp, operator_code=dict(fp["operator_code"], sort_cans="00000000000000aa"))
+    assert "operator differ" in fingerprint.stale_reason(old, task="sort_cans")
+    chain = [
+        {
+            "task": "sort_cans",
+            "was": "00000000000000aa",
+            "drives_as": "00000000000000bb",
+            "verification": "t",
+        },
+        {"task": "sort_cans", "was": "00000000000000bb", "drives_as": now, "verification": "t"},
+    ]
+    monkeypatch.setattr(fingerprint, "history", lambda: {"equivalent_operator_code": chain})
+    assert fingerprint.stale_reason(old, task="sort_cans") is None
+    assert fingerprint.stale_reason(old, task="cube_in_box") is None  # the cube's hash is today's
+    loop = [dict(chain[0], drives_as="00000000000000aa")]  # a loop ends, and verifies nothing
+    monkeypatch.setattr(fingerprint, "history", lambda: {"equivalent_operator_code": loop})
+    assert "operator differ" in fingerprint.stale_reason(old, task="sort_cans")
 
 
 def test_the_stale_warning_names_the_commands_that_remake_the_result():

@@ -308,6 +308,65 @@ def test_dart_noise_records_the_operators_own_actions_from_states_that_stray(tmp
     assert stray[10:].max() > 0.01  # the arm went where the noise took it, not where the labels say
 
 
+def test_a_larger_carry_clearance_carries_the_cans_higher():
+    """``OperatorStyle.carry_clearance`` raises every carried can by the difference."""
+    import uaf_mini
+    from uaf_mini.teleop.operator import CAN_CARRY_CLEARANCE, OperatorStyle, run_demonstration
+
+    env = uaf_mini.make_env("sort_cans", image_size=SIZE, render_cameras=False, **OPTS)
+    top = {}
+    for clearance in (CAN_CARRY_CLEARANCE, CAN_CARRY_CLEARANCE + 0.02):
+        z = []
+
+        def watch(obs, action, info, z=z):
+            z.append(max(o.position[2] for o in env.privileged_state().objects))
+
+        out = run_demonstration(
+            env, 5, style=OperatorStyle(carry_clearance=clearance), cameras=(), callback=watch
+        )
+        assert all(sub["grasp"] == 1.0 for sub in out["subtasks"]), out["subtasks"]
+        top[clearance] = max(z)
+    low, high = top.values()
+    assert 0.015 < high - low < 0.025, (low, high)  # carried 2 cm higher
+    env.close()
+
+
+def test_the_carry_clearance_is_recorded_and_kept_for_a_resume(tmp_path):
+    """A recording with another clearance notes it and holds other actions; a resume with another
+    clearance is refused; a default recording's files do not mention it."""
+    actions = {}
+    for clearance in (None, 0.06):
+        root = tmp_path / f"c{clearance}"
+        record_dataset(
+            "sort_cans", root, episodes=1, seed=5, image_size=SIZE, progress=False, env_options=OPTS,
+            carry_clearance=clearance, keep_failed=True,
+        )  # fmt: skip
+        info = json.loads((root / "meta" / "uaf_recording.json").read_text())
+        assert info.get("carry_clearance", "absent") == (clearance or "absent")
+        actions[clearance] = _arrays(_load(root, "sort_cans"))[1]
+    n = min(len(a) for a in actions.values())
+    assert np.abs(actions[None][:n] - actions[0.06][:n]).max() > 0.05
+    for root, other in ((tmp_path / "cNone", 0.06), (tmp_path / "c0.06", None)):
+        with pytest.raises(ValueError, match="carry_clearance"):
+            record_dataset(
+                "sort_cans", root, episodes=2, seed=5, image_size=SIZE, progress=False, env_options=OPTS,
+                keep_failed=True, resume=True, carry_clearance=other,
+            )  # fmt: skip
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.02, 0.5, float("nan"), "high"])
+def test_a_bad_carry_clearance_is_refused_before_any_file(tmp_path, bad):
+    with pytest.raises(ValueError, match="--carry-clearance"):
+        record_dataset(
+            "sort_cans", tmp_path / "x", episodes=1, image_size=SIZE, progress=False, carry_clearance=bad
+        )
+    with pytest.raises(ValueError, match="--carry-clearance applies to sort_cans only"):
+        record_dataset(
+            "cube_in_box", tmp_path / "x", episodes=1, image_size=SIZE, progress=False, carry_clearance=0.06
+        )
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf"), "lots"])
 def test_a_bad_dart_noise_is_refused_before_any_file(tmp_path, bad):
     with pytest.raises(ValueError, match="--dart-noise"):

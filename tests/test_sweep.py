@@ -113,6 +113,13 @@ def test_shared_prerequisites_are_planned_once():
         (dict(dart=float("nan")), "cell 'x': dart: nan is not a positive number of radians"),
         (dict(dart="0.02"), "cell 'x': dart: '0.02' is not a positive number of radians"),
         (dict(policy="expert", dart=0.02), "cell 'x': policy: the operator (expert) is not trained"),
+        (dict(task="sort_cans", clearance=0.0), "cell 'x': clearance: 0.0: give metres in (0, 0.2]"),
+        (dict(task="sort_cans", clearance=0.5), "cell 'x': clearance: 0.5: give metres in (0, 0.2]"),
+        (dict(clearance=0.06), "cell 'x': clearance: 0.06: give metres in (0, 0.2], on sort_cans only"),
+        (
+            dict(task="sort_cans", policy="expert", clearance=0.06),
+            "cell 'x': policy: the operator (expert) is not trained",
+        ),
     ],
 )
 def test_a_bad_cell_is_refused_with_one_line_naming_the_field(kwargs, message):
@@ -460,3 +467,27 @@ def test_a_data_scaling_point_on_the_encoder_recipe_has_its_own_encoder():
     assert c.published_suffix("encoder") == "@60@15demos" and c.published_suffix("dataset") == "@60"
     whole = Cell("y", "cube_in_box", "A", 5, recipe="encoder")
     assert whole.encoder(work) == Path("w/encoder/cube_in_box") and whole.published_suffix("encoder") == ""
+
+
+def test_the_clearance_cells_record_their_own_master_dataset_with_the_larger_clearance():
+    from uaf_mini.experiments.registry import CLEARANCE_M
+
+    cells = select(patterns=["clearance"])
+    assert sorted(c.name for c in cells) == ["clear_A_s0", "clear_A_s1"]
+    w = Path("w")
+    campaign = next(c for c in select(patterns=["table-i"], task="sort_cans", seeds=[0]) if c.policy == "A")
+    one = cells[0]
+    assert one.dataset(w) == w / f"sort_cans_clear{CLEARANCE_M:g}" != campaign.dataset(w)
+    assert one.record_command(w)[-2:] == ["--carry-clearance", f"{CLEARANCE_M:g}"]
+    assert "--carry-clearance" not in campaign.record_command(w)
+    assert one.encoder(w) == w / "encoder" / f"sort_cans_clear{CLEARANCE_M:g}"  # its own encoder
+    # the campaign's recipe on the other recording: the same command but for the paths
+    train = one.train_command(w)
+    assert train[train.index("--dataset") + 1] == str(one.dataset(w))
+    assert train[train.index("--encoder") + 1] == str(one.encoder(w))
+    assert [a for a in train if not a.startswith("w/")] == [
+        a for a in campaign.train_command(w) if not a.startswith("w/")
+    ]
+    assert one.trials == campaign.trials and one.recipe == campaign.recipe == "encoder"
+    plan_steps, _ = plan(cells, w)
+    assert [s.kind for s in plan_steps].count("record") == 1  # both seeds share the recording

@@ -82,11 +82,24 @@ def _former(part: str) -> dict:
 
 
 def _verified_operator_code(task: str, was: str | None) -> str | None:
-    """The operator-code hash that code of hash ``was`` was verified to drive as, if any."""
-    for entry in history()["equivalent_operator_code"]:
-        if entry["task"] == task and entry["was"] == was:
-            return entry["drives_as"]
-    return None
+    """The newest operator-code hash that code of hash ``was`` was verified to drive as, if any.
+
+    Verifications chain: code verified to drive as a hash that was itself later verified to drive as
+    another drives as that one too.
+    """
+    seen, out = set(), None
+    while was is not None and was not in seen:
+        seen.add(was)
+        was = next(
+            (
+                e["drives_as"]
+                for e in history().get("equivalent_operator_code", [])
+                if e["task"] == task and e["was"] == was
+            ),
+            None,
+        )
+        out = was if was is not None else out
+    return out
 
 
 def _verified_operator(was: str | None) -> dict:
@@ -254,7 +267,10 @@ def stale_reason(stored: dict | None, task: str | None = None) -> str | None:
             changed.append("operator")
     elif stored.get("operator") != now.get("operator"):
         verified = _verified_operator(stored.get("operator"))
-        if not all(verified.get(t) == now["operator_code"].get(t) for t in tasks):
+        if not all(
+            now["operator_code"].get(t) in (verified.get(t), _verified_operator_code(t, verified.get(t)))
+            for t in tasks
+        ):
             changed.append("operator")
     changed += [k for k in ("sensors",) if stored.get(k) != now.get(k)]
     if "scoring" in stored and stored["scoring"] != now["scoring"]:  # recorded since the scoring was hashed

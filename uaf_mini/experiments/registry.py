@@ -66,6 +66,9 @@ class Cell:
         fps: Control and recording rate (Hz) of the master dataset (``uaf record --fps``; ``None``: the
             scale's). Such a recording is a master dataset of its own; the policy is evaluated at
             the rate it was trained at.
+        clearance: The operator's carry clearance (m) over the cans in the boxes in the master
+            dataset (``uaf record --carry-clearance``; ``None``: its default, 0.04; ``sort_cans``
+            only). Such a recording is a master dataset of its own.
         steps: Training steps (``None``: the recipe's preset).
         checkpoint: Step of the checkpoint evaluated (``None``: the final one).
         overrides: Preset fields set otherwise, as ``(field, value)`` pairs.
@@ -98,6 +101,7 @@ class Cell:
     dart: float | None = None
     pressure_noise: float | None = None
     fps: int | None = None
+    clearance: float | None = None
     steps: int | None = None
     checkpoint: int | None = None
     overrides: tuple[tuple[str, object], ...] = ()
@@ -152,12 +156,13 @@ class Cell:
             or self.master
             or self.dart
             or self.fps
+            or self.clearance
             or self.pressure_noise is not None
         ):
             raise bad(
                 "policy",
                 "the operator (expert) is not trained: give no steps, checkpoint, demos, master, dart, fps, "
-                "pressure_noise or overrides",
+                "clearance, pressure_noise or overrides",
             )
         self._check_execution(bad)
         if self.checkpoint is not None and self.checkpoint > self.train_steps:
@@ -173,7 +178,7 @@ class Cell:
             object.__setattr__(self, "run", self.name)
 
     def _check_recording(self, bad) -> None:
-        """The recording options (``dart``, ``pressure_noise``): numbers in range, or ``None``."""
+        """The recording options ``dart``, ``pressure_noise``, ``clearance``: in range, or ``None``."""
 
         def number(v) -> bool:
             return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
@@ -183,6 +188,11 @@ class Cell:
         k = self.pressure_noise
         if k is not None and not (number(k) and k >= 0 and k != 1):
             raise bad("pressure_noise", f"{k!r} is not a factor >= 0 other than 1 (None: the default model)")
+        m = self.clearance
+        if m is not None and not (number(m) and 0 < m <= 0.2 and self.task == "sort_cans"):
+            raise bad(
+                "clearance", f"{m!r}: give metres in (0, 0.2], on sort_cans only (None: the operator's)"
+            )
 
     def _check_execution(self, bad) -> None:
         """How the evaluation executes the policy: ``ensemble``, ``n_action_steps``, ``latent``, ``blank``."""
@@ -260,6 +270,7 @@ class Cell:
             self.master,
             self.dart,
             self.fps,
+            self.clearance,
             self.pressure_noise,
             self.steps,
             self.overrides,
@@ -281,11 +292,12 @@ class Cell:
 
     def dataset(self, work: Path) -> Path:
         """The master dataset: the scale's (``<task>``) or one of ``master`` episodes (``<task>@N``),
-        recorded with DART noise ``dart`` (``..._dart<rad>``), at another rate ``fps`` (``..._fps<Hz>``)
-        or with another pressure noise (``..._pn<k>``)."""
+        recorded with DART noise ``dart`` (``..._dart<rad>``), at another rate ``fps`` (``..._fps<Hz>``),
+        another carry clearance (``..._clear<m>``) or with another pressure noise (``..._pn<k>``)."""
         name = self.task if self.master is None else f"{self.task}@{self.master}"
         name += "" if self.dart is None else f"_dart{self.dart:g}"
         name += "" if self.fps is None else f"_fps{self.fps}"
+        name += "" if self.clearance is None else f"_clear{self.clearance:g}"
         return work / (name if self.pressure_noise is None else f"{name}_pn{self.pressure_noise:g}")
 
     def encoder(self, work: Path) -> Path:
@@ -316,6 +328,7 @@ class Cell:
         cmd += [] if self.master is None else ["--episodes", str(self.master)]
         cmd += [] if self.dart is None else ["--dart-noise", f"{self.dart:g}"]
         cmd += [] if self.fps is None else ["--fps", str(self.fps)]
+        cmd += [] if self.clearance is None else ["--carry-clearance", f"{self.clearance:g}"]
         return cmd + ([] if self.pressure_noise is None else ["--pressure-noise", f"{self.pressure_noise:g}"])
 
     def encoder_command(self, work: Path) -> list[str]:
@@ -798,6 +811,33 @@ def _hover_cells() -> list[Cell]:
     ]
 
 
+# --- the fourth guideline: demonstrations with clearance (chapter *Mode averaging*) ---------------
+#: The operator's carry clearance (m) over the cans in the boxes in the clearance recording: half
+#: again the default 0.04. At 0.07 the operator itself starts to miss the last can of a take.
+CLEARANCE_M = 0.06
+CLEARANCE_SEEDS = (0, 1)
+
+
+def _clearance_cells() -> list[Cell]:
+    """``A`` on the cans on the campaign's encoder recipe, trained on a master dataset recorded with
+    the carry clearance :data:`CLEARANCE_M`, seeds 0 and 1, on the evaluation seeds with the Table I
+    trials: its rim contacts and clearances against the campaign's ``A`` (the default clearance)."""
+    return [
+        Cell(
+            f"clear_A_s{seed}",
+            "sort_cans",
+            "A",
+            TABLE_I_TRIALS["sort_cans"],
+            recipe="encoder",
+            seed=seed,
+            clearance=CLEARANCE_M,
+            video=False,
+            groups=("clearance",),
+        )
+        for seed in CLEARANCE_SEEDS
+    ]
+
+
 #: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
@@ -814,6 +854,7 @@ def _build() -> list[Cell]:
         + _modes_cells()
         + _hover_cells()
         + _vision_steps_cells()
+        + _clearance_cells()
     )
     return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 

@@ -191,6 +191,7 @@ def record_dataset(
     command: str | None = None,
     workers: int | None = None,
     dart_noise: float = 0.0,
+    carry_clearance: float | None = None,
 ) -> Path:
     """Record (or finish recording) a master dataset.
 
@@ -218,6 +219,9 @@ def record_dataset(
         dart_noise: Standard deviation (rad) of the noise injected into the executed arm
             targets (DART, :class:`uaf_mini.teleop.dart.ActionNoise`); the recorded actions
             stay the operator's own. 0: none.
+        carry_clearance: Clearance (m) of a carried can above the cans standing in the boxes
+            (:attr:`uaf_mini.teleop.operator.OperatorStyle.carry_clearance`); ``None``: the
+            operator's default. ``sort_cans`` only.
 
     Returns:
         The dataset folder.
@@ -231,7 +235,7 @@ def record_dataset(
     settings = _settings(
         task, root, episodes=episodes, scale=scale, seed=seed, image_size=image_size, fps=fps,
         use_videos=use_videos, repo_id=repo_id, progress=progress, env_options=env_options,
-        keep_failed=keep_failed, command=command, dart_noise=dart_noise,
+        keep_failed=keep_failed, command=command, dart_noise=dart_noise, carry_clearance=carry_clearance,
     )  # fmt: skip
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
@@ -251,7 +255,7 @@ def _settings(
     task: str, root: str | Path, *, episodes: int | None, scale: str | None, seed: int,
     image_size: tuple[int, int] | None, fps: int | None, use_videos: bool, repo_id: str | None,
     progress: bool, env_options: dict | None, keep_failed: bool, command: str | None,
-    dart_noise: float = 0.0,
+    dart_noise: float = 0.0, carry_clearance: float | None = None,
 ) -> RecordingSettings:  # fmt: skip
     """Check the arguments of :func:`record_dataset` (one line for a bad one) and resolve the defaults.
 
@@ -274,6 +278,7 @@ def _settings(
         raise ValueError(f"--dart-noise must be a number of radians, got {dart_noise!r}") from None
     if not (np.isfinite(dart_noise) and dart_noise >= 0):
         raise ValueError(f"--dart-noise must be a finite number of radians >= 0, got {dart_noise}")
+    carry_clearance = _check_clearance(task, carry_clearance)
     return RecordingSettings(
         task=task,
         root=root,
@@ -289,7 +294,25 @@ def _settings(
         keep_failed=bool(keep_failed),
         command=command,
         dart_noise=dart_noise,
+        carry_clearance=carry_clearance,
     )
+
+
+def _check_clearance(task: str, carry_clearance) -> float | None:
+    """``--carry-clearance`` as a number of metres in (0, 0.2], or ``None`` (one line for a bad one)."""
+    if carry_clearance is None:
+        return None
+    if task != "sort_cans":
+        raise ValueError("--carry-clearance applies to sort_cans only (the cube is not carried over a rim)")
+    try:
+        m = float(carry_clearance)
+    except (TypeError, ValueError):
+        raise ValueError(f"--carry-clearance must be a number of metres, got {carry_clearance!r}") from None
+    if not (np.isfinite(m) and 0 < m <= 0.2):
+        raise ValueError(
+            f"--carry-clearance must be in metres, above 0 and at most 0.2, got {carry_clearance}"
+        )
+    return m
 
 
 def _check_not_fewer(root: Path, n_episodes: int) -> None:
@@ -322,7 +345,13 @@ def recording_identity(s: RecordingSettings, env) -> dict:
         "keep_failed": s.keep_failed,
         "dart_noise": s.dart_noise,
         "sim_fingerprint": _fingerprint(s.scale),
+        # written only when set, so that a default recording's files stay as they were
+        **({} if s.carry_clearance is None else {"carry_clearance": s.carry_clearance}),
     }
+
+
+#: Identity keys written only when set, with the value their absence means.
+_ABSENT_MEANS = {"carry_clearance": None}
 
 
 def _record(s: RecordingSettings, resume: bool) -> Path:
@@ -387,10 +416,11 @@ def _repair_for_resume(root: Path, identity: dict) -> bool:
         Whether there is a dataset to continue (``False``: it was rolled back to no episode).
     """
     info = recording_info(root)
-    for key, want in identity.items():
-        if key in info and info[key] != want:
+    for key, want in {**_ABSENT_MEANS, **identity}.items():
+        have = info.get(key, _ABSENT_MEANS[key]) if key in _ABSENT_MEANS else info.get(key, want)
+        if have != want:
             raise ValueError(
-                f"cannot resume: the dataset in {root} was recorded with {key}={info[key]}, "
+                f"cannot resume: the dataset in {root} was recorded with {key}={have}, "
                 f"not {want}. Use the same settings or another --root."
             )
     what = recover(root)
@@ -479,19 +509,20 @@ def _record_takes(s: RecordingSettings, env, ds, done: int) -> None:
     env.close()
 
 
-def demonstrate(env, seed: int, noise=None, callback=None) -> dict:
+def demonstrate(env, seed: int, noise=None, callback=None, style=None) -> dict:
     """One take of the operator: :func:`~uaf_mini.teleop.operator.run_demonstration`, executed with
     the DART ``noise`` (:class:`~uaf_mini.teleop.dart.ActionNoise`) when given; ``callback`` then
-    receives the operator's own actions."""
+    receives the operator's own actions. ``style``: the operator's
+    :class:`~uaf_mini.teleop.operator.OperatorStyle` (``None``: the default)."""
     from uaf_mini.teleop.operator import run_demonstration
 
     if noise is None:
-        return run_demonstration(env, seed, callback=callback)
+        return run_demonstration(env, seed, callback=callback, style=style)
     from uaf_mini.rollout import rollout
     from uaf_mini.teleop.dart import NoisyAgent
     from uaf_mini.teleop.operator import OperatorAgent
 
-    agent = NoisyAgent(OperatorAgent(env, cameras=None), noise)
+    agent = NoisyAgent(OperatorAgent(env, style=style, cameras=None), noise)
     return rollout(env, agent, seed, callback=callback).as_dict()
 
 
@@ -513,7 +544,7 @@ def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int,
         frame["task"] = task_string
         ds.add_frame(frame)
 
-    out = demonstrate(env, seed, s.noise, callback=store)  # all six cameras rendered
+    out = demonstrate(env, seed, s.noise, callback=store, style=s.style)  # all six cameras rendered
     hide_map_bars()  # lerobot's loaders switch the datasets bars back on
     reason = None if s.keep_failed else take_failure(out)
     if reason is not None:  # a failed take: discarded as a person would, and listed
@@ -688,7 +719,7 @@ def _align_episode_meta(s: RecordingSettings, done: int, env) -> None:
         take = max(int(r["seed"]) - s.seed * 100003 for r in records) + 1 if records else s.first_take
         while len(records) < done:
             seed = episode_seed(s.seed, take)
-            out = demonstrate(replay, seed, s.noise)
+            out = demonstrate(replay, seed, s.noise, style=s.style)
             take += 1
             if not s.keep_failed and take_failure(out) is not None:
                 continue
@@ -769,6 +800,14 @@ def add_cli(subparsers) -> None:
         "(DART; default 0: none)",
     )
     p.add_argument(
+        "--carry-clearance",
+        type=float,
+        default=None,
+        metavar="M",
+        help="sort_cans: the operator carries each can this far (m) above the cans standing in the "
+        "boxes (default 0.04), the paper's demonstrations with clearance",
+    )
+    p.add_argument(
         "--workers",
         type=positive_int,
         default=None,
@@ -800,6 +839,7 @@ def _cli_record(args: argparse.Namespace) -> int:
         keep_failed=args.keep_failed,
         workers=args.workers,
         dart_noise=args.dart_noise,
+        carry_clearance=args.carry_clearance,
         env_options=env_options,
         command=command_line(prog="uaf", argv=getattr(args, "argv", None)),
     )

@@ -81,9 +81,9 @@ _STAGING = SHARDS_DIR + ".tmp"
 _GONE = SHARDS_DIR + ".done"
 #: The plan's settings that a resume must match (the shards check the rest, such as the fingerprint).
 _PLANNED = ("task", "scale", "seed", "image_size", "fps", "use_videos", "repo_id", "env_options")
-_PLANNED += ("keep_failed", "dart_noise")
+_PLANNED += ("keep_failed", "dart_noise", "carry_clearance")
 #: Planned settings added later, with the value a plan written before them means.
-_PLANNED_LATER = {"dart_noise": 0.0}
+_PLANNED_LATER = {"dart_noise": 0.0, "carry_clearance": None}
 _POLL_S = 0.5
 
 

@@ -39,6 +39,8 @@ class RecordingSettings:
         dart_noise: Standard deviation (rad) of the DART noise injected into the executed arm
             targets (:class:`uaf_mini.teleop.dart.ActionNoise`); 0: none. The labels stay the
             operator's own actions.
+        carry_clearance: The operator's :attr:`~uaf_mini.teleop.operator.OperatorStyle.carry_clearance`
+            (m); ``None``: its default.
         command: The command line, stored in ``meta/uaf_recording.json``.
         first_take: The first take to record (a shard of a sharded recording starts later).
         stop_take: ``None``: record takes until ``n_episodes`` succeeded, giving up after
@@ -60,6 +62,7 @@ class RecordingSettings:
     keep_failed: bool
     command: str | None
     dart_noise: float = 0.0
+    carry_clearance: float | None = None
     first_take: int = 0
     stop_take: int | None = None
 
@@ -69,6 +72,15 @@ class RecordingSettings:
         from uaf_mini.teleop.dart import ActionNoise
 
         return ActionNoise(self.dart_noise) if self.dart_noise > 0 else None
+
+    @property
+    def style(self):
+        """The :class:`~uaf_mini.teleop.operator.OperatorStyle` of the takes (``None``: the default)."""
+        if self.carry_clearance is None:
+            return None
+        from uaf_mini.teleop.operator import OperatorStyle
+
+        return OperatorStyle(carry_clearance=self.carry_clearance)
 
     @property
     def take_limit(self) -> int:

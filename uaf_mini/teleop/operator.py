@@ -55,6 +55,11 @@ if TYPE_CHECKING:  # the operator acts in an environment but does not import it
     from uaf_mini.env import G1TaskEnv
 
 
+#: Clearance (m) of a carried can's bottom above the tops of the placed cans: the
+#: default of :attr:`OperatorStyle.carry_clearance`.
+CAN_CARRY_CLEARANCE = 0.04
+
+
 @dataclass(frozen=True)
 class OperatorStyle:
     """How the emulated operator moves.
@@ -69,6 +74,11 @@ class OperatorStyle:
         pause_range: Duration range (s) of a pause.
         gaze: How the head steers the active camera
             (:class:`~uaf_mini.teleop.gaze.GazeStyle`).
+        carry_clearance: Clearance (m) of a carried can's bottom above the
+            tops of the cans standing in the boxes (``sort_cans``; default
+            :data:`CAN_CARRY_CLEARANCE`). A larger one carries every can higher
+            over the rims and the placed cans: the paper's fourth guideline,
+            demonstrations with clearance (``uaf record --carry-clearance``).
     """
 
     speed: tuple[float, float] = (0.85, 1.2)
@@ -78,6 +88,7 @@ class OperatorStyle:
     pause_prob: float = 0.12
     pause_range: tuple[float, float] = (0.4, 1.0)
     gaze: GazeStyle = field(default_factory=GazeStyle)
+    carry_clearance: float = CAN_CARRY_CLEARANCE
 
 
 #: The operator grasps a can this far (m) above its centre ...
@@ -92,8 +103,6 @@ CAN_RELEASE_HEIGHT = 0.01
 CAN_GRIP_WIDTH = 0.046
 #: Pad opening (m) at which the hand lets a can go: a few millimetres wider than the can.
 CAN_RELEASE_WIDTH = 0.072
-#: Clearance (m) of a carried can's bottom above the tops of the placed cans.
-CAN_CARRY_CLEARANCE = 0.04
 #: A grasped can first goes this far (m) straight up, clear of the cans beside
 #: it in the row, before the hand backs out of the row toward the carry height.
 CAN_LIFT_CLEAR = 0.08
@@ -264,7 +273,7 @@ class EmulatedOperator:
         # A careful operator carries a can high enough to clear every can
         # already standing in a box, and lets go just above the box floor.
         placed_top = scene.TABLE_TOP + scene.BOX_FLOOR + 2 * scene.CAN_HALF_HEIGHT
-        carry_z = placed_top + CAN_CARRY_CLEARANCE + CAN_BELOW_GRASP
+        carry_z = placed_top + self.style.carry_clearance + CAN_BELOW_GRASP
         placed: list[np.ndarray] = []  # where the cans set down so far stand (x, y)
         for i, p in enumerate(objects):
             side = p.side

@@ -109,6 +109,28 @@ def test_the_nested_ratio_counts_things_per_trial_and_resamples_trials():
         stats.nested_ratio_bootstrap([([0], [0])])
 
 
+def test_two_fractions_are_ordered_only_with_two_seeds_a_side_and_a_clear_interval():
+    rng = np.random.default_rng(0)
+
+    def row(p, seeds):  # per seed, 30 trials of 3 carries each, each touching with probability p
+        return [(rng.binomial(3, p, 30), np.full(30, 3)) for _ in range(seeds)]
+
+    high, low = row(0.6, 2), row(0.1, 2)
+    o = stats.compare_ratios(low, high, n_boot=500)
+    assert (
+        o.verdict == "lower"
+        and o.ci95[1] < 0
+        and o.difference
+        == pytest.approx(stats.nested_ratio_bootstrap(low)[0] - stats.nested_ratio_bootstrap(high)[0])
+    )
+    assert stats.compare_ratios(high, low, n_boot=500).verdict == "higher"
+    one = stats.compare_ratios(low[:1], high, n_boot=500)
+    assert one.verdict == "inconclusive" and "2 training seeds" in one.why
+    same = stats.compare_ratios(row(0.3, 2), row(0.3, 2), n_boot=500)
+    assert same.verdict == "inconclusive" and same.ci95[0] < 0 < same.ci95[1]
+    assert o.describe("the base").startswith("lower than the base (")
+
+
 def test_f4_is_judged_on_the_share_of_carries_between_the_modes():
     always = [(np.full(20, 2), np.full(20, 2))] * 2  # two seeds, every carry between the modes
     never = [(np.zeros(20), np.full(20, 4))] * 2
@@ -132,6 +154,10 @@ def test_mode_counts_count_every_trial_of_a_committed_evaluation():
     between, total = C.mode_counts(CANS / "A", rims, bands)
     assert between.sum() == sum(r["mode"] == "between the modes" for r in rows)
     assert total.sum() == len(rows) and np.all(between <= total)
+    touching, carried = C.contact_counts(CANS / "A", rims)
+    np.testing.assert_array_equal(carried, total)
+    assert touching.sum() == sum(r["min_clearance_m"] < 0 for r in rows) > 0
+    assert C.contact_counts(CANS / "expert", rims)[0].sum() == 0  # the operator touches nothing
 
 
 def test_sorting_is_counted_per_can_and_agrees_with_the_summary():

@@ -837,3 +837,30 @@ def test_sorting_summary_counts_cans_and_resamples_whole_trials():
     # Whole trials are resampled: the interval is wider than one that treats the 40 cans as independent.
     p, n = 0.5, 40
     assert hi - lo > 2 * 1.96 * (p * (1 - p) / n) ** 0.5
+
+
+def test_a_replayed_trial_is_the_evaluated_one_with_close_up_frames(tiny_checkpoint, first_eval, tmp_path):
+    """``evaluation.replay`` runs a trial's group again with the evaluation's checkpoint and settings:
+    its paths are the stored ones, it keeps a close-up frame every ``frame_every`` ticks, and it
+    refuses a checkpoint whose files differ from those evaluated."""
+    import shutil
+
+    from uaf_mini.evaluation import replay as rp
+
+    out, summary = first_eval
+    (r,) = rp.replay(out, [1], checkpoint=tiny_checkpoint, frame_every=3)
+    trial = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()][1]
+    assert r.trial == 1 and r.seed == trial["seed"] and r.deviation_m == 0.0
+    assert r.success == pytest.approx(trial["success"])
+    assert len(r.frames) == -(-trial["steps"] // 3) and r.frame_dt == pytest.approx(0.3)
+    assert r.frames[0].shape == (rp.VIEW_SIZE[0], 2 * rp.VIEW_SIZE[1], 3) and r.frames[0].std() > 5
+    sheet = rp.contact_sheet(r.frames[:5], r.frame_dt, columns=2)
+    assert sheet.shape == (3 * rp.VIEW_SIZE[0], 4 * rp.VIEW_SIZE[1], 3)
+    with pytest.raises(ValueError, match="trials \\[7\\] are not in the evaluation"):
+        rp.replay(out, [7], checkpoint=tiny_checkpoint)
+    other = tmp_path / "other"
+    shutil.copytree(tiny_checkpoint, other)
+    cfg = other / "config.json"
+    cfg.write_text(cfg.read_text() + "\n")
+    with pytest.raises(ValueError, match="not those the evaluation ran"):
+        rp.replay(out, [0], checkpoint=other)

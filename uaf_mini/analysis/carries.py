@@ -173,6 +173,18 @@ def carries_of_evaluation(folder: str | Path, rims: np.ndarray, bands: dict | No
     return rows
 
 
+def _per_trial(folder: str | Path, rows: list[dict], counted) -> tuple[np.ndarray, np.ndarray]:
+    """Per trajectory file of ``folder``, in seed order: the carries of ``rows`` for which ``counted``
+    holds, and all its carries (0 of 0 for a trial that carried nothing)."""
+    seeds = sorted(int(p.stem.split("_")[1]) for p in Path(folder).glob("trajectories/seed_*.npz"))
+    num = {s: 0 for s in seeds}
+    total = {s: 0 for s in seeds}
+    for r in rows:
+        total[r["seed"]] += 1
+        num[r["seed"]] += bool(counted(r))
+    return np.array([num[s] for s in seeds]), np.array([total[s] for s in seeds])
+
+
 def mode_counts(folder: str | Path, rims: np.ndarray, bands: dict) -> tuple[np.ndarray, np.ndarray]:
     """Per trial of a ``sort_cans`` evaluation, the carries between the modes and all its carries.
 
@@ -182,12 +194,15 @@ def mode_counts(folder: str | Path, rims: np.ndarray, bands: dict) -> tuple[np.n
     Returns:
         ``(between, carries)``: two integer arrays, one entry per trajectory file, in seed order.
     """
-    folder = Path(folder)
-    seeds = sorted(int(p.stem.split("_")[1]) for p in folder.glob("trajectories/seed_*.npz"))
     rows = carries_of_evaluation(folder, rims, bands)
-    between = {s: 0 for s in seeds}
-    total = {s: 0 for s in seeds}
-    for r in rows:
-        total[r["seed"]] += 1
-        between[r["seed"]] += r["mode"] == "between the modes"
-    return np.array([between[s] for s in seeds]), np.array([total[s] for s in seeds])
+    return _per_trial(folder, rows, lambda r: r["mode"] == "between the modes")
+
+
+def contact_counts(folder: str | Path, rims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per trial of a ``sort_cans`` evaluation, the carries that touch a rim or a standing can
+    (``min_clearance_m`` below 0) and all its carries, as :func:`mode_counts` counts them.
+
+    Returns:
+        ``(touching, carries)``: two integer arrays, one entry per trajectory file, in seed order.
+    """
+    return _per_trial(folder, carries_of_evaluation(folder, rims), lambda r: r["min_clearance_m"] < 0)

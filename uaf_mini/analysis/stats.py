@@ -366,3 +366,72 @@ def compare(
     else:
         verdict, why = "inconclusive", "the interval of the difference holds 0"
     return Ordering(verdict, diff, (lo, hi), poi, (len(xs), len(ys)), why)
+
+
+@dataclass(frozen=True)
+class RatioOrdering:
+    """Row X against row Y on a fraction of things that cluster within trials (carries, cans).
+
+    Attributes:
+        verdict: ``higher`` or ``lower`` (X against Y), or ``inconclusive``.
+        difference: X's fraction minus Y's (each the mean of its seeds' fractions).
+        ci95: 95 % interval of the difference, each row resampled on its own by
+            :func:`nested_ratio_bootstrap`.
+        seeds: Training seeds of X and of Y.
+        why: Why the verdict is what it is, in a few words.
+    """
+
+    verdict: str
+    difference: float
+    ci95: tuple[float, float]
+    seeds: tuple[int, int]
+    why: str
+
+    def describe(self, against: str = "", scale: float = 100.0, unit: str = "points") -> str:
+        """The ordering in words, as :meth:`Ordering.describe` gives it (without the improvement)."""
+        d, (lo, hi) = scale * self.difference, (scale * self.ci95[0], scale * self.ci95[1])
+        word = self.verdict
+        if against:
+            word += f" against {against}" if self.verdict == "inconclusive" else f" than {against}"
+        return (
+            f"{word} ({d:+.1f} {unit}, 95 % CI {lo:+.1f} to {hi:+.1f}; {self.seeds[0]} and "
+            f"{self.seeds[1]} training seeds; {self.why})"
+        )
+
+
+def compare_ratios(
+    x_per_seed: Sequence[tuple[Sequence[float], Sequence[float]]],
+    y_per_seed: Sequence[tuple[Sequence[float], Sequence[float]]],
+    min_seeds: int = MIN_SEEDS,
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> RatioOrdering:
+    """Whether row X's fraction is higher or lower than row Y's, or whether the evidence cannot tell.
+
+    The rule of :func:`compare`: at least ``min_seeds`` training seeds on each side and a 95 %
+    interval of the difference that excludes 0; anything less is ``inconclusive``.
+
+    Args:
+        x_per_seed: Row X, per training seed ``(num, den)``: per-trial counts of the things counted
+            and of all things (:func:`nested_ratio_bootstrap`).
+        y_per_seed: Row Y, the same.
+        min_seeds: Seeds each row needs before it can be ordered.
+        n_boot: Resamples of the difference's interval.
+        seed: Seed of the resampling.
+
+    Raises:
+        ValueError: As :func:`nested_ratio_bootstrap`, for either row.
+    """
+    x, xb = nested_ratio_bootstrap(x_per_seed, n_boot, seed)
+    y, yb = nested_ratio_bootstrap(y_per_seed, n_boot, seed + 1)
+    lo, hi = (float(v) for v in np.nanpercentile(xb - yb, [2.5, 97.5]))
+    n = (len(x_per_seed), len(y_per_seed))
+    if min(n) < min_seeds:
+        verdict, why = "inconclusive", f"an ordering needs {min_seeds} training seeds on each side"
+    elif lo > 0:
+        verdict, why = "higher", "the interval of the difference lies above 0"
+    elif hi < 0:
+        verdict, why = "lower", "the interval of the difference lies below 0"
+    else:
+        verdict, why = "inconclusive", "the interval of the difference holds 0"
+    return RatioOrdering(verdict, float(x - y), (lo, hi), n, why)

@@ -813,7 +813,9 @@ def _hover_cells() -> list[Cell]:
 
 # --- the fourth guideline: demonstrations with clearance (chapter *Mode averaging*) ---------------
 #: The operator's carry clearance (m) over the cans in the boxes in the clearance recording: half
-#: again the default 0.04. At 0.07 the operator itself starts to miss the last can of a take.
+#: again the default 0.04. Higher, the operator begins to miss cans: at 0.07, 2 of the first 8 course
+#: takes of seed 0 left their last can in the row (``run_demonstration(env, episode_seed(0, k),
+#: style=OperatorStyle(carry_clearance=0.07))``); at 0.06 none did.
 CLEARANCE_M = 0.06
 CLEARANCE_SEEDS = (0, 1)
 

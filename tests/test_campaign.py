@@ -131,6 +131,20 @@ def test_two_fractions_are_ordered_only_with_two_seeds_a_side_and_a_clear_interv
     assert o.describe("the base").startswith("lower than the base (")
 
 
+def test_the_clearance_guideline_is_judged_on_the_share_of_touching_carries():
+    rng = np.random.default_rng(1)
+
+    def row(p, seeds):
+        return [(rng.binomial(3, p, 30), np.full(30, 3)) for _ in range(seeds)]
+
+    word, o = fd.clearance(row(0.1, 2), row(0.5, 2), n_boot=500)
+    assert word == "reproduced" and o.verdict == "lower"
+    assert fd.clearance(row(0.6, 2), row(0.1, 2), n_boot=500)[0] == "not reproduced"
+    assert fd.clearance(row(0.1, 1), row(0.5, 2), n_boot=500)[0] == "inconclusive"  # one seed
+    assert fd.clearance(None, row(0.5, 2)) == ("inconclusive", None)
+    assert fd.clearance([(np.zeros(3), np.zeros(3))] * 2, row(0.5, 2)) == ("inconclusive", None)
+
+
 def test_f4_is_judged_on_the_share_of_carries_between_the_modes():
     always = [(np.full(20, 2), np.full(20, 2))] * 2  # two seeds, every carry between the modes
     never = [(np.zeros(20), np.full(20, 4))] * 2

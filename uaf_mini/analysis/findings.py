@@ -27,6 +27,11 @@ F4, mode averaging, is not a comparison of success but a measure of the carries
 the operator's two transport modes. :func:`mode_averaging` calls it reproduced when the nested
 interval of that share lies above :data:`FREQUENT` (a frequent failure, as the paper saw it), not
 reproduced when it lies below, each with the seeds an ordering needs, and inconclusive otherwise.
+
+The fourth guideline, demonstrations with clearance, is judged by :func:`clearance`: the share of
+carries that touch a rim or a standing can, for ``A`` trained on a recording with a larger carry
+clearance against the campaign's ``A``, with the direction ``lower``
+(:func:`~uaf_mini.analysis.stats.compare_ratios`).
 """
 
 from __future__ import annotations
@@ -37,7 +42,14 @@ from pathlib import Path
 
 import numpy as np
 
-from uaf_mini.analysis.stats import MIN_SEEDS, Ordering, compare, nested_ratio_bootstrap
+from uaf_mini.analysis.stats import (
+    MIN_SEEDS,
+    Ordering,
+    RatioOrdering,
+    compare,
+    compare_ratios,
+    nested_ratio_bootstrap,
+)
 
 #: The paper's Table I as printed.
 PAPER_TABLE_I = Path(__file__).resolve().parents[2] / "data" / "paper_table1.csv"
@@ -222,6 +234,33 @@ def mode_averaging(
         word = "inconclusive"
     carries = int(sum(np.sum(d) for _, d in per_seed))
     return ModeAveraging(share, (lo, hi), len(per_seed), carries, word)
+
+
+def clearance(
+    larger: Sequence[tuple[Sequence[float], Sequence[float]]] | None,
+    base: Sequence[tuple[Sequence[float], Sequence[float]]] | None,
+    n_boot: int = 2000,
+    seed: int = 0,
+) -> tuple[str, RatioOrdering | None]:
+    """The verdict on the fourth guideline: fewer carries touch a rim or a can with a larger clearance.
+
+    Args:
+        larger: Per training seed of the row trained on the larger clearance, ``(touching, carries)``
+            per trial (:func:`uaf_mini.analysis.carries.contact_counts`); ``None``: not made.
+        base: The same for the row trained on the default clearance.
+        n_boot: Resamples of the interval.
+        seed: Seed of the resampling.
+
+    Returns:
+        ``(word, ordering)``: ``reproduced`` when the larger clearance is ordered lower, ``not
+        reproduced`` when it is ordered higher, ``inconclusive`` otherwise (also when a row is not
+        made or carried nothing, with ``None`` for the ordering).
+    """
+    if not larger or not base or not all(any(np.sum(d) > 0 for _, d in r) for r in (larger, base)):
+        return "inconclusive", None
+    o = compare_ratios(larger, base, n_boot=n_boot, seed=seed)
+    word = {"lower": "reproduced", "higher": "not reproduced"}.get(o.verdict, "inconclusive")
+    return word, o
 
 
 def judged_rows(finding: Finding, judged: Sequence[Judged]) -> list[dict]:

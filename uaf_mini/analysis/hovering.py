@@ -140,7 +140,10 @@ def hover_of_trajectory(path: str | Path, params: HoverParams = DEFAULT) -> Hove
     Raises:
         ValueError: The file holds no cube (another task's trajectory).
     """
-    z = np.load(path)
+    return _hover_of_arrays(np.load(path), path, params)
+
+
+def _hover_of_arrays(z, path, params: HoverParams) -> Hover:
     if "object_cube" not in z.files:
         raise ValueError(
             f"{path} holds no cube trajectory (object_cube); hovering is measured on cube_in_box"
@@ -179,7 +182,7 @@ def attention_while_hovering(path: str | Path, params: HoverParams = DEFAULT) ->
     z = np.load(path)
     if "attention" not in z.files:
         return None
-    h = hover_of_trajectory(path, params)
+    h = _hover_of_arrays(z, path, params)
     a, groups = z["attention"], [str(g) for g in z["attention_groups"]]
     frames = h.frames[: len(a)]
 

@@ -18,6 +18,7 @@ from the side and one from the front.
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,8 +78,9 @@ class Replayed:
         frames: Close-up frames (``(H, W, 3)`` uint8, the views of :data:`CLOSEUP` side by side), one
             every ``frame_dt`` seconds from the start.
         frame_dt: Seconds between two frames.
-        deviation_m: Largest distance (m) between a replayed and a stored position of a hand or an
-            object over the trial (0 when the replay is the evaluated trial).
+        deviation_m: Largest difference (m) between a replayed and a stored coordinate of a hand or
+            an object over the trial (0 when the replay is the evaluated trial; ``inf`` for a trial
+            of another length).
         success: The replayed trial's success.
     """
 
@@ -88,6 +90,23 @@ class Replayed:
     frame_dt: float
     deviation_m: float
     success: float
+
+
+@contextmanager
+def _torch_threads(folder: Path):
+    """Torch's intra-op threads set to those the evaluation ran with (its manifest's ``torch_threads``):
+    another count sums the policy's products in another order, and its actions differ in the last bits."""
+    import torch
+
+    summary = folder / "summary.json"
+    manifest = json.loads(summary.read_text()).get("manifest", {}) if summary.is_file() else {}
+    before, want = torch.get_num_threads(), manifest.get("torch_threads")
+    if want:
+        torch.set_num_threads(int(want))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _read_identity(folder: Path) -> dict:
@@ -132,7 +151,7 @@ def replay(
     frame_every: int = 5,
     device: str = "cpu",
 ) -> list[Replayed]:
-    """Run trials of an evaluation again, keeping overview frames.
+    """Run trials of an evaluation again, keeping close-up frames, with torch's threads as evaluated.
 
     Args:
         folder: The evaluation folder (``eval.json``, ``trajectories/``).
@@ -149,9 +168,6 @@ def replay(
         FileNotFoundError: No evaluation or checkpoint there.
         ValueError: A trial index out of range, or a checkpoint whose files differ from the evaluated.
     """
-    from uaf_mini.env import make_env
-    from uaf_mini.rollout import rollout_batch
-
     folder = Path(folder)
     identity = _read_identity(folder)
     seeds, batch = list(identity["seeds"]), int(identity["batch"])
@@ -161,30 +177,46 @@ def replay(
             f"trials {bad} are not in the evaluation (it has {len(seeds)}: 0 to {len(seeds) - 1})"
         )
     agents = _agents_as_evaluated(identity, Path(checkpoint or identity["checkpoint"]), device)
-    env_kw = dict(identity["env"], image_size=tuple(identity["env"]["image_size"]))
     out: dict[int, Replayed] = {}
-    for g0 in sorted({int(i) // batch * batch for i in trials}):
-        idx = list(range(g0, min(g0 + batch, len(seeds))))
-        envs = [make_env(identity["task"], **env_kw) for _ in idx]
-        views = [_Closeups(e, frame_every) for e in envs]
-        try:
-            res = rollout_batch(
-                envs, [seeds[i] for i in idx], trajectory=True, callbacks=views, **agents.for_group(envs)
+    with _torch_threads(folder):
+        for g0 in sorted({int(i) // batch * batch for i in trials}):
+            out |= _replay_group(
+                folder, identity, agents, list(range(g0, min(g0 + batch, len(seeds)))), frame_every
             )
-        finally:
-            for v, e in zip(views, envs):
-                v.close()
-                e.close()
-        for i, r, v in zip(idx, res, views):
-            stored = np.load(folder / "trajectories" / f"seed_{r.seed}.npz")
-            now = r.trajectory.arrays()
-            keys = [k for k in now if k.startswith(("ee_", "object_"))]
-            n = min(len(now["t"]), len(stored["t"]))
-            dev = max(float(np.abs(now[k][:n] - stored[k][:n]).max()) for k in keys)
-            if len(now["t"]) != len(stored["t"]):
-                dev = float("inf")  # a trial of another length is another trial
-            out[i] = Replayed(i, r.seed, v.frames, frame_every / env_kw["fps"], dev, float(r.success))
     return [out[int(i)] for i in trials]
+
+
+def _replay_group(
+    folder: Path, identity: dict, agents, idx: list[int], frame_every: int
+) -> dict[int, Replayed]:
+    """Replay the group of trials ``idx`` (a whole lockstep batch of the evaluation)."""
+    from uaf_mini.env import make_env
+    from uaf_mini.rollout import rollout_batch
+
+    seeds = identity["seeds"]
+    env_kw = dict(identity["env"], image_size=tuple(identity["env"]["image_size"]))
+    envs = [make_env(identity["task"], **env_kw) for _ in idx]
+    views = [_Closeups(e, frame_every) for e in envs]
+    try:
+        res = rollout_batch(
+            envs, [seeds[i] for i in idx], trajectory=True, callbacks=views, **agents.for_group(envs)
+        )
+    finally:
+        for v, e in zip(views, envs):
+            v.close()
+            e.close()
+    out: dict[int, Replayed] = {}
+    for i, r, v in zip(idx, res, views):
+        stored = np.load(folder / "trajectories" / f"seed_{r.seed}.npz")
+        now = r.trajectory.arrays()
+        n = min(len(now["t"]), len(stored["t"]))
+        dev = max(
+            float(np.abs(now[k][:n] - stored[k][:n]).max()) for k in now if k.startswith(("ee_", "object_"))
+        )
+        if len(now["t"]) != len(stored["t"]):
+            dev = float("inf")  # a trial of another length is another trial
+        out[i] = Replayed(i, r.seed, v.frames, frame_every / env_kw["fps"], dev, float(r.success))
+    return out
 
 
 def contact_sheet(

@@ -304,6 +304,13 @@ def _journal(root: Path) -> list[dict]:
     return [json.loads(line) for line in (root / "work" / "sweep.jsonl").read_text().splitlines()]
 
 
+def _default_sigint() -> None:
+    """In the child: SIGINT back to its default, so that Python turns it into KeyboardInterrupt. A
+    test runner started in the background (``cmd &`` in a script) ignores SIGINT, and an ignored
+    signal stays ignored across exec."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run(root: Path, env: dict, driver: str = DRIVER) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-c", driver, str(root)],
@@ -312,6 +319,7 @@ def _run(root: Path, env: dict, driver: str = DRIVER) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=_default_sigint,
     )
 
 

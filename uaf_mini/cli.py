@@ -116,7 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = argv
     _show_library_messages()
     try:
-        return int(args.func(args) or 0)
+        status = int(args.func(args) or 0)
+        sys.stdout.flush()  # output still buffered goes now, where a reader gone away is caught below
+        return status
     except KeyboardInterrupt:
         after = AFTER_INTERRUPT.get(args.command, "")
         print(f"\nuaf {args.command}: interrupted. {after}".rstrip(), file=sys.stderr)

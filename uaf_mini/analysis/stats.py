@@ -357,15 +357,20 @@ def compare(
     lo, hi = (float(v) for v in np.percentile(diff_boot, [2.5, 97.5]))
     diff = float(np.mean([x.mean() for x in xs]) - np.mean([y.mean() for y in ys]))
     poi = probability_of_improvement(xs, ys, n_boot=min(n_boot, 1000), seed=seed)
-    if min(len(xs), len(ys)) < min_seeds:
-        verdict, why = "inconclusive", f"an ordering needs {min_seeds} training seeds on each side"
-    elif lo > 0:
-        verdict, why = "higher", "the interval of the difference lies above 0"
-    elif hi < 0:
-        verdict, why = "lower", "the interval of the difference lies below 0"
-    else:
-        verdict, why = "inconclusive", "the interval of the difference holds 0"
+    verdict, why = _order((len(xs), len(ys)), lo, hi, min_seeds)
     return Ordering(verdict, diff, (lo, hi), poi, (len(xs), len(ys)), why)
+
+
+def _order(seeds: tuple[int, int], lo: float, hi: float, min_seeds: int) -> tuple[str, str]:
+    """The verdict of :func:`compare` and :func:`compare_ratios` from the seeds a side and the 95 %
+    interval ``(lo, hi)`` of the difference, with why in a few words."""
+    if min(seeds) < min_seeds:
+        return "inconclusive", f"an ordering needs {min_seeds} training seeds on each side"
+    if lo > 0:
+        return "higher", "the interval of the difference lies above 0"
+    if hi < 0:
+        return "lower", "the interval of the difference lies below 0"
+    return "inconclusive", "the interval of the difference holds 0"
 
 
 @dataclass(frozen=True)
@@ -426,12 +431,5 @@ def compare_ratios(
     y, yb = nested_ratio_bootstrap(y_per_seed, n_boot, seed + 1)
     lo, hi = (float(v) for v in np.nanpercentile(xb - yb, [2.5, 97.5]))
     n = (len(x_per_seed), len(y_per_seed))
-    if min(n) < min_seeds:
-        verdict, why = "inconclusive", f"an ordering needs {min_seeds} training seeds on each side"
-    elif lo > 0:
-        verdict, why = "higher", "the interval of the difference lies above 0"
-    elif hi < 0:
-        verdict, why = "lower", "the interval of the difference lies below 0"
-    else:
-        verdict, why = "inconclusive", "the interval of the difference holds 0"
+    verdict, why = _order(n, lo, hi, min_seeds)
     return RatioOrdering(verdict, float(x - y), (lo, hi), n, why)

@@ -310,16 +310,9 @@ class Ordering:
             scale: Factor of the difference in the words (100: success in points).
             unit: Unit of the scaled difference.
         """
-        d, (lo, hi) = scale * self.difference, (scale * self.ci95[0], scale * self.ci95[1])
         p = self.improvement
-        word = self.verdict
-        if against:
-            word += f" against {against}" if self.verdict == "inconclusive" else f" than {against}"
-        return (
-            f"{word} ({d:+.1f} {unit}, 95 % CI {lo:+.1f} to {hi:+.1f}; probability of improvement "
-            f"{p.p:.2f}, {p.ci95[0]:.2f}-{p.ci95[1]:.2f}; {self.seeds[0]} and {self.seeds[1]} training "
-            f"seeds; {self.why})"
-        )
+        improvement = f"probability of improvement {p.p:.2f}, {p.ci95[0]:.2f}-{p.ci95[1]:.2f}; "
+        return _describe(self, against, scale, unit, improvement)
 
     def as_dict(self) -> dict:
         return {
@@ -394,14 +387,20 @@ class RatioOrdering:
 
     def describe(self, against: str = "", scale: float = 100.0, unit: str = "points") -> str:
         """The ordering in words, as :meth:`Ordering.describe` gives it (without the improvement)."""
-        d, (lo, hi) = scale * self.difference, (scale * self.ci95[0], scale * self.ci95[1])
-        word = self.verdict
-        if against:
-            word += f" against {against}" if self.verdict == "inconclusive" else f" than {against}"
-        return (
-            f"{word} ({d:+.1f} {unit}, 95 % CI {lo:+.1f} to {hi:+.1f}; {self.seeds[0]} and "
-            f"{self.seeds[1]} training seeds; {self.why})"
-        )
+        return _describe(self, against, scale, unit)
+
+
+def _describe(o, against: str, scale: float, unit: str, middle: str = "") -> str:
+    """The words of :meth:`Ordering.describe` and :meth:`RatioOrdering.describe`; ``middle`` goes
+    between the interval and the seeds."""
+    d, (lo, hi) = scale * o.difference, (scale * o.ci95[0], scale * o.ci95[1])
+    word = o.verdict
+    if against:
+        word += f" against {against}" if o.verdict == "inconclusive" else f" than {against}"
+    return (
+        f"{word} ({d:+.1f} {unit}, 95 % CI {lo:+.1f} to {hi:+.1f}; {middle}{o.seeds[0]} and "
+        f"{o.seeds[1]} training seeds; {o.why})"
+    )
 
 
 def compare_ratios(

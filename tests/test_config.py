@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from uaf_mini import layout
-from uaf_mini.config import PRIVILEGED, ActPreset, EncoderPreset, NotebookSizes, field_docs
+from uaf_mini.config import PRIVILEGED, ActPreset, DiffusionPreset, EncoderPreset, NotebookSizes, field_docs
 from uaf_mini.scale import PARTS, SCALE_NAMES, SCALES, TASKS, Scale, get_scale
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,6 +20,7 @@ PART_TYPES = {
     "encoder": EncoderPreset,
     "privileged": ActPreset,
     "notebook": NotebookSizes,
+    "diffusion": DiffusionPreset,
 }
 
 

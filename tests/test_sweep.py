@@ -422,6 +422,54 @@ def test_finished_work_made_by_other_simulator_code_is_stale(tmp_path):
     assert "model" in step.stale()
 
 
+def _encoder(folder: Path, sha: str) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "encoder.json").write_text(json.dumps({"backbone_sha256": sha}))
+
+
+def test_a_cell_trained_on_another_encoder_than_its_tasks_is_stale(tmp_path):
+    from uaf_mini.experiments.sweep import encoder_reason
+
+    results, work = tmp_path / "results", tmp_path / "work"
+    cell = Cell("A_e", "sort_cans", "A", 2, recipe="encoder")
+    run = results / "sort_cans" / "train" / "A_e"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({"encoder": {"backbone_sha256": "aaaa"}}))
+    _encoder(results / "sort_cans" / "encoder", "aaaa")
+    assert encoder_reason(cell, results, work) is None
+    _encoder(cell.encoder(work), "bbbb")  # the encoder a training would use now wins over the record
+    assert (
+        encoder_reason(cell, results, work) == "trained on encoder aaaa, but the task's encoder is now bbbb"
+    )
+    assert encoder_reason(replace(cell, recipe="end_to_end"), results, work) is None
+
+    steps, _ = plan([cell], work)
+    train = next(s for s in steps if s.kind == "train")
+    Path(train.folder).mkdir(parents=True)
+    (Path(train.folder) / "summary.json").write_text("{}")
+    (Path(train.folder) / "run.json").write_text(json.dumps({"encoder": {"backbone_sha256": "aaaa"}}))
+    assert train.done() and "the encoder is now bbbb" in train.stale()
+    _encoder(cell.encoder(work), "aaaa")
+    assert train.stale() is None
+
+
+def test_an_evaluation_of_other_weights_than_the_checkpoints_is_stale(tmp_path):
+    from uaf_mini.utils.files import hash_files
+
+    cell = Cell("A_w", "sort_cans", "A", 2)
+    steps, _ = plan([cell], tmp_path)
+    ev = next(s for s in steps if s.kind == "eval")
+    ck = cell.checkpoint_dir(tmp_path)
+    ck.mkdir(parents=True)
+    (ck / "model.safetensors").write_bytes(b"one")
+    Path(ev.folder).mkdir(parents=True)
+    (Path(ev.folder) / "summary.json").write_text("{}")
+    (Path(ev.folder) / "eval.json").write_text(json.dumps({"weights": hash_files(ck)}))
+    assert ev.stale() is None
+    (ck / "model.safetensors").write_bytes(b"two")  # retrained since
+    assert ev.stale() == "it evaluated other weights than the checkpoint's now"
+
+
 def test_the_cost_projection_reproduces_the_cells_it_is_measured_on():
     from uaf_mini.experiments import cost
 

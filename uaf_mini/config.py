@@ -8,6 +8,8 @@ one tree: its environment and recording sizes, and these parts:
   (:func:`uaf_mini.learn.presets.build_act_config`), so lerobot's own checks run there;
   the checks lerobot lacks (ranges, finite numbers) run here, once.
 * :class:`EncoderPreset`: the pretext training of the frozen image encoder (``uaf encoder``).
+* :class:`DiffusionPreset`: lerobot's Diffusion Policy as the policy class (``uaf train --policy-class
+  diffusion``).
 * :data:`PRIVILEGED`: the vision-free diagnostic's :class:`ActPreset` (``uaf train --policy privileged``).
 * :class:`NotebookSizes`: the sizes of the book's live experiments.
 
@@ -218,6 +220,79 @@ class ActPreset:
     def to_dict(self) -> dict:
         """Return the preset as a plain dict (for JSON)."""
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class DiffusionPreset:
+    """lerobot's Diffusion Policy as the policy class (``uaf train --policy-class diffusion``).
+
+    A Diffusion Policy run trains with the loop of the scale's :class:`ActPreset` (its batch,
+    steps, logging, validation, checkpoints, image size and gradient clip, on the cached maps
+    with the same recipe as ACT); these fields are the ones of lerobot's ``DiffusionConfig`` that
+    replace ACT's model and optimiser. It sees one observation (``n_obs_steps`` 1, as ACT does),
+    denoises a chunk of ``horizon`` actions with a 1-D convolutional U-Net conditioned on the
+    state and each camera's spatial-softmax keypoints, and executes ``n_action_steps`` of it
+    open loop. Its noise schedule is DDIM, whose sampling is deterministic given the initial
+    noise, so that the same trial seeds give the same evaluation.
+
+    Attributes:
+        horizon: Actions denoised per query (a multiple of ``2 ** len(down_dims)``).
+        n_action_steps: Actions executed from each chunk (at most ``horizon``).
+        down_dims: Channels of each down-sampling stage of the U-Net.
+        kernel_size: Kernel of the U-Net's temporal convolutions.
+        n_groups: GroupNorm groups in the U-Net's blocks (divides every ``down_dims`` entry).
+        diffusion_step_embed_dim: Width of the denoising-step embedding.
+        spatial_softmax_num_keypoints: Keypoints per camera from its ``layer4`` map.
+        num_train_timesteps: Steps of the forward (noising) schedule.
+        num_inference_steps: Denoising steps per query at test time (at most ``num_train_timesteps``).
+        optimizer_lr: Adam learning rate (lerobot's Diffusion Policy default).
+        optimizer_weight_decay: Adam weight decay.
+        scheduler_warmup_steps: Linear warm-up of the cosine learning-rate schedule.
+    """
+
+    horizon: int = bounded(1)
+    n_action_steps: int = bounded(1)
+    down_dims: tuple[int, ...] = (512, 1024, 2048)
+    kernel_size: int = bounded(1, default=5)
+    n_groups: int = bounded(1, default=8)
+    diffusion_step_embed_dim: int = bounded(1, default=128)
+    spatial_softmax_num_keypoints: int = bounded(1, default=32)
+    num_train_timesteps: int = bounded(1, default=100)
+    num_inference_steps: int = bounded(1, default=10)
+    optimizer_lr: float = bounded(0.0, low_open=True, default=1e-4)
+    optimizer_weight_decay: float = bounded(0.0, default=1e-6)
+    scheduler_warmup_steps: int = bounded(0, default=500)
+
+    def __post_init__(self) -> None:
+        problems = range_problems(self)
+        dims = self.down_dims
+        if not (isinstance(dims, tuple) and dims and all(isinstance(d, int) and d >= 1 for d in dims)):
+            problems.append(f"down_dims must be a tuple of whole numbers >= 1, got {dims!r}")
+        elif not problems:
+            factor = 2 ** len(dims)
+            if self.horizon % factor:
+                problems.append(
+                    f"horizon ({self.horizon}) must be a multiple of {factor} (2 ** len(down_dims))"
+                )
+            if any(d % self.n_groups for d in dims):
+                problems.append(f"every down_dims entry must be a multiple of n_groups ({self.n_groups})")
+        if not problems and self.n_action_steps > self.horizon:
+            problems.append(
+                f"n_action_steps ({self.n_action_steps}) must be at most horizon ({self.horizon})"
+            )
+        if not problems and self.num_inference_steps > self.num_train_timesteps:
+            problems.append(
+                f"num_inference_steps ({self.num_inference_steps}) must be at most num_train_timesteps "
+                f"({self.num_train_timesteps})"
+            )
+        if problems:
+            raise ValueError("invalid Diffusion Policy preset: " + "; ".join(problems))
+
+    def to_dict(self) -> dict:
+        """Return the preset as a plain dict (for JSON)."""
+        d = asdict(self)
+        d["down_dims"] = list(self.down_dims)
+        return d
 
 
 #: ``ActPreset`` fields renamed to lerobot's names; a run written before reads with these.

@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from uaf_mini.config import PRIVILEGED, ActPreset, EncoderPreset, NotebookSizes
+from uaf_mini.config import PRIVILEGED, ActPreset, DiffusionPreset, EncoderPreset, NotebookSizes
 
 SCALE_ENV = "UAF_SCALE"
 DEFAULT_SCALE = "course"
@@ -29,7 +29,7 @@ TASKS = ("sort_cans", "cube_in_box")
 #: The scales, smallest first (the keys of :data:`SCALES`).
 SCALE_NAMES = ("smoke", "course", "paper")
 #: The fields of :class:`Scale` that are parts of the tree rather than sizes of the environment.
-PARTS = ("act", "act_on_cached_maps", "encoder", "privileged", "notebook")
+PARTS = ("act", "act_on_cached_maps", "encoder", "privileged", "notebook", "diffusion")
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,8 @@ class Scale:
         encoder: The pretext training of the frozen encoder (``uaf encoder``).
         privileged: The vision-free diagnostic (``uaf train --policy privileged``).
         notebook: The sizes of the book's live experiments.
+        diffusion: lerobot's Diffusion Policy as the policy class (``uaf train --policy-class
+            diffusion``): its model, optimiser and execution; it trains with the loop of ``act``.
     """
 
     name: str
@@ -66,6 +68,7 @@ class Scale:
     encoder: EncoderPreset
     privileged: ActPreset
     notebook: NotebookSizes
+    diffusion: DiffusionPreset
 
     def __post_init__(self) -> None:
         problems = []
@@ -90,6 +93,7 @@ class Scale:
             ("encoder", EncoderPreset),
             ("privileged", ActPreset),
             ("notebook", NotebookSizes),
+            ("diffusion", DiffusionPreset),
         ):
             if not isinstance(getattr(self, key), kind):
                 problems.append(f"{key} must be a {kind.__name__}, got {type(getattr(self, key)).__name__}")
@@ -169,6 +173,19 @@ SCALES: dict[str, Scale] = {
             campaign_trials=2,
             campaign_steps=2,
         ),
+        # Tiny, to check that the path runs: a two-stage U-Net over 8 actions, 4 denoising steps.
+        diffusion=DiffusionPreset(
+            horizon=8,
+            n_action_steps=4,
+            down_dims=(16, 32),
+            kernel_size=3,
+            n_groups=4,
+            diffusion_step_embed_dim=16,
+            spatial_softmax_num_keypoints=8,
+            num_train_timesteps=20,
+            num_inference_steps=4,
+            scheduler_warmup_steps=2,
+        ),
     ),
     "course": Scale(
         name="course",
@@ -238,6 +255,16 @@ SCALES: dict[str, Scale] = {
             campaign_trials=4,
             campaign_steps=200,
         ),
+        # The course ACT's chunk (20 actions, 2 s) as the horizon, half of it executed per query
+        # (Diffusion Policy cannot ensemble); a two-stage U-Net of 128 and 256 channels, a
+        # CPU-sized version of lerobot's three stages of 512 to 2048; 10 DDIM steps per query.
+        diffusion=DiffusionPreset(
+            horizon=20,
+            n_action_steps=10,
+            down_dims=(128, 256),
+            diffusion_step_embed_dim=64,
+            num_inference_steps=10,
+        ),
     ),
     "paper": Scale(
         name="paper",
@@ -294,6 +321,9 @@ SCALES: dict[str, Scale] = {
             campaign_trials=4,
             campaign_steps=500,
         ),
+        # lerobot's Diffusion Policy defaults (horizon 64, 32 actions executed, U-Net of 512, 1024,
+        # 2048 channels) with DDIM over all 100 steps: a GPU run.
+        diffusion=DiffusionPreset(horizon=64, n_action_steps=32, num_inference_steps=100),
     ),
 }
 

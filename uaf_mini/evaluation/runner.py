@@ -17,6 +17,11 @@ transformer's latent token): a policy that has learnt several modes then picks o
 where ``z = 0`` gives their average (chapter *Mode averaging*). The draws come from a generator
 seeded at every :meth:`PolicyRunner.reset` from the trials' seeds, so the same seeds give the same
 evaluation.
+
+A Diffusion Policy checkpoint (``uaf train --policy-class diffusion``, :mod:`uaf_mini.learn.diffusion`)
+runs through the same runner: each new chunk is denoised from noise drawn from that generator (its
+DDIM sampling is deterministic given the noise), so its evaluations repeat as ACT's do. It has no
+latent to sample and no tokens to attend to or to blank; the runner records no attention for it.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import torch
 from uaf_mini import layout
 from uaf_mini.ablation.masking import mask_observation, state_indices
 from uaf_mini.ablation.naming import parse
+from uaf_mini.learn import diffusion
 from uaf_mini.learn.policy import (  # noqa: F401  (ensemble_setting: part of this module's API)
     SENSOR_FILE,
     chunk_execution,
@@ -175,8 +181,9 @@ class PolicyRunner:
         record_attention: Keep, for every action, each token group's share of the decoder's
             attention in the prediction that produced it (:class:`AttentionHooks`;
             :meth:`attention_trace`).
-        latent_seed: Seed of the latent draws; every :meth:`reset` restarts them from it and the
-            trials' seeds, so a trial group draws the same latents in every run.
+        latent_seed: Seed of the latent draws (and of a Diffusion Policy's noise); every :meth:`reset`
+            restarts them from it and the trials' seeds, so a trial group draws the same latents in
+            every run.
 
     Example:
         >>> runner = PolicyRunner("runs/WA-P/final")        # doctest: +SKIP
@@ -223,6 +230,12 @@ class PolicyRunner:
         self.policy.to(device)
         self.policy.eval()
         self.device = device
+        self.diffusion = diffusion.is_diffusion(self.policy)
+        if self.diffusion and (latent != "zero" or blank_cameras):
+            raise ValueError(
+                f"{path} is a Diffusion Policy: it has no CVAE latent to sample and no camera tokens to "
+                "blank; drop --latent and --blank-cameras"
+            )
         want = set(self.cfg.image_keys)
         have = set(self.policy.config.image_features)
         state_feat = self.policy.config.robot_state_feature
@@ -244,7 +257,8 @@ class PolicyRunner:
         self._interventions = contextlib.ExitStack()  # hooks kept for the runner's life
         if self.blank_cameras:
             self._interventions.enter_context(blank_camera_tokens(self.policy, self.blank_cameras))
-        self._attention = AttentionHooks(self.policy) if record_attention else None
+        self._attention = AttentionHooks(self.policy) if record_attention and not self.diffusion else None
+        self._queries = 0  # act_batch calls since the last reset (a Diffusion Policy's chunk clock)
         self._attention_log: list[np.ndarray] = []
         self._attention_last: np.ndarray | None = None
         #: Seconds spent in inference (mask, pre-process, select_action, post-process).
@@ -261,8 +275,11 @@ class PolicyRunner:
     def execution(self) -> dict:
         """How chunks are executed: ``temporal_ensemble_coeff``, ``n_action_steps`` and ``chunk_size``,
         with ``latent`` and ``latent_seed`` when the latent is sampled and ``blank_cameras`` when some
-        are blanked."""
-        out = chunk_execution(self.policy)
+        are blanked; for a Diffusion Policy, :func:`uaf_mini.learn.diffusion.chunk_execution` and the
+        seed of its noise (``noise_seed``)."""
+        out = diffusion.chunk_execution(self.policy) if self.diffusion else chunk_execution(self.policy)
+        if self.diffusion:
+            out["noise_seed"] = self.latent_seed
         if self.latent != "zero":
             out |= {"latent": self.latent, "latent_seed": self.latent_seed}
         if self.blank_cameras:
@@ -290,12 +307,15 @@ class PolicyRunner:
         self, temporal_ensemble_coeff: float | str | None, n_action_steps: int | None = None
     ) -> None:
         """Switch temporal ensembling on (a coefficient) or off (``"off"``); see the class docs."""
-        set_chunk_execution(self.policy, temporal_ensemble_coeff, n_action_steps)
+        change = diffusion.set_chunk_execution if self.diffusion else set_chunk_execution
+        change(self.policy, temporal_ensemble_coeff, n_action_steps)
+        self._queries = 0
 
     # ---------------------------------------------------------------- agent
     def reset(self, seed=None) -> None:
         """Clear the action queue / ensembler (and restart the latent draws); call at every episode start."""
         self.policy.reset()
+        self._queries = 0
         self._attention_log, self._attention_last = [], None
         trials = [] if seed is None else [int(x) for x in np.atleast_1d(seed)]
         state = np.random.SeedSequence([self.latent_seed, *trials]).generate_state(1)[0]
@@ -315,13 +335,28 @@ class PolicyRunner:
             keys = [*self.cfg.image_keys, layout.STATE_KEY]
             stacked = {k: np.stack([np.asarray(o[k]) for o in observations]) for k in keys}
         batch = mask_observation(stacked, self.cfg, self.source_state_names, self._index, self.image_size)
-        action = self.post(self.policy.select_action(self.pre(batch)))
+        if self.diffusion:
+            action = self.post(self.policy.select_action(self.pre(batch), noise=self._chunk_noise(batch)))
+        else:
+            action = self.post(self.policy.select_action(self.pre(batch)))
         out = action.reshape(-1, layout.ACTION_DIM).detach().cpu().numpy().astype(np.float32)
         if self._attention is not None:
             self._log_attention(len(out))
         self.inference_s += time.perf_counter() - t
         self.inference_calls += 1
         return out
+
+    def _chunk_noise(self, batch: Mapping) -> torch.Tensor | None:
+        """The noise a Diffusion Policy denoises into its next chunk, drawn when one is due (lerobot
+        predicts a chunk every ``n_action_steps`` calls, when its action queue is empty)."""
+        c = self.policy.config
+        due = self._queries % c.n_action_steps == 0
+        self._queries += 1
+        if not due:
+            return None
+        rows = len(batch[layout.STATE_KEY])
+        noise = torch.randn((rows, c.horizon, layout.ACTION_DIM), generator=self._latent_draws)
+        return noise.to(self.device)
 
     def _log_attention(self, rows: int) -> None:
         shares = self._attention.pop()  # None: this action came from a chunk predicted earlier

@@ -82,6 +82,9 @@ class Cell:
         blank: Cameras of the policy whose tokens the evaluation zeroes (``uaf eval
             --blank-cameras``; the hovering analysis's intervention; vision policies only).
         cube_region: ``None`` (the scale's region) or ``held_out``.
+        policy_class: ``act`` (the paper's policy) or ``diffusion`` (lerobot's Diffusion Policy on the
+            same inputs, ``uaf train --policy-class diffusion``; a vision policy, executed open loop:
+            no ensembling coefficient, no latent, no blanked cameras).
         video: Whether the evaluation writes its two GIFs.
         shown: Whether its GIFs are published with it (the book shows them); the others stay in the
             work folder.
@@ -111,6 +114,7 @@ class Cell:
     latent: str | None = None
     blank: tuple[str, ...] = ()
     cube_region: str | None = None
+    policy_class: str = "act"
     video: bool = True
     shown: bool = False
     scale: str = "course"
@@ -170,6 +174,7 @@ class Cell:
         self._check_overrides(bad)
         if self.seed_set not in SEED_SETS:
             raise bad("seed_set", f"unknown seed set {self.seed_set!r}; use one of {', '.join(SEED_SETS)}")
+        self._check_policy_class(bad)
         if self.cube_region is not None and (
             self.task != "cube_in_box" or self.cube_region not in CUBE_REGIONS
         ):
@@ -221,6 +226,22 @@ class Cell:
                     "blank",
                     f"{', '.join(map(str, odd))}: not a camera the policy sees ({', '.join(seen) or 'none'})",
                 )
+
+    def _check_policy_class(self, bad) -> None:
+        """``policy_class``: a known class; a Diffusion Policy is a vision policy executed open loop."""
+        from uaf_mini.learn.diffusion import POLICY_CLASSES
+
+        if self.policy_class not in POLICY_CLASSES:
+            raise bad("policy_class", f"{self.policy_class!r}: use one of {', '.join(POLICY_CLASSES)}")
+        if self.policy_class == "act":
+            return
+        if self.recipe in ("expert", "privileged") or not parse(self.policy).cameras:
+            raise bad("policy_class", "a Diffusion Policy needs a vision policy (a camera), trained here")
+        if self.latent is not None or self.blank or str(self.ensemble or "off").lower() != "off":
+            raise bad(
+                "policy_class",
+                "a Diffusion Policy executes open loop: give no latent, blank or ensembling coefficient",
+            )
 
     def _check_overrides(self, bad) -> None:
         """Preset overrides: ``(field, value)`` pairs of preset fields that the recipe has."""
@@ -274,6 +295,7 @@ class Cell:
             self.pressure_noise,
             self.steps,
             self.overrides,
+            self.policy_class,
         )
 
     def identity(self) -> tuple:
@@ -355,6 +377,8 @@ class Cell:
             cmd += ["--episodes", str(self.demos)]
         if self.recipe == "encoder":
             cmd += ["--encoder", str(self.encoder(work))]
+        if self.policy_class != "act":
+            cmd += ["--policy-class", self.policy_class]
         for name, value in self.overrides:
             cmd += ["--" + name.replace("_", "-"), str(value)]
         return cmd
@@ -840,6 +864,30 @@ def _clearance_cells() -> list[Cell]:
     ]
 
 
+# --- a policy class that models several modes (chapter *Mode averaging*) -------------------------
+DIFFUSION_SEEDS = (0, 1)
+
+
+def _diffusion_cells() -> list[Cell]:
+    """lerobot's Diffusion Policy on the campaign's ``A`` inputs of the cans (the frozen encoder's cached
+    maps, the same training loop), seeds 0 and 1, on the evaluation seeds with the Table I trials: the
+    paper's first limitation, a policy class that can model both transport modes."""
+    return [
+        Cell(
+            f"dp_A_s{seed}",
+            "sort_cans",
+            "A",
+            TABLE_I_TRIALS["sort_cans"],
+            recipe="encoder",
+            seed=seed,
+            policy_class="diffusion",
+            video=False,
+            groups=("diffusion",),
+        )
+        for seed in DIFFUSION_SEEDS
+    ]
+
+
 #: The course evaluations whose GIFs the book's chapter *Course-scale results* shows (and so are published).
 SHOWN = ("A", "WA-P", "expert", "A_native", "privileged", "A_enc")
 
@@ -857,6 +905,7 @@ def _build() -> list[Cell]:
         + _hover_cells()
         + _vision_steps_cells()
         + _clearance_cells()
+        + _diffusion_cells()
     )
     return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 

@@ -1,8 +1,10 @@
 """``uaf sweep``: make the missing or stale cells of the registry, each step a Ray task.
 
-A cell is *current* when its published folder holds ``summary.json`` and the simulator fingerprint
+A cell is *current* when its published folder holds ``summary.json``, the simulator fingerprint
 of its manifest matches today's code (:func:`uaf_mini.fingerprint.stale_reason`, the rule of
-``scripts/stale_results.py``); current cells are skipped. The others are made step by step, each
+``scripts/stale_results.py``) and, on the encoder recipe, its training used the encoder its task
+has now (:func:`encoder_reason`: a task's cells must share one frozen encoder to be compared);
+current cells are skipped. The others are made step by step, each
 step one Ray task that depends on the steps before it: the task's master dataset and encoder (one
 per task, shared by its cells), the training run (one per ``run``, shared by the cells that
 evaluate its checkpoints), then the cell's evaluation, which is published into the results root by
@@ -63,6 +65,41 @@ def stale_reason(folder: Path, task: str) -> str | None:
     return sim_stale(stored if isinstance(stored, dict) else None, task=task)
 
 
+def _encoder_sha(folder: Path) -> str | None:
+    """The ``backbone_sha256`` of an encoder folder (or of its published record), if it has one."""
+    try:
+        return json.loads((folder / "encoder.json").read_text()).get("backbone_sha256")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _trained_encoder(run_json: Path) -> str | None:
+    """The encoder a training run was made on (``run.json``'s ``encoder.backbone_sha256``)."""
+    try:
+        enc = json.loads(run_json.read_text()).get("encoder")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return enc.get("backbone_sha256") if isinstance(enc, dict) else None
+
+
+def encoder_reason(cell: Cell, results: Path, work: Path) -> str | None:
+    """Why a published cell on the encoder recipe does not share its task's encoder, or ``None``.
+
+    The task's encoder is the one in the work root when it exists (the one a training would use
+    now), else the published record beside the cells (``<task>/encoder``). A cell trained on
+    another encoder (one retrained since, or a recording made again) is stale: comparing it with
+    the task's other cells would compare encoders as well as sensors.
+    """
+    if cell.recipe != "encoder":
+        return None
+    trained = _trained_encoder(cell.out(results).parent / "train" / cell.run / "run.json")
+    published = results / cell.task / f"encoder{cell.published_suffix('encoder')}"
+    now = _encoder_sha(cell.encoder(work)) or _encoder_sha(published)
+    if trained is None or now is None or trained == now:
+        return None
+    return f"trained on encoder {trained}, but the task's encoder is now {now}"
+
+
 # --- the steps --------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Step:
@@ -77,10 +114,15 @@ class Step:
     cwd: str = "."
 
     def stale(self) -> str | None:
-        """Why the finished work in the step's folder was made by other simulator code, if it was."""
+        """Why the finished work in the step's folder is stale, if it is: made by other simulator
+        code, a training on another encoder than the cell's now, or an evaluation of other weights
+        than the checkpoint's now."""
         from uaf_mini.fingerprint import stale_reason as sim_stale
 
         f = Path(self.cwd) / self.folder
+        moved = self._inputs_changed(f)
+        if moved:
+            return moved
         if self.kind == "record":
             try:
                 stored = json.loads((f / "meta" / "uaf_recording.json").read_text()).get("sim_fingerprint")
@@ -93,6 +135,25 @@ class Step:
             m = _manifest(f)
             stored = m.get("sim_fingerprint") if m else None
         return sim_stale(stored, task=self.cell.task) if isinstance(stored, dict) else None
+
+    def _inputs_changed(self, f: Path) -> str | None:
+        """A training whose encoder, or an evaluation whose checkpoint, is not the one there now."""
+        c, work = self.cell, Path(self.cwd) / self.work
+        if self.kind == "train" and c.recipe == "encoder":
+            trained, now = _trained_encoder(f / "run.json"), _encoder_sha(c.encoder(work))
+            if trained and now and trained != now:
+                return f"trained on encoder {trained}, the encoder is now {now}"
+        if self.kind == "eval" and c.trained and (f / "eval.json").is_file():
+            from uaf_mini.utils.files import hash_files
+
+            try:
+                weights = json.loads((f / "eval.json").read_text()).get("weights")
+                now = hash_files(c.checkpoint_dir(work))
+            except (OSError, ValueError, AttributeError):
+                return None
+            if weights and weights != now:
+                return "it evaluated other weights than the checkpoint's now"
+        return None
 
     def done(self) -> bool:
         f = Path(self.cwd) / self.folder
@@ -328,7 +389,7 @@ def sweep(
     out = out or sys.stdout
     todo, current = [], []
     for c in cells:
-        why = stale_reason(c.out(results), c.task)
+        why = stale_reason(c.out(results), c.task) or encoder_reason(c, results, work)
         (todo if why else current).append((c, why))
     print(f"[sweep] {len(cells)} cells: {len(current)} current (skipped), {len(todo)} to make", file=out)
     steps, chain = plan([c for c, _ in todo], work)

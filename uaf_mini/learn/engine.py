@@ -280,7 +280,12 @@ def check_identity(saved: Mapping, asked: Mapping, where: str | Path) -> None:
     Raises:
         ValueError: One line naming the run and every setting that differs.
     """
-    diff = identity_differences({k: saved.get(k) for k in asked}, asked)
+    keys = set(asked) | ({"policy_class"} if "policy_class" in saved else set())
+
+    def of(identity: Mapping) -> dict:  # an identity without the key is ACT's (runs before the flag)
+        return {k: identity.get(k, "act") if k == "policy_class" else identity.get(k) for k in keys}
+
+    diff = identity_differences(of(saved), of(asked))
     diff = [d.replace("preset_fixed.", "preset.", 1) if d.startswith("preset_fixed.") else d for d in diff]
     if diff:
         raise ValueError(
@@ -579,12 +584,13 @@ def restore(folder: Path, optimizer: torch.optim.Optimizer, fix: str, device: st
 
 
 def restore_policy(folder: Path, policy, optimizer: torch.optim.Optimizer, device: str) -> dict:
-    """Resume an ACT policy from a checkpoint folder: weights, optimiser and random state.
+    """Resume a policy (ACT, or a Diffusion Policy) from a checkpoint folder: weights, optimiser and
+    random state.
 
     Returns:
         The checkpoint's state (``step``, ``wall_time_s`` and the trainer's own entries).
     """
-    from lerobot.policies.act import ACTPolicy
+    from lerobot.policies.factory import get_policy_class
 
     from uaf_mini.learn.backbone_norm import load_into_trainable
 
@@ -592,9 +598,9 @@ def restore_policy(folder: Path, policy, optimizer: torch.optim.Optimizer, devic
         f"the checkpoint is damaged: delete {folder} to resume from the checkpoint before it, "
         "or train into another --out"
     )
-    read_json(folder / "config.json", fix)
+    kind = str(read_json(folder / "config.json", fix).get("type", "act"))
     with reading(folder / "model.safetensors", fix):
-        loaded = ACTPolicy.from_pretrained(folder)
+        loaded = get_policy_class(kind).from_pretrained(folder)
         load_into_trainable(policy, loaded.state_dict())
     del loaded
     return restore(folder, optimizer, fix, device)

@@ -251,7 +251,8 @@ def set_chunk_execution(
     """Change how a loaded ACT policy executes its chunks (``uaf eval --ensemble / --n-action-steps``).
 
     Args:
-        policy: A lerobot ``ACTPolicy``.
+        policy: A lerobot ``ACTPolicy`` (a Diffusion Policy's:
+            :func:`uaf_mini.learn.diffusion.set_chunk_execution`).
         temporal_ensemble_coeff: ``None`` keeps the checkpoint's setting, ``"off"`` executes chunks open
             loop (``n_action_steps`` actions per query, default the whole chunk), a coefficient
             ensembles every step's overlapping predictions (one action per query).
@@ -394,7 +395,8 @@ def gradient_step(policy, optimizer, batch: dict, grad_clip: float | None) -> tu
 
 
 def load_checkpoint(checkpoint: str | Path, preprocessor_overrides: Mapping | None = None):
-    """Reload a trained checkpoint folder with plain lerobot: the policy and its processors.
+    """Reload a trained checkpoint folder with plain lerobot: the policy (ACT or Diffusion Policy, as
+    its ``config.json`` says) and its processors.
 
     Every way the folder's files can be damaged (``config.json``, ``model.safetensors``,
     the processor files) is one line naming the file (:mod:`uaf_mini.utils.files`).
@@ -408,15 +410,15 @@ def load_checkpoint(checkpoint: str | Path, preprocessor_overrides: Mapping | No
         ``(policy, preprocessor, postprocessor)``; the policy is not yet moved or put in eval mode.
     """
     from lerobot.policies import make_pre_post_processors
-    from lerobot.policies.act import ACTPolicy
+    from lerobot.policies.factory import get_policy_class
 
     from uaf_mini.utils.files import read_json, reading
 
     path = Path(checkpoint)
     fix = "the checkpoint is damaged or incomplete: retrain it or restore the folder"
-    read_json(path / "config.json", fix)
+    kind = str(read_json(path / "config.json", fix).get("type", "act"))
     with reading(path / "model.safetensors", fix):
-        policy = ACTPolicy.from_pretrained(path)
+        policy = get_policy_class(kind).from_pretrained(path)
     extra = {} if preprocessor_overrides is None else {"preprocessor_overrides": dict(preprocessor_overrides)}
     with reading(path, f"its processor files cannot be loaded; {fix}"):
         pre, post = make_pre_post_processors(policy.config, pretrained_path=str(path), **extra)

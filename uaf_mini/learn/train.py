@@ -161,9 +161,18 @@ def validation_l1(
 ) -> float:
     """Mean L1 over ``rows`` in eval mode (no dropout, zero latent, no RNG use).
 
-    ``features`` (a :class:`uaf_mini.learn.encoder.FeatureCache`) supplies cached
-    image maps in place of the images.
+    For a Diffusion Policy, the L1 of the executed part of chunks sampled from fixed noise
+    (:func:`uaf_mini.learn.diffusion.validation_l1`). ``features`` (a
+    :class:`uaf_mini.learn.encoder.FeatureCache`) supplies cached image maps in place of the images.
     """
+    from uaf_mini.learn import diffusion
+
+    if diffusion.is_diffusion(policy):
+        batches = (
+            _batch(pre, dataset, rows[s : s + batch_size], features) for s in range(0, len(rows), batch_size)
+        )
+        with _maybe_cached(policy, features):
+            return diffusion.validation_l1(policy, batches, seed=0)
     was_training = policy.training
     policy.eval()
     total, n = 0.0, 0
@@ -192,9 +201,10 @@ def _maybe_cached(policy, features):
 
     if features is None:
         return nullcontext()
+    from uaf_mini.learn import diffusion
     from uaf_mini.learn.encoder import cached_backbone
 
-    return cached_backbone(policy)
+    return diffusion.cached_backbone(policy) if diffusion.is_diffusion(policy) else cached_backbone(policy)
 
 
 def train_policy(
@@ -215,6 +225,7 @@ def train_policy(
     device: str = "cpu",
     encoder: str | Path | None = None,
     episodes: int | None = None,
+    policy_class: str = "act",
 ) -> TrainResult:
     """Train one policy of the ablation on the master dataset.
 
@@ -244,6 +255,7 @@ def train_policy(
             make a data-scaling curve); the validation episodes are split off them. The
             normalisation statistics stay the whole dataset's (lerobot's ``stats.json``). ``None``:
             every episode.
+        policy_class: ``act``, or ``diffusion`` (lerobot's, :mod:`uaf_mini.learn.diffusion`).
 
     Returns:
         A :class:`TrainResult`.
@@ -267,6 +279,7 @@ def train_policy(
         threads,
         encoder,
         episodes,
+        policy_class,
     )
     _load_data(t, device, verbose)
     _build(t)
@@ -318,6 +331,8 @@ class _Session:
     encoder_info: dict | None = None
     features: Any = None
     episodes: int | None = None  # the first episodes of the dataset taken (None: all)
+    policy_class: str = "act"
+    schedule: Any = None  # a Diffusion Policy's learning-rate schedule
 
 
 def _settings(
@@ -333,8 +348,12 @@ def _settings(
     threads,
     encoder,
     episodes,
+    policy_class="act",
 ) -> _Session:
     """Settings and run folder: what can fail before any data is loaded."""
+    from uaf_mini.learn import diffusion
+
+    diffusion.check_policy_class(policy_class)
     cfg = as_config(policy_name)
     sc = get_scale(scale)
     p = resolve_preset(sc, preset, overrides, steps, cached_maps=encoder is not None)
@@ -351,12 +370,16 @@ def _settings(
         enc_info = read_info(encoder)
         enc_id = {"dir": str(Path(encoder).resolve()), "backbone_sha256": enc_info["backbone_sha256"]}
     identity = run_identity(str(cfg), dataset_root, sc.name, seed, p, enc_id, episodes)
+    if policy_class != "act":  # absent for ACT, as in the runs written before the flag
+        if not cfg.cameras:
+            raise ValueError(f"the Diffusion Policy here needs a camera; {cfg} sees none")
+        identity |= diffusion.run_settings(sc.diffusion)
     prev = check_run_dir(run_dir, resume, identity)
     last = latest_checkpoint(run_dir) if resume else None
     if last is not None and p.steps < int(last.name):  # before any data or model is loaded
         raise fewer_steps(run_dir, int(last.name), p.steps)
     t = _Session(cfg, sc, p, int(seed), dataset_root, run_dir, identity, prev, resume_threads(threads, prev))
-    t.episodes = episodes
+    t.episodes, t.policy_class = episodes, policy_class
     if encoder is not None:
         t.encoder_dir, t.encoder_info = Path(encoder), enc_info
     return t
@@ -393,7 +416,14 @@ def _load_data(t: _Session, device: str, verbose: bool) -> None:
     t.meta, t.split, t.image_size = meta, split, policy_image_size(meta.features, p.image_downsample)
     seed_everything(t.seed)
     t.device = resolve_device(device)
-    t.policy_config = act_config(cfg, t.sc, features=meta.features, preset=p, device=t.device)
+    if t.policy_class == "diffusion":
+        from uaf_mini.learn import diffusion
+
+        t.policy_config = diffusion.diffusion_config(
+            cfg, t.sc, meta.features, p, device=t.device, encoder=t.encoder_dir is not None
+        )
+    else:
+        t.policy_config = act_config(cfg, t.sc, features=meta.features, preset=p, device=t.device)
     delta = {layout.ACTION_KEY: [i / meta.fps for i in t.policy_config.action_delta_indices]}
     t.data = MaskedDataset(
         t.dataset_root,
@@ -446,8 +476,15 @@ def _build(t: _Session) -> None:
     """The policy, its processors and the optimiser; the sensor file's contents."""
     t.backbone_pretrained = t.policy_config.pretrained_backbone_weights is not None
     norm = "frozen" if t.encoder_dir is not None else t.p.backbone_norm
-    t.policy, t.pre, t.post = build_policy(t.policy_config, t.data.stats, backbone_norm=norm)
-    if t.encoder_dir is not None:
+    if t.policy_class == "diffusion":
+        from uaf_mini.learn import diffusion
+
+        t.policy, t.pre, t.post = diffusion.build_policy(t.policy_config, t.data.stats)
+        if t.encoder_dir is not None:
+            diffusion.use_encoder(t.policy, t.encoder_dir)
+    else:
+        t.policy, t.pre, t.post = build_policy(t.policy_config, t.data.stats, backbone_norm=norm)
+    if t.encoder_dir is not None and t.policy_class == "act":
         from uaf_mini.learn.encoder import use_encoder
 
         use_encoder(t.policy, t.encoder_dir)
@@ -471,6 +508,8 @@ def _build(t: _Session) -> None:
         # the pressure sensors' noise the data was recorded with (evaluated with the same)
         "pressure_noise": float((recording.get("env_options") or {}).get("pressure_noise", 1.0)),
     }
+    if t.policy_class != "act":
+        t.sensor_extra["policy_class"] = t.policy_class
 
 
 def _resume(t: _Session, resume: bool, verbose: bool) -> None:
@@ -492,7 +531,8 @@ def _write_run_info(t: _Session, verbose: bool) -> None:
     cfg, meta, p = t.cfg, t.meta, t.p
     t.run_dir.mkdir(parents=True, exist_ok=True)
     params = count_parameters(t.policy)
-    tokens = token_count(t.policy.config)
+    diffusion_run = t.policy_class == "diffusion"
+    tokens = {"total": None} if diffusion_run else token_count(t.policy.config)
     t.run_info = {
         **t.identity,
         "description": cfg.describe(),
@@ -516,26 +556,42 @@ def _write_run_info(t: _Session, verbose: bool) -> None:
         "torch": torch.__version__,
         "dataset_sim_fingerprint": t.recording.get("sim_fingerprint"),
     }
+    if diffusion_run:  # the U-Net conditions on the whole observation: there are no tokens
+        del t.run_info["tokens"]
     write_json_atomic(t.run_dir / "run.json", t.run_info, indent=2)
     t.log = RunLog(t.run_dir / "log.csv", keep_until_step=t.start_step if t.ckpt is not None else None)
     if verbose:
         logger.info(
             f"[train] {cfg} ({cfg.describe()}): state {cfg.state_dim}, {len(cfg.cameras)} camera(s), "
-            f"{tokens['total']} tokens, {params['total'] / 1e6:.2f} M parameters; "
+            + (_diffusion_line(t) if diffusion_run else f"{tokens['total']} tokens")
+            + f", {params['total'] / 1e6:.2f} M parameters; "
             f"{len(t.train_rows)} train / {len(t.val_rows_all)} val frames; "
             f"steps {t.start_step}->{p.steps}, batch {p.batch_size}, {t.n_threads} thread(s)",
         )
 
 
+def _diffusion_line(t: _Session) -> str:
+    from uaf_mini.learn import diffusion
+
+    return diffusion.describe(t.sc.diffusion)
+
+
 def _loop(t: _Session, progress: bool, callback) -> None:
     """The gradient steps through the engine: logging, validation, checkpoints, Ctrl-C safety."""
     p, policy = t.p, t.policy
+    if t.policy_class == "diffusion":
+        from uaf_mini.learn import diffusion
+
+        head = t.sc.diffusion
+        t.schedule = diffusion.lr_schedule(t.optimizer, head.scheduler_warmup_steps, p.steps, t.start_step)
 
     def draw(step: int) -> dict:
         return _batch(t.pre, t.data, batch_rows(t.train_rows, p.batch_size, t.seed, step), t.features)
 
     def update(batch: dict):
         with _maybe_cached(policy, t.features):
+            if t.schedule is not None:
+                return diffusion.gradient_step(policy, t.optimizer, t.schedule, batch, p.grad_clip)
             return gradient_step(policy, t.optimizer, batch, p.grad_clip)
 
     def validate(step: int) -> float | None:
@@ -582,7 +638,7 @@ def _finish(t: _Session, verbose: bool) -> TrainResult:
     l1s, vals = t.log.column("l1"), t.log.column("val_l1")
     waits, sps = t.log.column("data_wait_frac"), t.log.column("samples_per_s")
     summary = {
-        **{k: run_info[k] for k in ("policy", "description", "scale", "seed", "state_dim", "tokens")},
+        **{k: run_info.get(k) for k in ("policy", "description", "scale", "seed", "state_dim", "tokens")},
         "n_cameras": len(cfg.cameras),
         "n_episodes": run_info["n_episodes"],
         "parameters": run_info["parameters"]["total"],
@@ -600,6 +656,10 @@ def _finish(t: _Session, verbose: bool) -> TrainResult:
         "encoder": run_info.get("encoder"),
         "final_dir": str(final_dir),
     }
+    if t.policy_class != "act":  # its loss is the denoising error; its validation L1 that of sampled chunks
+        losses = t.log.column("loss")
+        summary["policy_class"] = t.policy_class
+        summary["first_loss"], summary["final_loss"] = (losses[0], losses[-1]) if losses else (None, None)
     from uaf_mini.utils.manifest import command_line, make_manifest
 
     summary["manifest"] = make_manifest(
@@ -612,8 +672,13 @@ def _finish(t: _Session, verbose: bool) -> TrainResult:
     write_json_atomic(t.run_dir / "summary.json", summary, indent=2)
     if verbose:
         logger.info(
-            f"[train] {cfg}: {step} steps in {wall / 60:.1f} min; L1 {summary['first_l1']} -> "
-            f"{summary['final_l1']}, val L1 {summary['final_val_l1']}; saved {final_dir}",
+            f"[train] {cfg}: {step} steps in {wall / 60:.1f} min; "
+            + (
+                f"denoising loss {summary['first_loss']} -> {summary['final_loss']}"
+                if t.policy_class != "act"
+                else f"L1 {summary['first_l1']} -> {summary['final_l1']}"
+            )
+            + f", val L1 {summary['final_val_l1']}; saved {final_dir}",
         )
     return TrainResult(
         run_dir=t.run_dir,
@@ -752,6 +817,10 @@ def _run_cli(args) -> int:
     from uaf_mini.utils.arguments import check_folder_arg
 
     if args.policy.strip() == "privileged":
+        if args.policy_class != "act":
+            raise ValueError(
+                "--policy-class: the privileged diagnostic is an ACT without images; drop the flag"
+            )
         return _privileged_cli(args)
     dataset, out = Path(args.dataset), Path(args.out)
     names = _policy_names(args.policy, dataset)  # every check here comes before the first run trains
@@ -785,6 +854,7 @@ def _run_cli(args) -> int:
             device=args.device or "cpu",
             encoder=args.encoder,
             episodes=args.episodes,
+            policy_class=args.policy_class,
         )
     return 0
 
@@ -810,6 +880,15 @@ def add_cli(subparsers) -> None:
         "--policy",
         required=True,
         help="policy name, comma list, 'table-i', or 'privileged' (the vision-free diagnostic)",
+    )
+    from uaf_mini.learn.diffusion import POLICY_CLASSES
+
+    p.add_argument(
+        "--policy-class",
+        choices=POLICY_CLASSES,
+        default="act",
+        help="act (the paper's policy) or diffusion (lerobot's Diffusion Policy on the same inputs, "
+        "with the scale's diffusion preset; default: act)",
     )
     p.add_argument("--dataset", required=True, help="root folder of the master LeRobotDataset")
     p.add_argument("--out", required=True, help="run folder (must not exist unless --resume)")

@@ -223,3 +223,25 @@ def test_rank_agreement_compares_the_orders_of_the_made_rows():
     assert cp.rank_agreement(reversed_, "t")["tau"] == pytest.approx(-1.0)
     few = table.assign(seeds=[2, 2, 0, 0])  # two rows made: an order of two says nothing
     assert cp.rank_agreement(few, "t")["rows"] == 2 and np.isnan(cp.rank_agreement(few, "t")["tau"])
+
+
+def test_a_cell_trained_on_another_encoder_than_its_tasks_is_left_out(tmp_path):
+    """A row must not mix encoders: the loader skips such a cell and names it."""
+    import shutil
+
+    from uaf_mini.analysis.campaign import load
+    from uaf_mini.experiments.registry import select
+
+    root = Path(__file__).resolve().parents[1] / "data" / "course_eval"
+    cell = next(c for c in select(patterns=["table-i"], task="sort_cans") if c.policy == "A" and c.seed == 0)
+    for sub in (cell.name, f"train/{cell.run}", "encoder"):
+        shutil.copytree(root / "sort_cans" / sub, tmp_path / "sort_cans" / sub)
+    assert len(load([cell], tmp_path).results) == 1
+    record = tmp_path / "sort_cans" / "encoder" / "encoder.json"
+    record.write_text(json.dumps(json.loads(record.read_text()) | {"backbone_sha256": "0" * 16}))
+    campaign = load([cell], tmp_path)
+    trained = json.loads((root / "sort_cans" / "encoder" / "encoder.json").read_text())["backbone_sha256"]
+    assert campaign.results == [] and campaign.skipped == [
+        f"sort_cans/{cell.name}: trained on encoder {trained}, but the task's encoder is now {'0' * 16}"
+    ]
+    assert campaign.stale(lambda m, task: None) == [f"not read: {campaign.skipped[0]}"]

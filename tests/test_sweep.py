@@ -287,9 +287,13 @@ def test_dry_run_lists_the_cells_to_make_with_their_commands(capsys):
     assert "sort_cans/T1_WA-P_s1: not made yet" in out and "sort_cans/T1_WA-P_s2: not made yet" in out
     assert "T1_WA-P_s0" not in out and "cube_in_box" not in out
     assert "uaf train --policy WA-P --dataset runs/course/sort_cans --scale course --seed 2" in out
-    # the committed course cells are current and skipped
+    # the committed course cells are current and skipped, but those on the cube's frozen encoder: the
+    # cube was recorded again (with the environment state) and its encoder trained again since
     assert main(["sweep", "--cells", "course", "--dry-run"]) == 0
-    assert "0 to make" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    stale = [line for line in out.splitlines() if line and not line.startswith((" ", "["))]
+    assert all(line.startswith("cube_in_box/") and ": trained on encoder " in line for line in stale)
+    assert any(line.startswith("cube_in_box/A_enc:") for line in stale)
 
 
 def test_bad_selection_gets_one_line(capsys):

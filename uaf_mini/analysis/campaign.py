@@ -97,11 +97,56 @@ def read_cell(folder: str | Path, name: str, task: str, policy: str, seed: int) 
     )
 
 
-class Campaign:
-    """The committed results of the campaign, by row ``(task, policy)`` and training seed."""
+def encoder_sha(folder: str | Path) -> str | None:
+    """The ``backbone_sha256`` of an encoder folder (or of its published record), if it has one."""
+    try:
+        return json.loads((Path(folder) / "encoder.json").read_text()).get("backbone_sha256")
+    except (OSError, ValueError, AttributeError):
+        return None
 
-    def __init__(self, results: Sequence[SeedResult]):
+
+def trained_encoder(run_json: str | Path) -> str | None:
+    """The encoder a training run was made on (``run.json``'s ``encoder.backbone_sha256``), if any."""
+    try:
+        enc = json.loads(Path(run_json).read_text()).get("encoder")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return enc.get("backbone_sha256") if isinstance(enc, dict) else None
+
+
+def encoder_mismatch(cell, eval_root: str | Path | None = None, now: str | None = None) -> str | None:
+    """Why a committed cell on the encoder recipe was trained on another encoder than its task's.
+
+    Args:
+        cell: A registry cell (its ``recipe``, ``run``, ``task`` and published folder).
+        eval_root: Results root (``data/course_eval``); ``None``: the cell's default.
+        now: The task's encoder (default: the published record beside the task's cells,
+            ``<task>/encoder``, which the last published cell's encoder wrote).
+
+    Returns:
+        ``None`` when it shares the task's encoder (or either is unknown), else one line.
+    """
+    if getattr(cell, "recipe", None) != "encoder":
+        return None
+    folder = cell.out(eval_root)
+    trained = trained_encoder(folder.parent / "train" / cell.run / "run.json")
+    now = now or encoder_sha(folder.parent / f"encoder{cell.published_suffix('encoder')}")
+    if trained is None or now is None or trained == now:
+        return None
+    return f"trained on encoder {trained}, but the task's encoder is now {now}"
+
+
+class Campaign:
+    """The committed results of the campaign, by row ``(task, policy)`` and training seed.
+
+    ``skipped`` lists the committed cells left out because they were trained on another encoder
+    than their task's (:func:`encoder_mismatch`): a row mixing two encoders would compare the
+    encoders as well as the sensors.
+    """
+
+    def __init__(self, results: Sequence[SeedResult], skipped: Sequence[str] = ()):
         self.results = list(results)
+        self.skipped = list(skipped)
         self.by_row: dict[tuple[str, str], list[SeedResult]] = {}
         for r in sorted(self.results, key=lambda r: (r.task, r.policy, r.seed)):
             self.by_row.setdefault((r.task, r.policy), []).append(r)
@@ -116,30 +161,37 @@ class Campaign:
         return seeds or None
 
     def stale(self, note) -> list[str]:
-        """One line per committed cell made with another simulator than today's.
+        """One line per committed cell made with another simulator than today's, and one per cell
+        left out for its encoder (:attr:`skipped`).
 
         Args:
             note: ``note(manifest, task)``: a line for a stale manifest, else ``None``
                 (:func:`uaf_mini.fingerprint.staleness_note`).
         """
         lines = ((r, note(r.manifest, task=r.task)) for r in self.results)
-        return [f"{r.task}/{r.name}: {n}" for r, n in lines if n]
+        return [f"{r.task}/{r.name}: {n}" for r, n in lines if n] + [f"not read: {s}" for s in self.skipped]
 
 
 def load(cells, eval_root: str | Path | None = None) -> Campaign:
-    """The committed cells among ``cells`` under ``eval_root``.
+    """The committed cells among ``cells`` under ``eval_root``, but those trained on another encoder
+    than their task's (:attr:`Campaign.skipped`).
 
     Args:
         cells: The registry cells to read, e.g. ``registry.select(patterns=["table-i"])`` (anything
             with ``name``, ``task``, ``policy``, ``seed`` and ``out(root)``, the cell's folder).
         eval_root: Results root (``data/course_eval``); ``None``: each cell's default.
     """
-    found = []
+    found, skipped = [], []
     for c in cells:
         folder = c.out(eval_root)
-        if (folder / "summary.json").is_file():
+        if not (folder / "summary.json").is_file():
+            continue
+        why = encoder_mismatch(c, eval_root)
+        if why:
+            skipped.append(f"{c.task}/{c.name}: {why}")
+        else:
             found.append(read_cell(folder, c.name, c.task, c.policy, c.seed))
-    return Campaign(found)
+    return Campaign(found, skipped)
 
 
 def row_numbers(seeds: Sequence[SeedResult], n_boot: int = 2000, seed: int = 0) -> dict:

@@ -65,39 +65,18 @@ def stale_reason(folder: Path, task: str) -> str | None:
     return sim_stale(stored if isinstance(stored, dict) else None, task=task)
 
 
-def _encoder_sha(folder: Path) -> str | None:
-    """The ``backbone_sha256`` of an encoder folder (or of its published record), if it has one."""
-    try:
-        return json.loads((folder / "encoder.json").read_text()).get("backbone_sha256")
-    except (OSError, ValueError, AttributeError):
-        return None
-
-
-def _trained_encoder(run_json: Path) -> str | None:
-    """The encoder a training run was made on (``run.json``'s ``encoder.backbone_sha256``)."""
-    try:
-        enc = json.loads(run_json.read_text()).get("encoder")
-    except (OSError, ValueError, AttributeError):
-        return None
-    return enc.get("backbone_sha256") if isinstance(enc, dict) else None
-
-
 def encoder_reason(cell: Cell, results: Path, work: Path) -> str | None:
     """Why a published cell on the encoder recipe does not share its task's encoder, or ``None``.
 
     The task's encoder is the one in the work root when it exists (the one a training would use
     now), else the published record beside the cells (``<task>/encoder``). A cell trained on
     another encoder (one retrained since, or a recording made again) is stale: comparing it with
-    the task's other cells would compare encoders as well as sensors.
+    the task's other cells would compare encoders as well as sensors
+    (:func:`uaf_mini.analysis.campaign.encoder_mismatch`; the chapters leave such cells out).
     """
-    if cell.recipe != "encoder":
-        return None
-    trained = _trained_encoder(cell.out(results).parent / "train" / cell.run / "run.json")
-    published = results / cell.task / f"encoder{cell.published_suffix('encoder')}"
-    now = _encoder_sha(cell.encoder(work)) or _encoder_sha(published)
-    if trained is None or now is None or trained == now:
-        return None
-    return f"trained on encoder {trained}, but the task's encoder is now {now}"
+    from uaf_mini.analysis.campaign import encoder_mismatch, encoder_sha
+
+    return encoder_mismatch(cell, results, now=encoder_sha(cell.encoder(work)))
 
 
 # --- the steps --------------------------------------------------------------------------------
@@ -140,7 +119,9 @@ class Step:
         """A training whose encoder, or an evaluation whose checkpoint, is not the one there now."""
         c, work = self.cell, Path(self.cwd) / self.work
         if self.kind == "train" and c.recipe == "encoder":
-            trained, now = _trained_encoder(f / "run.json"), _encoder_sha(c.encoder(work))
+            from uaf_mini.analysis.campaign import encoder_sha, trained_encoder
+
+            trained, now = trained_encoder(f / "run.json"), encoder_sha(c.encoder(work))
             if trained and now and trained != now:
                 return f"trained on encoder {trained}, the encoder is now {now}"
         if self.kind == "eval" and c.trained and (f / "eval.json").is_file():

@@ -226,6 +226,7 @@ def inline_values() -> dict[str, str]:
         "hover": projected_cost("hover"),
         "vision_steps": projected_cost("vision-steps"),
         "clearance": projected_cost("clearance"),
+        "diffusion": projected_cost("diffusion"),
         "campaign": campaign_cost(),
         "course_results": f"about {hours(manifests_wall_time('cube_in_box'))} for `cube_in_box` and "
         f"{hours(manifests_wall_time('sort_cans'))} for `sort_cans` from the manifests' wall times",

@@ -234,3 +234,30 @@ def test_on_cached_maps_the_encoder_stays_and_images_give_what_the_maps_gave(cub
         with diffusion.cached_backbone(loaded):
             from_maps = conditioning(cached)
     torch.testing.assert_close(from_maps, from_images, rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.slow
+def test_the_command_line_trains_and_evaluates_a_diffusion_policy(cube_with_encoder, tmp_path, capsys):
+    """``uaf train --policy-class diffusion`` then ``uaf eval``: twice on the same seeds, the same trials."""
+    from uaf_mini.cli import main
+
+    root, enc = cube_with_encoder
+    run = tmp_path / "run"
+    argv = ["train", "--policy", "A", "--policy-class", "diffusion", "--dataset", str(root)]
+    argv += ["--encoder", str(enc), "--scale", "smoke", "--steps", "6", "--out", str(run), "--no-progress"]
+    assert main(argv) == 0
+    assert json.loads((run / "run.json").read_text())["policy_class"] == "diffusion"
+    for out in ("e1", "e2"):
+        argv = ["eval", "--checkpoint", str(run / "final"), "--task", "cube_in_box", "--scale", "smoke"]
+        assert (
+            main(argv + ["--trials", "2", "--out", str(tmp_path / out), "--no-progress", "--no-video"]) == 0
+        )
+    execution = json.loads((tmp_path / "e1" / "eval.json").read_text())["execution"]
+    assert execution["policy_class"] == "diffusion" and execution["noise_seed"] == 0
+    for f in sorted((tmp_path / "e1" / "trajectories").glob("*.npz")):
+        a, b = np.load(f), np.load(tmp_path / "e2" / "trajectories" / f.name)
+        assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    capsys.readouterr()
+    argv = ["eval", "--checkpoint", str(run / "final"), "--task", "cube_in_box", "--scale", "smoke"]
+    assert main(argv + ["--trials", "1", "--out", str(tmp_path / "e3"), "--ensemble", "0.01"]) == 2
+    assert "open loop" in capsys.readouterr().err

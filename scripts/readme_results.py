@@ -193,7 +193,10 @@ def inline_values() -> dict[str, str]:
     """The inline values of the README's tables, by name."""
     course, cached = PRESETS["course"], ON_CACHED_MAPS["course"]
     rec = recording("cube_in_box")
-    enc = load(EVAL / "cube_in_box" / "encoder" / "encoder.json")
+    from uaf_mini.analysis.campaign import encoder_record, trained_encoder
+
+    a_enc = trained_encoder(EVAL / "cube_in_box" / "train" / "A_enc" / "run.json")
+    enc = load(encoder_record(EVAL / "cube_in_box", a_enc) / "encoder.json")  # the encoder A_enc used
     t = {n: train("cube_in_box", n) for n in ("A", "A_native", "WA-P", "privileged")}
     e = {n: summary("cube_in_box", n) for n in ("A_native", "A_enc", "expert")}
     a_enc_cans = train("sort_cans", "A_enc")

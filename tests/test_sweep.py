@@ -457,6 +457,22 @@ def test_a_cell_trained_on_another_encoder_than_its_tasks_is_stale(tmp_path):
     assert train.stale() is None
 
 
+def test_publishing_a_new_encoder_keeps_the_record_of_the_one_it_replaces(tmp_path):
+    from uaf_mini.analysis.campaign import encoder_record
+    from uaf_mini.experiments.sweep import _publish_prerequisites
+
+    results, work = tmp_path / "results", tmp_path / "work"
+    cell = Cell("A_e", "sort_cans", "A", 2, recipe="encoder")
+    _encoder(results / "sort_cans" / "encoder", "aaaa")
+    _encoder(cell.encoder(work), "bbbb")
+    _publish_prerequisites(cell, work, results)
+    assert json.loads((results / "sort_cans/encoder/encoder.json").read_text())["backbone_sha256"] == "bbbb"
+    assert encoder_record(results / "sort_cans", "aaaa") == results / "sort_cans" / "encoder@aaaa"
+    assert encoder_record(results / "sort_cans", "bbbb") == results / "sort_cans" / "encoder"
+    _publish_prerequisites(cell, work, results)  # the same encoder again: nothing more is kept
+    assert sorted(p.name for p in (results / "sort_cans").iterdir()) == ["encoder", "encoder@aaaa"]
+
+
 def test_an_evaluation_of_other_weights_than_the_checkpoints_is_stale(tmp_path):
     from uaf_mini.utils.files import hash_files
 

@@ -114,6 +114,20 @@ def trained_encoder(run_json: str | Path) -> str | None:
     return enc.get("backbone_sha256") if isinstance(enc, dict) else None
 
 
+def encoder_record(task_dir: str | Path, sha: str | None) -> Path | None:
+    """The published encoder record (``<task>/encoder*``) whose ``backbone_sha256`` is ``sha``.
+
+    The record beside a task's cells is its newest encoder's; one that a later encoder replaced is
+    kept as ``encoder@<sha>`` (``uaf sweep``), so the cells trained on it can still be read with it.
+    """
+    if sha is None:
+        return None
+    for folder in sorted(Path(task_dir).glob("encoder*")):
+        if encoder_sha(folder) == sha:
+            return folder
+    return None
+
+
 def encoder_mismatch(cell, eval_root: str | Path | None = None, now: str | None = None) -> str | None:
     """Why a committed cell on the encoder recipe was trained on another encoder than its task's.
 

@@ -290,7 +290,10 @@ def _dataset_manifest(recording: dict) -> dict:
 
 
 def _publish_prerequisites(cell: Cell, work: Path, results: Path) -> None:
-    """The records of the task's master dataset and encoder beside its cells (not their frames or weights)."""
+    """The records of the task's master dataset and encoder beside its cells (not their frames or weights).
+
+    An encoder record that another encoder's replaces is kept as ``encoder@<its sha>``.
+    """
     task = results / cell.task
     meta = cell.dataset(work) / "meta"
     suffix = cell.published_suffix("dataset")
@@ -300,10 +303,15 @@ def _publish_prerequisites(cell: Cell, work: Path, results: Path) -> None:
         _copy_record({n: meta / n for n in names}, _dataset_manifest(recording), task / f"dataset{suffix}")
     enc = cell.encoder(work)
     if cell.recipe == "encoder" and (enc / "encoder.json").is_file():
+        from uaf_mini.analysis.campaign import encoder_sha
+
+        dest = task / f"encoder{cell.published_suffix('encoder')}"
+        old, new = encoder_sha(dest), encoder_sha(enc)
+        kept = dest.with_name(f"{dest.name}@{old}")
+        if old and new and old != new and not kept.exists():  # cells trained on it keep their record
+            shutil.copytree(dest, kept)
         files = {n: enc / n for n in ("encoder.json", "log.csv")}
-        _copy_record(
-            files, _manifest_of(enc / "encoder.json"), task / f"encoder{cell.published_suffix('encoder')}"
-        )
+        _copy_record(files, _manifest_of(enc / "encoder.json"), dest)
 
 
 def publish(cell: Cell, work: Path, results: Path) -> Path:

@@ -261,3 +261,18 @@ def test_the_command_line_trains_and_evaluates_a_diffusion_policy(cube_with_enco
     argv = ["eval", "--checkpoint", str(run / "final"), "--task", "cube_in_box", "--scale", "smoke"]
     assert main(argv + ["--trials", "1", "--out", str(tmp_path / "e3"), "--ensemble", "0.01"]) == 2
     assert "open loop" in capsys.readouterr().err
+
+
+def test_a_checkpoint_of_another_lerobot_policy_type_is_refused_in_one_line(trained, tmp_path):
+    import shutil
+
+    from uaf_mini.evaluation.runner import PolicyRunner
+    from uaf_mini.utils.files import DamagedFileError
+
+    ck = tmp_path / "ck"
+    shutil.copytree(trained.final_dir, ck)
+    config = json.loads((ck / "config.json").read_text())
+    (ck / "config.json").write_text(json.dumps(config | {"type": "pi0"}))
+    with pytest.raises(DamagedFileError, match="names a lerobot 'pi0' policy") as err:
+        PolicyRunner(ck)
+    assert "\n" not in str(err.value)

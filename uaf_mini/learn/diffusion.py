@@ -45,10 +45,11 @@ from uaf_mini import layout
 from uaf_mini.ablation.masking import as_config, policy_features, policy_image_size
 from uaf_mini.ablation.naming import SensorConfig
 from uaf_mini.config import ActPreset, DiffusionPreset
+from uaf_mini.learn.policy import POLICY_CLASSES as _POLICY_CLASSES
 from uaf_mini.scale import Scale, get_scale
 
 #: The policy classes ``uaf train --policy-class`` trains (lerobot's registered names).
-POLICY_CLASSES = ("act", "diffusion")
+POLICY_CLASSES = _POLICY_CLASSES
 #: ResNet18's children up to ``layer4``, in order: the names of the encoder's state dict (lerobot
 #: ACT's ``IntermediateLayerGetter``) against the indices of Diffusion Policy's ``nn.Sequential``.
 RESNET_CHILDREN = ("conv1", "bn1", "relu", "maxpool", "layer1", "layer2", "layer3", "layer4")
@@ -59,14 +60,6 @@ def check_policy_class(name: str) -> str:
     if name not in POLICY_CLASSES:
         raise ValueError(f"--policy-class {name!r}: use one of {', '.join(POLICY_CLASSES)}")
     return name
-
-
-def policy_type(checkpoint: str | Path) -> str:
-    """The lerobot policy type of a checkpoint folder (``act``, ``diffusion``) from its ``config.json``."""
-    from uaf_mini.utils.files import read_json
-
-    doc = read_json(Path(checkpoint) / "config.json", "retrain or restore the checkpoint")
-    return str(doc.get("type", "act"))
 
 
 def is_diffusion(policy) -> bool:
@@ -336,7 +329,6 @@ __all__ = [
     "gradient_step",
     "is_diffusion",
     "lr_schedule",
-    "policy_type",
     "set_chunk_execution",
     "use_encoder",
     "validation_l1",

@@ -590,17 +590,16 @@ def restore_policy(folder: Path, policy, optimizer: torch.optim.Optimizer, devic
     Returns:
         The checkpoint's state (``step``, ``wall_time_s`` and the trainer's own entries).
     """
-    from lerobot.policies.factory import get_policy_class
-
     from uaf_mini.learn.backbone_norm import load_into_trainable
+    from uaf_mini.learn.policy import checkpoint_policy_class
 
     fix = (
         f"the checkpoint is damaged: delete {folder} to resume from the checkpoint before it, "
         "or train into another --out"
     )
-    kind = str(read_json(folder / "config.json", fix).get("type", "act"))
+    cls = checkpoint_policy_class(folder, fix)
     with reading(folder / "model.safetensors", fix):
-        loaded = get_policy_class(kind).from_pretrained(folder)
+        loaded = cls.from_pretrained(folder)
         load_into_trainable(policy, loaded.state_dict())
     del loaded
     return restore(folder, optimizer, fix, device)

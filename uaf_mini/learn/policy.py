@@ -63,6 +63,8 @@ ENV_STATE_KEY = layout.ENV_STATE_KEY
 RESNET18_IMAGENET = "ResNet18_Weights.IMAGENET1K_V1"
 RESNET18_FILE = "resnet18-f37072fd.pth"  # torchvision's file name for IMAGENET1K_V1
 DOWNLOAD_ENV = "UAF_DOWNLOAD_WEIGHTS"
+#: The lerobot policy types the project trains and runs (``uaf train --policy-class``).
+POLICY_CLASSES = ("act", "diffusion")
 
 
 def set_torch_threads(n: int | None = None) -> int:
@@ -394,6 +396,27 @@ def gradient_step(policy, optimizer, batch: dict, grad_clip: float | None) -> tu
     return loss, info
 
 
+def checkpoint_policy_class(path: str | Path, fix: str):
+    """lerobot's policy class of a checkpoint folder, from the ``type`` of its ``config.json``.
+
+    Raises:
+        uaf_mini.utils.files.DamagedFileError: ``config.json`` is unreadable, or names a policy type
+            other than :data:`POLICY_CLASSES` (one line, ending with ``fix``).
+    """
+    from lerobot.policies.factory import get_policy_class
+
+    from uaf_mini.utils.files import DamagedFileError, read_json
+
+    config = Path(path) / "config.json"
+    kind = read_json(config, fix).get("type", "act")
+    if kind not in POLICY_CLASSES:
+        raise DamagedFileError(
+            f"{config} names a lerobot {kind!r} policy; this project runs {' and '.join(POLICY_CLASSES)} "
+            f"checkpoints; {fix}"
+        )
+    return get_policy_class(kind)
+
+
 def load_checkpoint(checkpoint: str | Path, preprocessor_overrides: Mapping | None = None):
     """Reload a trained checkpoint folder with plain lerobot: the policy (ACT or Diffusion Policy, as
     its ``config.json`` says) and its processors.
@@ -410,15 +433,14 @@ def load_checkpoint(checkpoint: str | Path, preprocessor_overrides: Mapping | No
         ``(policy, preprocessor, postprocessor)``; the policy is not yet moved or put in eval mode.
     """
     from lerobot.policies import make_pre_post_processors
-    from lerobot.policies.factory import get_policy_class
 
-    from uaf_mini.utils.files import read_json, reading
+    from uaf_mini.utils.files import reading
 
     path = Path(checkpoint)
     fix = "the checkpoint is damaged or incomplete: retrain it or restore the folder"
-    kind = str(read_json(path / "config.json", fix).get("type", "act"))
+    cls = checkpoint_policy_class(path, fix)
     with reading(path / "model.safetensors", fix):
-        policy = get_policy_class(kind).from_pretrained(path)
+        policy = cls.from_pretrained(path)
     extra = {} if preprocessor_overrides is None else {"preprocessor_overrides": dict(preprocessor_overrides)}
     with reading(path, f"its processor files cannot be loaded; {fix}"):
         pre, post = make_pre_post_processors(policy.config, pretrained_path=str(path), **extra)

@@ -314,11 +314,6 @@ def describe(head: DiffusionPreset) -> str:
     )
 
 
-def read_run_class(run_json: Mapping) -> str:
-    """The policy class a ``run.json`` records (runs written before the flag are ACT)."""
-    return str(run_json.get("policy_class", "act"))
-
-
 __all__ = [
     "POLICY_CLASSES",
     "build_policy",

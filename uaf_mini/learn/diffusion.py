@@ -35,7 +35,6 @@ from __future__ import annotations
 import copy
 import warnings
 from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -187,16 +186,11 @@ def use_encoder(policy, encoder_dir: str | Path) -> int:
     return n
 
 
-@contextmanager
-def cached_backbone(policy) -> Iterator[None]:
+def cached_backbone(policy):
     """Inside the block the policy takes cached ``layer4`` maps in place of images."""
-    holder = _backbone_holder(policy)
-    real = holder.backbone
-    holder.backbone = torch.nn.Identity()
-    try:
-        yield
-    finally:
-        holder.backbone = real
+    from uaf_mini.learn.encoder import replaced_backbone
+
+    return replaced_backbone(_backbone_holder(policy), torch.nn.Identity())
 
 
 def with_time_axis(batch: dict) -> dict:

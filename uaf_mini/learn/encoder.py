@@ -735,14 +735,19 @@ def use_encoder(policy, encoder_dir: str | Path) -> int:
 
 
 @contextmanager
-def cached_backbone(policy) -> Iterator[None]:
-    """Inside the block the policy takes cached maps in place of images (its backbone is bypassed)."""
-    real = policy.model.backbone
-    policy.model.backbone = _Precomputed()
+def replaced_backbone(holder: torch.nn.Module, stand_in: torch.nn.Module) -> Iterator[None]:
+    """Inside the block ``holder.backbone`` is ``stand_in``; the real one is put back after it."""
+    real = holder.backbone
+    holder.backbone = stand_in
     try:
         yield
     finally:
-        policy.model.backbone = real
+        holder.backbone = real
+
+
+def cached_backbone(policy):
+    """Inside the block the policy takes cached maps in place of images (its backbone is bypassed)."""
+    return replaced_backbone(policy.model, _Precomputed())
 
 
 # ------------------------------------------------------------------ CLI

@@ -102,6 +102,7 @@ def make_manifest(
         "python": platform.python_version(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
+        "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA"),
         "libraries": library_versions(),
         "wall_time_s": round(float(wall_time_s), 1),
         "sim_fingerprint": sim_fingerprint,

@@ -15,13 +15,15 @@ import warnings
 # is imported. ``egl`` (Mesa on CPU or a GPU driver) unless the user chose.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-# oneDNN (torch's CPU convolutions) picks its kernels by the CPU's instruction set, and the
-# AVX-512 kernels round differently from the AVX2 ones: the same seed then trains other weights
-# on another machine (a cans encoder made on an AVX-512 CPU differed from the committed one from
-# its first step on). Capped at AVX2, which every x86-64 CPU of the last decade has, the
-# committed encoders and runs are made again bit for bit. It must be set before oneDNN's first
-# use; a user who sets it keeps theirs (environment.md, "Reproducible on any CPU").
+# torch picks its CPU kernels by the CPU's instruction set: oneDNN's convolutions and ATen's own
+# vectorised kernels (softmax, layer norm, ...). The AVX-512 kernels round differently from the
+# AVX2 ones, so the same seed trains other weights on another machine: on an AVX-512 CPU the
+# cans encoder made again from the same recording differed from the committed one from its
+# first logged step, and so did an ACT run's losses. Capped at AVX2, which every x86-64 CPU of
+# the last decade has, both are made again bit for bit. Both must be set before torch's first
+# operation; a user who sets either keeps theirs (environment.md, "The same numbers on any CPU").
 os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")
+os.environ.setdefault("ATEN_CPU_CAPABILITY", "avx2")
 
 # The datasets library (under lerobot) imports tqdm.auto, which warns in a Jupyter
 # kernel without ipywidgets; the library shows no notebook bars, so the warning

@@ -102,7 +102,7 @@ def make_manifest(
         "python": platform.python_version(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
-        "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA"),
+        "cpu_kernels": {v: os.environ.get(v) for v in ("ONEDNN_MAX_CPU_ISA", "ATEN_CPU_CAPABILITY")},
         "libraries": library_versions(),
         "wall_time_s": round(float(wall_time_s), 1),
         "sim_fingerprint": sim_fingerprint,

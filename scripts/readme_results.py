@@ -223,6 +223,7 @@ def inline_values() -> dict[str, str]:
         "cube_reach": minutes(load(DATA / "cube_reach.json")["manifest"]["wall_time_s"]),
         "ceiling": group_cost("ceiling"),
         "levers": group_cost("levers"),
+        "dagger": group_cost("dagger"),
         "scaling": projected_cost("scaling"),
         "snr": projected_cost("snr"),
         "modes": projected_cost("modes"),

@@ -146,7 +146,6 @@ def test_the_readme_table_of_layers_is_the_enforced_one():
 #: result stale without changing what it does.
 LONG_FUNCTIONS = {
     ("uaf_mini/teleop/operator.py", "_plan_cans"): "the can operator's choreography (operator code hash)",
-    ("uaf_mini/teleop/operator.py", "_plan_cube"): "the cube operator's choreography (operator code hash)",
     ("uaf_mini/sim/tasks.py", "update"): "the trial scorer (scoring hash)",
 }
 MAX_FUNCTION_LINES = 80

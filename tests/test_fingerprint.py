@@ -97,7 +97,7 @@ def test_every_history_entry_names_its_verification():
     record = fingerprint.history()
     entries = [*record["missing_parts"].values(), *record["equivalent_operator_code"]]
     entries += record["equivalent_operator"]
-    assert len(entries) == 8
+    assert len(entries) == 9
     assert all(len(e["verification"]) > 40 for e in entries)
 
 

@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     from uaf_mini import check
     from uaf_mini.course import handout
     from uaf_mini.evaluation import evaluate
-    from uaf_mini.experiments import sweep
+    from uaf_mini.experiments import dagger, sweep
     from uaf_mini.learn import encoder, train
     from uaf_mini.recording import record
 
@@ -45,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_cli(sub)
     handout.add_cli(sub)
     sweep.add_cli(sub)
+    dagger.add_cli(sub)
     return parser
 
 

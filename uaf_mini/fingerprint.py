@@ -114,7 +114,7 @@ def _verified_operator(was: str | None) -> dict:
 #: one task's planner runs.
 _PLANNERS = {
     "sort_cans": ("_plan_cans", "_look_again", "_clear_yaw", "_pick_slot", "_reachable"),
-    "cube_in_box": ("_plan_cube",),
+    "cube_in_box": ("_plan_cube", "_cube_specs", "_add_spec"),
 }
 
 

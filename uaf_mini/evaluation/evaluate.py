@@ -275,7 +275,8 @@ def _read_json(path: Path) -> dict:
     return read_json(path, "restore the training run's files or retrain it") if path.is_file() else {}
 
 
-def _check_target(target: EvalTarget, task: str, image_size, fps: int) -> None:
+def check_target(target: EvalTarget, task: str, image_size, fps: int) -> None:
+    """Refuse, in one line with the fix, a checkpoint of another task, image size or control rate."""
     info = target.sensor_info
     t = info.get("task")
     if t is not None and t != task:
@@ -649,7 +650,7 @@ def evaluate(
     n = int(trials if trials is not None else sc.eval_trials[task])
     seeds = _checked_seeds(target, n, batch, video_every, seed_set)
     env_kw = _env_settings(target, task, sc, cube_region)
-    _check_target(target, task, sc.image_size, env_kw["fps"])
+    check_target(target, task, sc.image_size, env_kw["fps"])
     out = check_folder_arg(out_dir, "--out", "the evaluation")
     agents = _make_agents(target, device, temporal_ensemble_coeff, n_action_steps, latent, blank_cameras)
     identity = _identity(target, task, sc, env_kw, seeds, batch, agents)

@@ -69,6 +69,12 @@ class Cell:
         clearance: The operator's carry clearance (m) over the cans in the boxes in the master
             dataset (``uaf record --carry-clearance``; ``None``: its default, 0.04; ``sort_cans``
             only). Such a recording is a master dataset of its own.
+        takeover: A DAgger round (``uaf dagger``, :mod:`uaf_mini.experiments.dagger`): the run whose
+            final checkpoint begins the takes of the master dataset from episode
+            ``takeover_from`` on, which the re-planning operator finishes (``None``: a recording
+            of the operator alone). ``cube_in_box`` only; the run must be a cell's whose master
+            dataset has ``takeover_from`` episodes, so that the ordinary takes before are its.
+        takeover_from: The first episode a policy begins (with ``takeover``).
         steps: Training steps (``None``: the recipe's preset).
         checkpoint: Step of the checkpoint evaluated (``None``: the final one).
         overrides: Preset fields set otherwise, as ``(field, value)`` pairs.
@@ -105,6 +111,8 @@ class Cell:
     pressure_noise: float | None = None
     fps: int | None = None
     clearance: float | None = None
+    takeover: str | None = None
+    takeover_from: int | None = None
     steps: int | None = None
     checkpoint: int | None = None
     overrides: tuple[tuple[str, object], ...] = ()
@@ -141,7 +149,8 @@ class Cell:
                 raise bad("policy", f"{first} (uaf train --help shows the policy-name grammar)") from None
             if self.recipe not in RECIPES[:2]:
                 raise bad("recipe", f"unknown recipe {self.recipe!r}; use end_to_end or encoder")
-        for name in ("trials", "seed", "demos", "master", "fps", "steps", "checkpoint", "n_action_steps"):
+        names = ("trials", "seed", "demos", "master", "fps", "steps", "checkpoint", "n_action_steps")
+        for name in names + ("takeover_from",):
             v = getattr(self, name)
             if v is None and name != "trials" and name != "seed":
                 continue
@@ -198,6 +207,13 @@ class Cell:
             raise bad(
                 "clearance", f"{m!r}: give metres in (0, 0.2], on sort_cans only (None: the operator's)"
             )
+        if (self.takeover is None) != (self.takeover_from is None):
+            raise bad("takeover", "give takeover (a run) and takeover_from (an episode) together")
+        if self.takeover is not None:
+            if not isinstance(self.takeover, str) or not self.takeover or self.task != "cube_in_box":
+                raise bad("takeover", f"{self.takeover!r}: give a run's name, on cube_in_box only")
+            if self.dart is not None or self.master is None or self.takeover_from >= self.master:
+                raise bad("takeover_from", "needs a master above it and no DART noise")
 
     def _check_execution(self, bad) -> None:
         """How the evaluation executes the policy: ``ensemble``, ``n_action_steps``, ``latent``, ``blank``."""
@@ -293,6 +309,8 @@ class Cell:
             self.fps,
             self.clearance,
             self.pressure_noise,
+            self.takeover,
+            self.takeover_from,
             self.steps,
             self.overrides,
             self.policy_class,
@@ -320,6 +338,7 @@ class Cell:
         name += "" if self.dart is None else f"_dart{self.dart:g}"
         name += "" if self.fps is None else f"_fps{self.fps}"
         name += "" if self.clearance is None else f"_clear{self.clearance:g}"
+        name += "" if self.takeover is None else f"_dagger-{self.takeover}"
         return work / (name if self.pressure_noise is None else f"{name}_pn{self.pressure_noise:g}")
 
     def encoder(self, work: Path) -> Path:
@@ -346,6 +365,12 @@ class Cell:
 
     # -- how it is made ---------------------------------------------------------------------
     def record_command(self, work: Path) -> list[str]:
+        if self.takeover is not None:
+            ck = work / "train" / self.task / self.takeover / "final"
+            return ["uaf", "dagger", "--task", self.task, "--checkpoint", str(ck)] + [
+                "--root", str(self.dataset(work)), "--episodes", str(self.master),
+                "--takeover-from", str(self.takeover_from), "--scale", self.scale, "--no-progress",
+            ]  # fmt: skip
         cmd = ["uaf", "record", "--task", self.task, "--scale", self.scale, "--root", str(self.dataset(work))]
         cmd += [] if self.master is None else ["--episodes", str(self.master)]
         cmd += [] if self.dart is None else ["--dart-noise", f"{self.dart:g}"]
@@ -411,6 +436,9 @@ class Cell:
         """
         work = Path(work) if work is not None else Path("runs") / self.scale
         cmds = []
+        base = takeover_base(self)
+        if base is not None:  # the run whose policy begins the takes comes first
+            cmds += base.commands(work)[:-1]
         if self.trained:
             cmds.append(self.record_command(work))
             if self.recipe == "encoder":
@@ -443,6 +471,14 @@ def validate(cells: list[Cell]) -> list[Cell]:
                 raise CellError(
                     f"cell {c.name!r}: run: shares run {c.run!r} with cell {other.name!r} but trains "
                     "differently; give it its own run name"
+                )
+    for c in cells:
+        if c.takeover is not None:
+            base = runs.get((c.scale, c.task, c.takeover))
+            if base is None or base.master_episodes != c.takeover_from or base.takeover is not None:
+                raise CellError(
+                    f"cell {c.name!r}: takeover: {c.takeover!r} is not the run of a cell of {c.task} whose "
+                    f"master dataset has {c.takeover_from} episodes of the operator alone"
                 )
     same = {}
     for c in cells:
@@ -868,6 +904,39 @@ def _clearance_cells() -> list[Cell]:
 DIFFUSION_SEEDS = (0, 1)
 
 
+#: DAgger (a diagnostic of the privileged rung): the levers' base run begins the takes from its own
+#: master's end on, and the re-planning operator finishes them, up to this many episodes in all ...
+DAGGER_MASTER = 2 * LEVER_MASTER
+#: ... trained with the steps of as many ordinary demonstrations, with these training seeds (one
+#: round, from the policy of the base's first seed).
+DAGGER_SEEDS = (0, 1)
+
+
+def _dagger_cells() -> list[Cell]:
+    """One DAgger round on the privileged rung: ``priv60_s0`` begins takes 60 to 119, the
+    re-planning operator finishes them, and the rung is trained on all 120 episodes with the steps
+    of 120 ordinary demonstrations (``priv_n120`` of the ceiling group, the comparison), on the
+    selection seeds."""
+    base = f"priv{LEVER_MASTER}_s{LEVER_SEEDS[0]}"
+    return [
+        Cell(
+            f"priv{LEVER_MASTER}_dagger_s{seed}",
+            "cube_in_box",
+            "privileged",
+            50,
+            seed=seed,
+            master=DAGGER_MASTER,
+            takeover=base,
+            takeover_from=LEVER_MASTER,
+            steps=ceiling_steps(DAGGER_MASTER),
+            seed_set="selection",
+            video=False,
+            groups=("dagger",),
+        )
+        for seed in DAGGER_SEEDS
+    ]
+
+
 def _diffusion_cells() -> list[Cell]:
     """lerobot's Diffusion Policy on the campaign's ``A`` inputs of the cans (the frozen encoder's cached
     maps, the same training loop), seeds 0 and 1, on the evaluation seeds with the Table I trials: the
@@ -906,12 +975,24 @@ def _build() -> list[Cell]:
         + _vision_steps_cells()
         + _clearance_cells()
         + _diffusion_cells()
+        + _dagger_cells()
     )
     return validate(merged + [c for c in campaign if c.name not in shared] + extra)
 
 
 #: The single list of experiments.
 CELLS: list[Cell] = _build()
+
+
+def takeover_base(cell: Cell, cells: list[Cell] | None = None) -> Cell | None:
+    """The cell whose run begins the takes of ``cell``'s DAgger recording (``None``: it has none)."""
+    if cell.takeover is None:
+        return None
+    pool = CELLS if cells is None else cells
+    return next(
+        (c for c in pool if c.trained and (c.scale, c.task, c.run) == (cell.scale, cell.task, cell.takeover)),
+        None,
+    )
 
 
 def select(
@@ -958,4 +1039,4 @@ def select(
     return out
 
 
-__all__ = ["CELLS", "Cell", "CellError", "RECIPES", "select", "table_i_rows", "validate"]
+__all__ = ["CELLS", "Cell", "CellError", "RECIPES", "select", "table_i_rows", "takeover_base", "validate"]

@@ -28,7 +28,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from uaf_mini.experiments.registry import ROOT, Cell, select
+from uaf_mini.experiments.registry import ROOT, Cell, select, takeover_base
 
 
 # --- is it current? ---------------------------------------------------------------------------
@@ -116,8 +116,11 @@ class Step:
         return sim_stale(stored, task=self.cell.task) if isinstance(stored, dict) else None
 
     def _inputs_changed(self, f: Path) -> str | None:
-        """A training whose encoder, or an evaluation whose checkpoint, is not the one there now."""
+        """A training whose encoder, an evaluation whose checkpoint, or a DAgger recording whose
+        policy is not the one there now."""
         c, work = self.cell, Path(self.cwd) / self.work
+        if self.kind == "record" and c.takeover is not None:
+            return _takeover_changed(c, f, work)
         if self.kind == "train" and c.recipe == "encoder":
             from uaf_mini.analysis.campaign import encoder_sha, trained_encoder
 
@@ -147,6 +150,18 @@ class Step:
         return (f / "summary.json").is_file()
 
 
+def _takeover_changed(c: Cell, f: Path, work: Path) -> str | None:
+    """Why a DAgger recording is stale: its takes were begun by other weights than the run's now."""
+    from uaf_mini.utils.files import hash_files
+
+    try:
+        had = json.loads((f / "meta" / "uaf_recording.json").read_text())["takeover"]["weights"]
+        now = hash_files(work / "train" / c.task / c.takeover / "final")
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return None if had == now else f"its takes were begun by other weights than {c.takeover}'s now"
+
+
 def plan(cells: list[Cell], work: Path) -> tuple[list[Step], dict[str, list[str]]]:
     """The steps that make ``cells`` (shared ones once) and, per cell, the keys of its steps."""
     steps: dict[str, Step] = {}
@@ -159,6 +174,10 @@ def plan(cells: list[Cell], work: Path) -> tuple[list[Step], dict[str, list[str]
             steps.setdefault(key, Step(kind, key, str(folder), tuple(cmd), c, str(work), os.getcwd()))
             keys.append(key)
 
+        base = takeover_base(c)
+        if base is not None:  # a DAgger recording: the run whose policy begins the takes first
+            add("record", base.dataset(work).name, base.dataset(work), base.record_command(work), base)
+            add("train", f"{base.task}/{base.run}", base.run_dir(work), base.train_command(work), base)
         if c.trained:
             add("record", c.dataset(work).name, c.dataset(work), c.record_command(work))
             if c.recipe == "encoder":

@@ -32,6 +32,7 @@ import os
 import shutil
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +55,7 @@ from uaf_mini.recording.takes import (
     MAX_TAKES_PER_EPISODE,  # noqa: F401 (part of this module's API)
     SHARDS_DIR,
     RecordingSettings,
+    Takeover,
 )
 from uaf_mini.recording.takes import is_dataset as _is_dataset
 from uaf_mini.recording.takes import next_take as _next_take
@@ -128,6 +130,7 @@ def _episode_record(index: int, seed: int, task: str, out: dict) -> dict:
             "execution_time": out["execution_time"],
             "event_counts": out["event_counts"],
             **{k: v for k, v in out["metadata"].items() if k != "seed"},
+            **({"takeover": out["takeover"]} if "takeover" in out else {}),
         }
     )
 
@@ -192,6 +195,7 @@ def record_dataset(
     workers: int | None = None,
     dart_noise: float = 0.0,
     carry_clearance: float | None = None,
+    takeover: Takeover | None = None,
 ) -> Path:
     """Record (or finish recording) a master dataset.
 
@@ -222,6 +226,8 @@ def record_dataset(
         carry_clearance: Clearance (m) of a carried can above the cans standing in the boxes
             (:attr:`uaf_mini.teleop.operator.OperatorStyle.carry_clearance`); ``None``: the
             operator's default. ``sort_cans`` only.
+        takeover: A DAgger round (:class:`~uaf_mini.recording.takes.Takeover`): a policy begins
+            the later takes, the re-planning operator finishes them (``cube_in_box``, one worker).
 
     Returns:
         The dataset folder.
@@ -239,6 +245,8 @@ def record_dataset(
     )  # fmt: skip
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
+    if takeover is not None:
+        settings = _with_takeover(settings, takeover, workers)
     if resume and episodes is not None and _is_dataset(settings.root):
         _check_not_fewer(settings.root, settings.n_episodes)
     settings.root.parent.mkdir(parents=True, exist_ok=True)
@@ -248,7 +256,21 @@ def record_dataset(
             return _record_in_shards(settings, resume, workers, episodes_given=episodes is not None)
         if resume and workers is not None and int(workers) > 1:
             log.info("uaf record --resume: %s is not a sharded recording; it goes on with one worker", root)
-        return _record(settings, resume)
+        return _record(settings, resume, takeover)
+
+
+def _with_takeover(s: RecordingSettings, takeover: Takeover, workers: int | None) -> RecordingSettings:
+    """``s`` recording the takeovers of a DAgger round (one line for what it cannot be combined with)."""
+    if s.task != "cube_in_box":
+        raise ValueError(f"a takeover recording (DAgger) re-plans the cube only, not {s.task}")
+    if workers is not None and int(workers) > 1:
+        raise ValueError("a takeover recording runs in one worker: leave out --workers")
+    if s.dart_noise > 0:
+        raise ValueError("a takeover recording takes no DART noise: leave out --dart-noise")
+    k = takeover.from_episode
+    if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < s.n_episodes:
+        raise ValueError(f"the takeovers must start at an episode in [0, {s.n_episodes}), got {k!r}")
+    return replace(s, takeover={"from_episode": k, **to_jsonable(takeover.identity)})
 
 
 def _settings(
@@ -347,14 +369,15 @@ def recording_identity(s: RecordingSettings, env) -> dict:
         "sim_fingerprint": _fingerprint(s.scale),
         # written only when set, so that a default recording's files stay as they were
         **({} if s.carry_clearance is None else {"carry_clearance": s.carry_clearance}),
+        **({} if s.takeover is None else {"takeover": s.takeover}),
     }
 
 
 #: Identity keys written only when set, with the value their absence means.
-_ABSENT_MEANS = {"carry_clearance": None}
+_ABSENT_MEANS = {"carry_clearance": None, "takeover": None}
 
 
-def _record(s: RecordingSettings, resume: bool) -> Path:
+def _record(s: RecordingSettings, resume: bool, takeover: Takeover | None = None) -> Path:
     """Record into ``s.root``: check it, open (or repair and reopen) the dataset, record the takes."""
     _check_root(s.root, resume)
     # Build the environment first: a bad image size fails before any file is written.
@@ -366,13 +389,13 @@ def _record(s: RecordingSettings, resume: bool) -> Path:
     if resume:
         ds = open_master_dataset(s.root, s.repo_id, create=False)
         done = int(ds.meta.total_episodes)
-        _align_episode_meta(s, done, env)
+        _align_episode_meta(s, done, env, takeover)
         _prune_skipped(s.root, done)
     else:
         ds = _create_dataset(s, env, identity)
         done = 0
     t0 = time.time()
-    _record_takes(s, env, ds, done)
+    _record_takes(s, env, ds, done, takeover)
     _write_recording_time(s.root, time.time() - t0)
     return s.root
 
@@ -469,7 +492,7 @@ def _create_dataset(s: RecordingSettings, env, identity: dict):
     return ds
 
 
-def _record_takes(s: RecordingSettings, env, ds, done: int) -> None:
+def _record_takes(s: RecordingSettings, env, ds, done: int, takeover: Takeover | None = None) -> None:
     """Record takes until ``s.n_episodes`` episodes are saved (or a shard's takes are done).
 
     A crash or Ctrl-C keeps every saved episode: the unfinished one is dropped
@@ -479,6 +502,7 @@ def _record_takes(s: RecordingSettings, env, ds, done: int) -> None:
 
     bar = tqdm(total=s.n_episodes, initial=done, desc=f"record {s.task}", unit="ep", disable=not s.progress)
     journal = EpisodeJournal(s.root)
+    policy = takeover.policy(env) if takeover is not None else None
     take = _next_take(s.root, s.seed, read_episode_meta(s.root)[:done], s.first_take)
     k = done
     try:
@@ -492,7 +516,7 @@ def _record_takes(s: RecordingSettings, env, ds, done: int) -> None:
                     f"{s.take_limit} takes; check the scene settings, or record with --keep-failed"
                 )
             journal.begin(k)  # from here until commit(), a kill is rolled back by the next --resume
-            saved, out = _record_take(s, env, ds, journal, k, take)
+            saved, out = _record_take(s, env, ds, journal, k, take, policy)
             if saved:
                 bar.update(1)
                 bar.set_postfix(success=f"{out['success']:.2f}", steps=out["steps"])
@@ -509,16 +533,20 @@ def _record_takes(s: RecordingSettings, env, ds, done: int) -> None:
     env.close()
 
 
-def demonstrate(env, seed: int, noise=None, callback=None, style=None) -> dict:
+def demonstrate(env, seed: int, noise=None, callback=None, style=None, agent=None) -> dict:
     """One take of the operator: :func:`~uaf_mini.teleop.operator.run_demonstration`, executed with
     the DART ``noise`` (:class:`~uaf_mini.teleop.dart.ActionNoise`) when given; ``callback`` then
     receives the operator's own actions. ``style``: the operator's
-    :class:`~uaf_mini.teleop.operator.OperatorStyle` (``None``: the default)."""
+    :class:`~uaf_mini.teleop.operator.OperatorStyle` (``None``: the default). ``agent``: another
+    agent that performs the take instead (a DAgger round's
+    :class:`~uaf_mini.teleop.takeover.TakeoverAgent`)."""
+    from uaf_mini.rollout import rollout
     from uaf_mini.teleop.operator import run_demonstration
 
+    if agent is not None:
+        return rollout(env, agent, seed, callback=callback).as_dict()
     if noise is None:
         return run_demonstration(env, seed, callback=callback, style=style)
-    from uaf_mini.rollout import rollout
     from uaf_mini.teleop.dart import NoisyAgent
     from uaf_mini.teleop.operator import OperatorAgent
 
@@ -526,8 +554,11 @@ def demonstrate(env, seed: int, noise=None, callback=None, style=None) -> dict:
     return rollout(env, agent, seed, callback=callback).as_dict()
 
 
-def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int, take: int):
+def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int, take: int, policy=None):
     """Record take ``take`` as episode ``k``; save it, or skip it if the operator failed.
+
+    From the takeovers' first episode on (``s.takeover``), ``policy`` begins the take and only the
+    re-planning operator's part is recorded; a take whose trial ends before the switch is skipped.
 
     Returns:
         ``(saved, out)``: whether the episode was saved, and what the operator's run returned.
@@ -544,9 +575,19 @@ def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int,
         frame["task"] = task_string
         ds.add_frame(frame)
 
-    out = demonstrate(env, seed, s.noise, callback=store, style=s.style)  # all six cameras rendered
+    agent = _takeover_agent(s, env, k, policy)
+
+    def keep(obs, action, info):  # of a takeover, only the operator's part is a demonstration
+        if agent is None or agent.expert_acting:
+            store(obs, action, info)
+
+    out = demonstrate(env, seed, s.noise, callback=keep, style=s.style, agent=agent)  # all six cameras
     hide_map_bars()  # lerobot's loaders switch the datasets bars back on
     reason = None if s.keep_failed else take_failure(out)
+    if agent is not None:
+        if not agent.expert_acting:
+            reason = f"the trial ended at tick {out['steps']}, before the operator was to take over"
+        _note_takeover(out, agent)
     if reason is not None:  # a failed take: discarded as a person would, and listed
         ds.clear_episode_buffer()
         journal.commit()  # nothing was saved
@@ -559,6 +600,7 @@ def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int,
                 "reason": reason,
                 "expert_success": out["success"],
                 "subtasks": out["subtasks"],
+                **({"takeover": out["takeover"]} if "takeover" in out else {}),
             },
         )
         log.info("uaf record: skipped take %d (seed %d): %s", take, seed, reason)
@@ -569,6 +611,23 @@ def _record_take(s: RecordingSettings, env, ds, journal: EpisodeJournal, k: int,
     _append_episode_meta(s.root, _episode_record(k, seed, s.task, out))
     journal.commit()
     return True, out
+
+
+def _takeover_agent(s: RecordingSettings, env, k: int, policy):
+    """The :class:`~uaf_mini.teleop.takeover.TakeoverAgent` of episode ``k``, or ``None`` for an
+    ordinary take."""
+    if s.takeover is None or k < int(s.takeover["from_episode"]):
+        return None
+    from uaf_mini.teleop.takeover import TakeoverAgent
+
+    return TakeoverAgent(env, policy, style=s.style)
+
+
+def _note_takeover(out: dict, agent) -> None:
+    """Make a takeover's ``out`` describe the episode recorded: its ``steps`` are the operator's
+    ticks, and ``takeover`` says where the switch came (its tick, the phase, the trial's ticks)."""
+    out["takeover"] = {"tick": agent.switch, "phase": agent.phase_at_switch, "trial_steps": out["steps"]}
+    out["steps"] = agent.expert_ticks
 
 
 def _close_after_error(root: Path, ds, bar, env) -> None:
@@ -699,7 +758,7 @@ def _write_recording_time(root: Path, seconds: float) -> None:
     os.replace(tmp, path)
 
 
-def _align_episode_meta(s: RecordingSettings, done: int, env) -> None:
+def _align_episode_meta(s: RecordingSettings, done: int, env, takeover: Takeover | None = None) -> None:
     """Make ``uaf_episodes.jsonl`` list exactly the ``done`` saved episodes.
 
     A damaged dataset cut back without its log can leave the metadata short;
@@ -713,16 +772,25 @@ def _align_episode_meta(s: RecordingSettings, done: int, env) -> None:
             {k: v for k, v in s.env_options.items() if k not in ("image_size", "fps", "n_cans")}
         )
         replay = type(env)(
-            s.task, image_size=env.image_size, fps=env.fps, n_cans=env.n_cans, render_cameras=False, **opts
+            s.task,
+            image_size=env.image_size,
+            fps=env.fps,
+            n_cans=env.n_cans,
+            render_cameras=takeover is not None,  # a policy that begins the takes may look
+            **opts,
         )
         # after the last listed episode; the replay re-decides the failed takes between them
         take = max(int(r["seed"]) - s.seed * 100003 for r in records) + 1 if records else s.first_take
+        policy = takeover.policy(replay) if takeover is not None else None
         while len(records) < done:
             seed = episode_seed(s.seed, take)
-            out = demonstrate(replay, seed, s.noise, style=s.style)
+            agent = _takeover_agent(s, replay, len(records), policy)
+            out = demonstrate(replay, seed, s.noise, style=s.style, agent=agent)
             take += 1
-            if not s.keep_failed and take_failure(out) is not None:
+            if not s.keep_failed and take_failure(out) is not None or agent and not agent.expert_acting:
                 continue
+            if agent is not None:
+                _note_takeover(out, agent)
             records.append(_episode_record(len(records), seed, s.task, out))
         replay.close()
     path = s.root / EPISODE_META_FILE

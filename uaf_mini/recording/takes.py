@@ -8,6 +8,7 @@ sharded recording (:mod:`.shards`) need.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +43,9 @@ class RecordingSettings:
         carry_clearance: The operator's :attr:`~uaf_mini.teleop.operator.OperatorStyle.carry_clearance`
             (m); ``None``: its default.
         command: The command line, stored in ``meta/uaf_recording.json``.
+        takeover: For a DAgger round (:class:`Takeover`): what identifies the policy that begins
+            the takes from episode ``takeover["from_episode"]`` on (JSON-able); ``None``: the
+            operator records every take from its start.
         first_take: The first take to record (a shard of a sharded recording starts later).
         stop_take: ``None``: record takes until ``n_episodes`` succeeded, giving up after
             :data:`MAX_TAKES_PER_EPISODE` takes per episode. A number: record every take
@@ -63,6 +67,7 @@ class RecordingSettings:
     command: str | None
     dart_noise: float = 0.0
     carry_clearance: float | None = None
+    takeover: dict | None = None
     first_take: int = 0
     stop_take: int | None = None
 
@@ -88,6 +93,26 @@ class RecordingSettings:
         if self.stop_take is not None:
             return self.stop_take
         return self.first_take + MAX_TAKES_PER_EPISODE * self.n_episodes
+
+
+@dataclass(frozen=True)
+class Takeover:
+    """A DAgger round's recording: from episode ``from_episode`` on, a policy begins each take and the
+    re-planning operator finishes it (:class:`uaf_mini.teleop.takeover.TakeoverAgent`); only the
+    operator's part is recorded.
+
+    Attributes:
+        policy: Called with the recording's environment, returns the policy as an agent
+            (``reset(seed)``, ``act(observation)``).
+        from_episode: The first episode recorded as a takeover; the ones before are ordinary takes,
+            the same as those of a recording without takeovers.
+        identity: What identifies the policy (its checkpoint and a hash of its weights), JSON-able:
+            a resume must match it.
+    """
+
+    policy: Callable
+    from_episode: int
+    identity: dict
 
 
 def next_take(root: Path, seed: int, episodes: list[dict], first: int = 0) -> int:

@@ -486,10 +486,21 @@ class EmulatedOperator:
         raise ValueError(f"{box} has no free slot left ({len(scene.BOX_SLOTS)} slots)")
 
     def _plan_cube(self) -> None:
+        for spec in self._cube_specs():
+            self._add_spec(spec)
+
+    def _add_spec(self, spec: tuple) -> None:
+        """Add one segment of a plan's ``(name, nominal duration, target, hand, gaze, rot, object)``."""
+        name, nominal, target, hand, gaze, rot, obj = spec
+        self._add(Segment(name, self._dur(nominal), target, hand, gaze, self.scene.objects[0].side, rot, obj))
+
+    def _cube_specs(self, yaw: float | None = None) -> list[tuple]:
+        """The cube's plan from the scene's cube, one ``(name, nominal duration, target, hand, gaze,
+        rot, object)`` per segment; ``yaw``: the cube's yaw now (default: its start yaw)."""
         p = self.scene.objects[0]
         side = p.side
         cube = p.position.copy()
-        yaw = float(self.scene.cube_yaw or 0.0)
+        yaw = float(self.scene.cube_yaw or 0.0) if yaw is None else float(yaw)
         yaw = (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4  # the nearest pair of faces
         # Like a person, turn the hand only part of the way: the pads rotate
         # the cube the rest of the way as they close.
@@ -506,73 +517,22 @@ class EmulatedOperator:
         # Visual search: look toward the other side of the table first, then
         # sweep to the cube.
         far = np.array([0.38, -np.sign(cube[1]) * 0.15 + self.rng.normal(0, 0.04), scene.TABLE_TOP])
-        self._add(Segment("search", self._dur(0.8), None, None, far, side, None, 0))
-        self._add(Segment("search", self._dur(0.7), None, None, cube.copy(), side, None, 0))
-        self._add(Segment("approach", self._dur(1.5), pre, wide, cube, side, rot, 0))
-        self._add(Segment("descend", self._dur(0.8), grasp, wide, cube, side, rot, 0))
-        self._add(Segment("grasp", self._dur(0.6), grasp, closed, cube, side, rot, 0))
-        self._add(
-            Segment(
-                "lift",
-                self._dur(0.6),
-                np.array([grasp[0] - 0.02, grasp[1], carry_z]),
-                closed,
-                box_gaze,
-                side,
-                rot,
-                0,
-            )
-        )
-        self._add(
-            Segment(
-                "transport",
-                self._dur(1.5),
-                np.array([drop[0], drop[1], carry_z]),
-                closed,
-                box_gaze,
-                side,
-                rot,
-                0,
-            )
-        )
-        self._add(Segment("lower", self._dur(0.4), drop, closed, box_gaze, side, rot, 0))
-        self._add(Segment("release", self._dur(0.5), drop, open_pose(side), box_gaze, side, rot, 0))
-        self._add(
-            Segment(
-                "retreat",
-                self._dur(0.4),
-                drop + np.array([0, 0, 0.06]),
-                open_pose(side),
-                box_gaze,
-                side,
-                rot,
-                0,
-            )
-        )
-        self._add(
-            Segment(
-                "home",
-                self._dur(1.1),
-                HOME_SITE[side],
-                open_pose(side),
-                np.array([0.40, 0.0, scene.TABLE_TOP]),
-                side,
-                palm_down_rotation(side),
-                None,
-            )
-        )
-        self._add(
-            Segment(
-                "return_home",
-                self._dur(0.5),
-                None,
-                None,
-                np.array([0.40, 0.0, scene.TABLE_TOP]),
-                side,
-                None,
-                None,
-            )
-        )
+        table = np.array([0.40, 0.0, scene.TABLE_TOP])
+        lift = np.array([grasp[0] - 0.02, grasp[1], carry_z])
+        return [
+            ("search", 0.8, None, None, far, None, 0),
+            ("search", 0.7, None, None, cube.copy(), None, 0),
+            ("approach", 1.5, pre, wide, cube, rot, 0),
+            ("descend", 0.8, grasp, wide, cube, rot, 0),
+            ("grasp", 0.6, grasp, closed, cube, rot, 0),
+            ("lift", 0.6, lift, closed, box_gaze, rot, 0),
+            ("transport", 1.5, np.array([drop[0], drop[1], carry_z]), closed, box_gaze, rot, 0),
+            ("lower", 0.4, drop, closed, box_gaze, rot, 0),
+            ("release", 0.5, drop, open_pose(side), box_gaze, rot, 0),
+            ("retreat", 0.4, drop + np.array([0, 0, 0.06]), open_pose(side), box_gaze, rot, 0),
+            ("home", 1.1, HOME_SITE[side], open_pose(side), table, palm_down_rotation(side), None),
+            ("return_home", 0.5, None, None, table, None, None),
+        ]
 
     # ------------------------------------------------------------- execution
     def _qpos_from_command(self) -> np.ndarray:

@@ -9,6 +9,7 @@ master-dataset layout (:mod:`uaf_mini.layout`), recording to LeRobotDataset
 from __future__ import annotations
 
 import os
+import platform
 import warnings
 
 # Headless OpenGL for MuJoCo's offscreen renderer; must be chosen before mujoco
@@ -22,8 +23,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # first logged step, and so did an ACT run's losses. Capped at AVX2, which every x86-64 CPU of
 # the last decade has, both are made again bit for bit. Both must be set before torch's first
 # operation; a user who sets either keeps theirs (environment.md, "The same numbers on any CPU").
-os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")
-os.environ.setdefault("ATEN_CPU_CAPABILITY", "avx2")
+if platform.machine().lower() in ("x86_64", "amd64"):  # the names are x86 instruction sets
+    os.environ.setdefault("ONEDNN_MAX_CPU_ISA", "AVX2")
+    os.environ.setdefault("ATEN_CPU_CAPABILITY", "avx2")
 
 # The datasets library (under lerobot) imports tqdm.auto, which warns in a Jupyter
 # kernel without ipywidgets; the library shows no notebook bars, so the warning

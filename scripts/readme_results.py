@@ -143,6 +143,8 @@ def group_cost(group: str) -> str:
 
     cells = select(patterns=[group])
     made = sum((c.out(EVAL) / "summary.json").is_file() for c in cells)
+    if not made:
+        return f"none of its {len(cells)} cells committed yet"
     cost = hours(manifests_wall_time("cube_in_box", group))
     return f"{cost} for the {made} of {len(cells)} cells committed so far, from their manifests"
 

@@ -316,6 +316,32 @@ def levers_item() -> str:
     return text.strip()
 
 
+def dagger_item() -> str:
+    """The committed cells of the registry group ``dagger``, as one list item."""
+    from uaf_mini.experiments.registry import DAGGER_MASTER, select
+
+    cells = select(patterns=["dagger"])
+    made = {c.name: summary("cube_in_box", c.name) for c in cells if (c.out(EVAL) / "summary.json").is_file()}
+    runs = [
+        f"seed {c.seed} {pct(made[c.name]['mean_success'])} ({ci(made[c.name])}, {completed(made[c.name])})"
+        for c in cells
+        if c.name in made
+    ]
+    first = cells[0]
+    text = (
+        f"`data/course_eval/cube_in_box/{first.name.rsplit('_s', 1)[0]}*`, "
+        f"`dataset{first.published_suffix('dataset')}/`: the registry group `dagger` (`uaf sweep --cells "
+        f"dagger`; chapter *What limits imitation*), one round of DAgger on the privileged rung: "
+        f"`{first.takeover}` begins takes {first.takeover_from} to {DAGGER_MASTER - 1}, the re-planning "
+        f"operator finishes them, and the rung is trained on all {DAGGER_MASTER} episodes with "
+        f"{thousands(first.train_steps)} steps, on the 50 selection seeds; {len(made)} of its {len(cells)} "
+        "cells committed so far. "
+    )
+    if runs:
+        text += "Mean success by training seed: " + ", ".join(runs) + "."
+    return text.strip()
+
+
 def results_block() -> str:
     """The committed results of "Where the results come from", as Markdown list items."""
     ex = load(DATA / "expert_success.json")["results"]
@@ -411,6 +437,7 @@ def results_block() -> str:
     beside the paper's values;
   * {ceiling_item()}
   * {levers_item()}
+  * {dagger_item()}
   * `data/course_eval/former_region/cube_in_box/`: the earlier cube results,
     with the cube anywhere in one 10 × 40 cm patch (made with code version
     `{f["A"]["manifest"]["code_version"]}`; the book's appendix on the former cube region shows them):

@@ -363,10 +363,14 @@ class Cell:
             return self.run_dir(work) / "final"
         return self.run_dir(work) / "checkpoints" / f"{self.checkpoint:06d}"
 
+    def takeover_checkpoint(self, work: Path) -> Path | None:
+        """The final checkpoint of the run that begins the takes of a DAgger recording (``None``: none)."""
+        return None if self.takeover is None else work / "train" / self.task / self.takeover / "final"
+
     # -- how it is made ---------------------------------------------------------------------
     def record_command(self, work: Path) -> list[str]:
         if self.takeover is not None:
-            ck = work / "train" / self.task / self.takeover / "final"
+            ck = self.takeover_checkpoint(work)
             return ["uaf", "dagger", "--task", self.task, "--checkpoint", str(ck)] + [
                 "--root", str(self.dataset(work)), "--episodes", str(self.master),
                 "--takeover-from", str(self.takeover_from), "--scale", self.scale, "--no-progress",

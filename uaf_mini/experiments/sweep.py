@@ -156,7 +156,7 @@ def _takeover_changed(c: Cell, f: Path, work: Path) -> str | None:
 
     try:
         had = json.loads((f / "meta" / "uaf_recording.json").read_text())["takeover"]["weights"]
-        now = hash_files(work / "train" / c.task / c.takeover / "final")
+        now = hash_files(c.takeover_checkpoint(work))
     except (OSError, ValueError, KeyError, TypeError):
         return None
     return None if had == now else f"its takes were begun by other weights than {c.takeover}'s now"

@@ -403,6 +403,11 @@ def test_privileged_diagnostic_trains_and_evaluates(tiny_checkpoint, tmp_path):
     assert m["sim_fingerprint"] and m["wall_time_s"] >= 0
     policy = ACTPolicy.from_pretrained(final)
     assert not policy.config.image_features and ENV_STATE_KEY in policy.config.input_features
+    # The files hashed with the weights name no path, so the same training gives the same hash in any
+    # clone; the evaluation still finds the dataset (for its held-out check) through run.json.
+    assert all(str(ds.resolve()) not in f.read_text() for f in final.glob("*.json"))
+    target = ev.describe_target(final)
+    assert Path(target.run_info["dataset"]).resolve() == ds.resolve() and ev._dataset_seeds(target)
     out = ev.evaluate(
         final,
         "cube_in_box",

@@ -261,8 +261,10 @@ def describe_target(checkpoint: str | Path) -> EvalTarget:
     run_dir = path.parent if path.name == "final" else path.parent.parent
     if is_privileged(path):
         info = read_json(path / MARKER_FILE, "retrain or restore the checkpoint")
+        # the dataset from the run's run.json; checkpoints written before it named it in the marker
+        dataset = _read_json(run_dir / "run.json").get("dataset") or info.get("dataset")
         return EvalTarget(
-            "privileged", path, info, {"dataset": info.get("dataset")}, _read_json(run_dir / "summary.json")
+            "privileged", path, info, {"dataset": dataset}, _read_json(run_dir / "summary.json")
         )
     info = read_sensor_file(path)
     run_info = _read_json(run_dir / "run.json")

@@ -463,7 +463,8 @@ def _save_files(t: _Run, directory: Path) -> None:
         "env_state_source": t.env_state_source,
         "action_frame": t.p.action_frame,
         "task": "cube_in_box",
-        "dataset": str(t.root.resolve()),
+        # no dataset path here: this file is hashed with the weights, and a path would make the same
+        # weights differ between clones; the run's run.json names the dataset
         # the control rate of the demonstrations: uaf eval runs the rung at it
         "fps": int(json.loads((t.root / "meta" / "info.json").read_text())["fps"]),
     }

@@ -365,6 +365,17 @@ def results_block() -> str:
         f"{'overlapping' if overlap(c['WA-P_enc'], c['A_enc']) else 'separate'} intervals and"
     )
     a_cans = "ahead of" if s["A"]["mean_success"] > s["WA-P"]["mean_success"] else "behind"
+    from uaf_mini.analysis.campaign import trained_encoder
+
+    enc = {n: trained_encoder(EVAL / "cube_in_box" / "train" / n / "run.json") for n in ("A_enc", "WA-P_enc")}
+    same = enc["A_enc"] == enc["WA-P_enc"]
+    maps = "on the same maps" if same else "on the maps of the task's later encoder"
+    two = (
+        ""
+        if same
+        else f" (and two encoders: `A_enc` was trained on {enc['A_enc']}, before the master dataset was "
+        f"recorded again, `WA-P_enc` on {enc['WA-P_enc']})"
+    )
     text = f"""\
   * `data/expert_success.json`: the emulated operator over {cans["trials"]} seeds per task at
     course scale (`python scripts/expert_success.py --scale course --seeds 50
@@ -403,9 +414,9 @@ def results_block() -> str:
     with the frozen encoder recipe (`uaf encoder`, then `A` on its cached maps
     for {thousands(cached["steps"])} steps of batch {cached["batch_size"]}), `A_enc`
     {pct(c["A_enc"]["mean_success"])} (95 % CI {ci(c["A_enc"])}, {completed(c["A_enc"])}), with the
-    correct hand alone in {h["A_enc"]["correct"]} of {trials} trials; on the same maps `WA-P_enc`
+    correct hand alone in {h["A_enc"]["correct"]} of {trials} trials; {maps} `WA-P_enc`
     {pct(c["WA-P_enc"]["mean_success"])} (95 % CI {ci(c["WA-P_enc"])}, {completed(c["WA-P_enc"])}), {wpe}
-    one training seed each. End to end (the course preset, {thousands(course.steps)} steps of
+    one training seed each{two}. End to end (the course preset, {thousands(course.steps)} steps of
     batch {course.batch_size}): the course `A` {pct(c["A"]["mean_success"])} (95 % CI {ci(c["A"])},
     {completed(c["A"])}), which sends both hands out in {h["A"]["both"]} of {trials} trials (the
     cube lies on the robot's right in {h["A"]["cube_right"]} of them); `A` on

@@ -27,6 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from uaf_mini.analysis.campaign import trained_encoder  # noqa: E402
 from uaf_mini.evaluation.diagnostics import hand_choice  # noqa: E402
 from uaf_mini.learn.presets import ON_CACHED_MAPS, PRESETS  # noqa: E402
 
@@ -365,8 +366,6 @@ def results_block() -> str:
         f"{'overlapping' if overlap(c['WA-P_enc'], c['A_enc']) else 'separate'} intervals and"
     )
     a_cans = "ahead of" if s["A"]["mean_success"] > s["WA-P"]["mean_success"] else "behind"
-    from uaf_mini.analysis.campaign import trained_encoder
-
     enc = {n: trained_encoder(EVAL / "cube_in_box" / "train" / n / "run.json") for n in ("A_enc", "WA-P_enc")}
     same = enc["A_enc"] == enc["WA-P_enc"]
     maps = "on the same maps" if same else "on the maps of the task's later encoder"

@@ -124,3 +124,72 @@ def test_compare_orders_two_rows_only_with_seeds_and_an_interval_that_excludes_z
     assert up.describe("B").startswith("higher than B (+")
     assert one.describe("B").startswith("inconclusive against B (+")
     assert stats.compare(good, poor, n_boot=1000) == up  # the same seed gives the same verdict
+
+
+def test_a_paired_comparison_sees_an_effect_that_the_spread_between_runs_hides():
+    rng = np.random.default_rng(1)
+    # two runs that differ widely, each trial's difficulty shared by both evaluations of its run
+    base = [np.clip(rng.normal(m, 0.25, 50), 0, 1) for m in (0.25, 0.75)]
+    switched = [np.clip(b + 0.08 + rng.normal(0, 0.02, 50), 0, 1) for b in base]
+    unpaired = stats.compare(switched, base, n_boot=1000)
+    paired = stats.compare_paired(switched, base, n_boot=1000)
+    assert unpaired.verdict == "inconclusive" and unpaired.ci95[0] < 0
+    assert paired.verdict == "higher" and 0 < paired.ci95[0] < paired.difference < paired.ci95[1]
+    assert paired.difference == pytest.approx(np.mean([(s - b).mean() for s, b in zip(switched, base)]))
+    assert stats.compare_paired(base, switched, n_boot=1000).verdict == "lower"
+    # with one pair a side it is still no ordering of training runs
+    one = stats.compare_paired(switched[:1], base[:1], n_boot=1000)
+    assert one.verdict == "inconclusive" and "2 training seeds" in one.why and one.ci95[0] > 0
+    # no effect at all: the paired interval holds 0
+    same = stats.compare_paired([b + rng.normal(0, 0.02, 50) for b in base], base, n_boot=1000)
+    assert same.verdict == "inconclusive" and same.ci95[0] < 0 < same.ci95[1]
+    assert stats.compare_paired(switched, base, n_boot=1000) == paired
+
+
+def test_a_paired_ratio_comparison_resamples_the_trials_of_both_sides_together():
+    rng = np.random.default_rng(2)
+    carries = [rng.integers(0, 5, 30) for _ in range(2)]
+    # the base's share between the modes differs by run; the switch adds about one carry in five
+    base = [(rng.binomial(c, p), c) for c, p in zip(carries, (0.1, 0.5))]
+    switched = [(np.minimum(c, b + rng.binomial(c - b, 0.3)), c) for b, c in base]
+    paired = stats.compare_ratios_paired(switched, base, n_boot=1000)
+    unpaired = stats.compare_ratios(switched, base, n_boot=1000)
+    assert paired.verdict == "higher" and paired.ci95[0] > 0
+    assert paired.ci95[1] - paired.ci95[0] < unpaired.ci95[1] - unpaired.ci95[0]
+    share = [n.sum() / d.sum() for n, d in switched]
+    base_share = [n.sum() / d.sum() for n, d in base]
+    assert paired.difference == pytest.approx(np.mean(share) - np.mean(base_share))
+    assert "2 and 2 training seeds, paired by run and trial;" in paired.describe("the base")
+    assert "paired" not in unpaired.describe("the base")
+
+
+@pytest.mark.parametrize(
+    "x, y, match",
+    [
+        ([[1, 0, 1]], [[1, 0, 1], [0, 0, 1]], "same training seeds"),
+        ([[1, 0, 1], [1, 1, 1]], [[1, 0], [0, 0, 1]], "training seed 0: .*same trials"),
+        ([], [], "same training seeds"),
+    ],
+)
+def test_a_paired_comparison_refuses_sides_that_do_not_pair(x, y, match):
+    with pytest.raises(ValueError, match=match):
+        stats.compare_paired(x, y)
+
+
+def test_a_paired_ratio_comparison_refuses_sides_that_do_not_pair():
+    with pytest.raises(ValueError, match="same trials"):
+        stats.compare_ratios_paired([([0, 1], [1, 1])], [([0, 1, 1], [1, 1, 1])])
+    with pytest.raises(ValueError, match="anything to count"):
+        stats.compare_ratios_paired([([0, 0], [0, 0])], [([0, 1], [1, 1])])
+
+
+def test_a_paired_verdict_says_that_it_is_paired():
+    base = [np.full(20, 0.4), np.full(20, 0.6)]
+    up = [b + 0.1 for b in base]
+    assert (
+        stats.compare_paired(up, base, n_boot=200)
+        .describe("the base")
+        .endswith(
+            "2 and 2 training seeds, paired by run and trial; the interval of the difference lies above 0)"
+        )
+    )

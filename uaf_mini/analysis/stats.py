@@ -20,6 +20,10 @@ resample the seeds with replacement, then the trials within each resampled seed.
   each side and the nested interval of their difference.
 * :func:`minimum_detectable_difference`: the smallest difference of two rows' means that a design
   of ``k`` seeds by ``n`` trials detects with the given power, from the variance components.
+* :func:`compare_paired` and :func:`compare_ratios_paired`: the same verdicts for an intervention
+  on the same training runs (a test-time switch, or a run re-trained with the same seed), each
+  evaluated on the same trials: seeds and trials are resampled *together* on both sides, so that
+  what the runs and the trials share cancels in the difference.
 
 Every function takes per-seed arrays of trial scores (success in [0, 1], or completion 0/1) and a
 seed for its random draws, so the same inputs give the same intervals.
@@ -293,6 +297,7 @@ class Ordering:
         improvement: :math:`P(X > Y)` with its interval.
         seeds: Training seeds of X and of Y.
         why: Why the verdict is what it is, in a few words.
+        paired: Whether X and Y are the same runs and trials (:func:`compare_paired`).
     """
 
     verdict: str
@@ -301,6 +306,7 @@ class Ordering:
     improvement: Improvement
     seeds: tuple[int, int]
     why: str
+    paired: bool = False
 
     def describe(self, against: str = "", scale: float = 100.0, unit: str = "points") -> str:
         """The ordering in words, e.g. ``higher than Y (+12.0 points, 95 % CI +3.1 to +20.5; ...)``.
@@ -322,6 +328,7 @@ class Ordering:
             "improvement": self.improvement.as_dict(),
             "seeds": list(self.seeds),
             "why": self.why,
+            "paired": self.paired,
         }
 
 
@@ -377,6 +384,7 @@ class RatioOrdering:
             :func:`nested_ratio_bootstrap`.
         seeds: Training seeds of X and of Y.
         why: Why the verdict is what it is, in a few words.
+        paired: Whether X and Y are the same runs and trials (:func:`compare_ratios_paired`).
     """
 
     verdict: str
@@ -384,6 +392,7 @@ class RatioOrdering:
     ci95: tuple[float, float]
     seeds: tuple[int, int]
     why: str
+    paired: bool = False
 
     def describe(self, against: str = "", scale: float = 100.0, unit: str = "points") -> str:
         """The ordering in words, as :meth:`Ordering.describe` gives it (without the improvement)."""
@@ -399,7 +408,7 @@ def _describe(o, against: str, scale: float, unit: str, middle: str = "") -> str
         word += f" against {against}" if o.verdict == "inconclusive" else f" than {against}"
     return (
         f"{word} ({d:+.1f} {unit}, 95 % CI {lo:+.1f} to {hi:+.1f}; {middle}{o.seeds[0]} and "
-        f"{o.seeds[1]} training seeds; {o.why})"
+        f"{o.seeds[1]} training seeds{', paired by run and trial' if o.paired else ''}; {o.why})"
     )
 
 
@@ -432,3 +441,100 @@ def compare_ratios(
     n = (len(x_per_seed), len(y_per_seed))
     verdict, why = _order(n, lo, hi, min_seeds)
     return RatioOrdering(verdict, float(x - y), (lo, hi), n, why)
+
+
+def _paired_seeds(x_per_seed, y_per_seed, ratio: bool) -> list[tuple]:
+    """The pairs of :func:`compare_paired` (``ratio``: of :func:`compare_ratios_paired`), checked."""
+    if len(x_per_seed) != len(y_per_seed) or not len(x_per_seed):
+        raise ValueError(
+            f"a paired comparison needs the same training seeds on both sides, got {len(x_per_seed)} "
+            f"and {len(y_per_seed)}: pass only the seeds that both sides have, in the same order"
+        )
+    pairs = []
+    for i, (x, y) in enumerate(zip(x_per_seed, y_per_seed)):
+        if ratio:
+            x, y = [tuple(np.asarray(a, float).ravel() for a in side) for side in (x, y)]
+            sizes = {a.size for a in (*x, *y)}
+        else:
+            x, y = _seeds([x], "row X")[0], _seeds([y], "row Y")[0]
+            sizes = {x.size, y.size}
+        if len(sizes) != 1 or 0 in sizes:
+            raise ValueError(
+                f"training seed {i}: a paired comparison needs the same trials on both sides (same "
+                f"evaluation seeds, in the same order), got trial counts {sorted(sizes)}"
+            )
+        pairs.append((x, y))
+    return pairs
+
+
+def compare_paired(
+    x_per_seed: Sequence[Sequence[float]],
+    y_per_seed: Sequence[Sequence[float]],
+    min_seeds: int = MIN_SEEDS,
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> Ordering:
+    """Whether an intervention X raises or lowers a score against Y on the same runs and trials.
+
+    ``x_per_seed[i]`` and ``y_per_seed[i]`` are one training seed, and their entries one trial each,
+    in the same order (the same evaluation seeds). The interval of the difference resamples the
+    seeds, then the trials within each, with the same picks on both sides: the difference of one
+    resample is the mean over the picked seeds of the mean paired trial difference. The rule of
+    :func:`compare` decides: ``min_seeds`` seeds (pairs) and an interval that excludes 0.
+
+    Args:
+        x_per_seed: X (the intervention), one array of trial scores per training seed.
+        y_per_seed: Y (the runs without it), the same seeds and trials.
+        min_seeds: Pairs of seeds needed before an ordering.
+        n_boot: Resamples of the difference's interval.
+        seed: Seed of the resampling.
+
+    Raises:
+        ValueError: The two sides differ in their seeds or in a seed's trials.
+    """
+    pairs = _paired_seeds(x_per_seed, y_per_seed, ratio=False)
+    deltas = [x - y for x, y in pairs]
+    boot = nested_bootstrap(deltas, n_boot, seed)
+    lo, hi = (float(v) for v in np.percentile(boot, [2.5, 97.5]))
+    xs, ys = [x for x, _ in pairs], [y for _, y in pairs]
+    poi = probability_of_improvement(xs, ys, n_boot=min(n_boot, 1000), seed=seed)
+    verdict, why = _order((len(pairs), len(pairs)), lo, hi, min_seeds)
+    difference = float(np.mean([d.mean() for d in deltas]))
+    return Ordering(verdict, difference, (lo, hi), poi, (len(pairs),) * 2, why, paired=True)
+
+
+def compare_ratios_paired(
+    x_per_seed: Sequence[tuple[Sequence[float], Sequence[float]]],
+    y_per_seed: Sequence[tuple[Sequence[float], Sequence[float]]],
+    min_seeds: int = MIN_SEEDS,
+    n_boot: int = N_BOOT,
+    seed: int = 0,
+) -> RatioOrdering:
+    """:func:`compare_ratios` for an intervention on the same runs and trials (see
+    :func:`compare_paired`): per training seed ``(num, den)`` per trial on both sides, resampled with
+    the same picks of seeds and trials. A resampled seed whose trials hold nothing to count on
+    either side is left out of that resample.
+
+    Raises:
+        ValueError: The two sides differ in their seeds or in a seed's trials, or nothing is counted.
+    """
+    pairs = _paired_seeds(x_per_seed, y_per_seed, ratio=True)
+    if not any(xd.sum() > 0 and yd.sum() > 0 for (_, xd), (_, yd) in pairs):
+        raise ValueError("no training seed holds anything to count on both sides (every den sums to 0)")
+
+    def diff(idx_of_seed):
+        vals = []
+        for (xn, xd), (yn, yd), idx in idx_of_seed:
+            if xd[idx].sum() > 0 and yd[idx].sum() > 0:
+                vals.append(xn[idx].sum() / xd[idx].sum() - yn[idx].sum() / yd[idx].sum())
+        return np.mean(vals) if vals else np.nan
+
+    value = float(diff([(x, y, slice(None)) for x, y in pairs]))
+    rng = np.random.default_rng(seed)
+    out = np.empty(n_boot)
+    for b in range(n_boot):
+        picks = rng.integers(0, len(pairs), len(pairs))
+        out[b] = diff([(*pairs[i], rng.integers(0, pairs[i][0][0].size, pairs[i][0][0].size)) for i in picks])
+    lo, hi = (float(v) for v in np.nanpercentile(out, [2.5, 97.5]))
+    verdict, why = _order((len(pairs), len(pairs)), lo, hi, min_seeds)
+    return RatioOrdering(verdict, value, (lo, hi), (len(pairs),) * 2, why, paired=True)

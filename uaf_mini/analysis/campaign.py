@@ -97,6 +97,34 @@ def read_cell(folder: str | Path, name: str, task: str, policy: str, seed: int) 
     )
 
 
+#: What identifies a trained run in an evaluation's record (``manifest["training"]``): its inputs and
+#: recipe, and the losses its training logged last, which another run of the same inputs matches only
+#: when it is the same computation.
+RUN_IDENTITY = ("policy", "seed", "n_episodes", "train_frames", "preset", "steps", "final_l1", "final_val_l1")
+
+
+def same_run(a: SeedResult, b: SeedResult) -> str | None:
+    """Whether two committed evaluations were made with the same trained run, or why not.
+
+    A test-time intervention (ensembling off, a sampled latent, a blanked camera) is set against its
+    base run by run (:func:`uaf_mini.analysis.stats.compare_paired`), which holds only where both
+    evaluations ran the same weights. A run re-made on another machine or session (``uaf sweep``
+    re-trains a cell's run when its weights are not in the work folder) is the same run when its
+    training record matches in every field of :data:`RUN_IDENTITY`, the final losses included.
+
+    Returns:
+        ``None`` when the two records match, else one line that names the fields that differ.
+    """
+    ta, tb = (r.manifest.get("training") or {} for r in (a, b))
+    if not ta or not tb:
+        return f"{a.name if not ta else b.name} has no training record"
+    differ = [k for k in RUN_IDENTITY if ta.get(k) != tb.get(k)]
+    if not differ:
+        return None
+    shown = ", ".join(f"{k} {ta.get(k)!r} against {tb.get(k)!r}" for k in differ if k != "preset")
+    return f"{a.name} and {b.name} were made with different runs ({shown or 'the preset differs'})"
+
+
 def encoder_sha(folder: str | Path) -> str | None:
     """The ``backbone_sha256`` of an encoder folder (or of its published record), if it has one."""
     try:

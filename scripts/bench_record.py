@@ -11,8 +11,14 @@ six 96x128 cameras on a 2-core CPU.
 
 ``--stages`` instead times one sequential recording stage by stage: physics,
 sensors, rendering, the operator (IK and planning) and writing (add_frame,
-save_episode, finalize). Figures are from one run; the machine may be shared,
-so compare figures of the same run.
+save_episode, finalize, and reopening the dataset for the next episode, as the
+recorder does after every episode). It also prints the process's CPU time per
+control step (every thread, lerobot's image writers included), split into the
+per-episode save (save_episode, finalize, reopening) and the rest, and the
+throughput that bounds: with C cores, no recording of this kind runs faster
+than C / (CPU seconds per step), however it is split over workers. CPU time,
+unlike wall time, is not stretched by another job on the machine. Figures are
+from one run; the machine may be shared, so compare figures of the same run.
 
     python scripts/bench_record.py --episodes 8
     python scripts/bench_record.py --stages --episodes 3
@@ -103,6 +109,7 @@ def stages(args) -> int:
         root, "uaf_mini/bench", create=True, fps=env.fps, image_size=size, use_videos=args.video
     )
     timers = {"operator": 0.0, "write": 0.0}
+    cpu = {"save": 0.0}  # process CPU seconds in the per-episode save, every thread
     steps = 0
 
     class TimedOperator(OperatorAgent):
@@ -124,19 +131,20 @@ def stages(args) -> int:
         timers["write"] += time.perf_counter() - t
         steps += 1
 
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     with quiet_datasets():  # the datasets library's per-episode "Map" bars, as in uaf record
         for k in range(args.episodes):
             # The same loop and agent as uaf record (all six cameras rendered).
             rollout(env, TimedOperator(env, cameras=None), episode_seed(0, k), callback=store)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             hide_map_bars()  # lerobot switches them back on after every episode
             ds.save_episode()
             ds.finalize()
             if k + 1 < args.episodes:
                 ds = open_master_dataset(root, "uaf_mini/bench", create=False)
             timers["write"] += time.perf_counter() - t0
-    total = time.perf_counter() - t_start
+            cpu["save"] += time.process_time() - c0
+    total, cpu_total = time.perf_counter() - t_start, time.process_time() - cpu_start
     env.close()
     parts = {
         "physics": env.timers["physics"],
@@ -155,6 +163,18 @@ def stages(args) -> int:
     for name, sec in list(parts.items()) + [("other", other)]:
         print(f"{name:<10} {1000 * sec / steps:8.2f} {100 * sec / total:6.1f}%")
     print(f"render per camera frame: {1000 * parts['render'] / (6 * steps):.2f} ms")
+    cores = os.cpu_count() or 1
+    per_step, save = cpu_total / steps, cpu["save"] / steps
+    print(
+        f"CPU per control step: {1000 * per_step:.1f} ms, of it {1000 * save:.1f} ms "
+        f"({100 * save / per_step:.0f} %) in the per-episode save (save_episode, finalize, reopening) "
+        f"and {1000 * (per_step - save):.1f} ms in the rest (simulation, rendering, operator, add_frame "
+        "and the image writers' encoding that overlaps them)"
+    )
+    print(
+        f"CPU bound on {cores} cores: at most {cores / per_step:.1f} control steps/s with every core busy; "
+        f"{cores / (per_step - save):.1f} without the per-episode save"
+    )
     size_mb = sum(p.stat().st_size for p in root.rglob("*") if p.is_file()) / 1e6
     print(f"dataset size: {size_mb:.1f} MB ({size_mb / steps * 1000:.1f} kB per step)")
     shutil.rmtree(tmp, ignore_errors=True)

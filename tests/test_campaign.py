@@ -250,21 +250,26 @@ def test_a_cell_trained_on_another_encoder_than_its_tasks_is_left_out(tmp_path):
 
 def test_same_run_tells_a_test_time_switch_on_one_run_from_another_run(tmp_path):
     root = Path(__file__).resolve().parents[1] / "data" / "course_eval" / "sort_cans"
-    read = {
-        n: cp.read_cell(root / n, n, "sort_cans", "A", int(n[-1])) for n in ("T1_A_s1", "modes_A_ens_off_s1")
-    }
-    read["T1_A_s0"] = cp.read_cell(root / "T1_A_s0", "T1_A_s0", "sort_cans", "A", 0)
-    # ensembling off was evaluated on the campaign's own run of seed 1
+    names = ("T1_A_s0", "T1_A_s1", "modes_A_ens_off_s1")
+    read = {n: cp.read_cell(root / n, n, "sort_cans", "A", int(n[-1])) for n in names}
+    # ensembling off was evaluated on the campaign's own run of seed 1: the same weights
     assert cp.same_run(read["modes_A_ens_off_s1"], read["T1_A_s1"]) is None
     why = cp.same_run(read["T1_A_s0"], read["T1_A_s1"])
-    assert why.startswith("T1_A_s0 and T1_A_s1 were made with different runs") and "seed 0 against 1" in why
-    # a run re-made with the same inputs whose last losses differ is another computation
-    training = dict(read["T1_A_s1"].manifest["training"], final_l1=0.2, wall_time_s=1.0)
-    other = dataclasses.replace(read["T1_A_s1"], name="again", manifest={"training": training})
+    assert why.startswith("T1_A_s0 and T1_A_s1 ran other weights") and "model.safetensors" in why
+
+    def copy(name, **training):
+        """The seed-1 evaluation with its training record changed, and without eval.json."""
+        folder = tmp_path / name
+        folder.mkdir()
+        manifest = {"training": dict(read["T1_A_s1"].manifest["training"], **training)}
+        return dataclasses.replace(read["T1_A_s1"], name=name, folder=folder, manifest=manifest)
+
+    # without stored weights the training records decide: a re-made run whose last losses differ is
+    # another computation; its wall time is not part of what a run is
+    other = copy("again", final_l1=0.2, wall_time_s=1.0)
     assert "final_l1" in cp.same_run(other, read["T1_A_s1"]) and "wall_time" not in cp.same_run(
         other, read["T1_A_s1"]
     )
-    # the wall time is not part of a run's identity
-    training = dict(read["T1_A_s1"].manifest["training"], wall_time_s=1.0)
-    assert cp.same_run(dataclasses.replace(other, manifest={"training": training}), read["T1_A_s1"]) is None
-    assert "has no training record" in cp.same_run(dataclasses.replace(other, manifest={}), read["T1_A_s1"])
+    assert cp.same_run(copy("slower", wall_time_s=1.0), read["T1_A_s1"]) is None
+    bare = dataclasses.replace(other, manifest={})
+    assert "has no training record" in cp.same_run(bare, read["T1_A_s1"])

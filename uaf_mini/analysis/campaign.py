@@ -97,10 +97,19 @@ def read_cell(folder: str | Path, name: str, task: str, policy: str, seed: int) 
     )
 
 
-#: What identifies a trained run in an evaluation's record (``manifest["training"]``): its inputs and
-#: recipe, and the losses its training logged last, which another run of the same inputs matches only
-#: when it is the same computation.
+#: What identifies a trained run in an evaluation's record (``manifest["training"]``) where the
+#: evaluation holds no hash of its weights: its inputs and recipe, and the losses its training logged
+#: last, which another run of the same inputs matches only when it is the same computation.
 RUN_IDENTITY = ("policy", "seed", "n_episodes", "train_frames", "preset", "steps", "final_l1", "final_val_l1")
+
+
+def _weights(r: SeedResult) -> dict | None:
+    """The hashes of the checkpoint files an evaluation ran (``eval.json``'s ``weights``), if stored."""
+    try:
+        w = json.loads((Path(r.folder) / "eval.json").read_text()).get("weights")
+    except (OSError, ValueError, AttributeError, TypeError):
+        return None
+    return w if isinstance(w, dict) and w else None
 
 
 def same_run(a: SeedResult, b: SeedResult) -> str | None:
@@ -108,13 +117,19 @@ def same_run(a: SeedResult, b: SeedResult) -> str | None:
 
     A test-time intervention (ensembling off, a sampled latent, a blanked camera) is set against its
     base run by run (:func:`uaf_mini.analysis.stats.compare_paired`), which holds only where both
-    evaluations ran the same weights. A run re-made on another machine or session (``uaf sweep``
-    re-trains a cell's run when its weights are not in the work folder) is the same run when its
-    training record matches in every field of :data:`RUN_IDENTITY`, the final losses included.
+    evaluations ran the same weights. ``uaf sweep`` re-trains a cell's run when its weights are not in
+    the work folder (another machine or session), and the re-made run is the same run only when it
+    is the same computation. The evidence is the hash of every checkpoint file that each evaluation
+    stored (``eval.json``); where either has none, the training records must match in every field of
+    :data:`RUN_IDENTITY`, the final losses included.
 
     Returns:
-        ``None`` when the two records match, else one line that names the fields that differ.
+        ``None`` when they match, else one line that says what differs.
     """
+    wa, wb = _weights(a), _weights(b)
+    if wa and wb:
+        differ = sorted(k for k in set(wa) | set(wb) if wa.get(k) != wb.get(k))
+        return None if not differ else f"{a.name} and {b.name} ran other weights ({', '.join(differ)} differ)"
     ta, tb = (r.manifest.get("training") or {} for r in (a, b))
     if not ta or not tb:
         return f"{a.name if not ta else b.name} has no training record"

@@ -151,30 +151,37 @@ def group_cost(group: str) -> str:
 
 
 def campaign_cost() -> str:
-    """The projected cost of the Table I campaign (uaf_mini.experiments.cost)."""
+    """The Table I campaign's cost: the committed cells' from their manifests, the rest projected
+    (uaf_mini.experiments.cost)."""
     from uaf_mini.experiments import cost
     from uaf_mini.experiments.registry import select
 
     cells = select(patterns=["table-i"])
-    p = cost.project(cells)
-    seed0 = sum(r["total_s"] for r in p["cells"] if r["name"].endswith("_s0") or "_s" not in r["name"])
-    per = [r["total_s"] for r in p["cells"] if r["train_s"] > 0]
-    machine = sorted(set(p["machine"].values()))[0]
     made = [c for c in cells if (c.out(EVAL) / "summary.json").is_file()]
+    left = [c for c in cells if c not in made]
     measured = []
     for c in made:  # training and evaluation of each committed cell, from its manifest
         m = load(c.out(EVAL) / "manifest.json")
         measured.append(m["wall_time_s"] + (m.get("training") or {}).get("wall_time_s", 0.0))
+    p = cost.project(cells)
+    machine = sorted(set(p["machine"].values()))[0]
+    per = {r["name"]: r["total_s"] for r in p["cells"] if r["train_s"] > 0}
     done = (
-        f"{len(made)} of {len(cells)} committed, measured {minutes(min(measured))} to "
-        f"{minutes(max(measured))} per cell (training and evaluation, from their manifests); "
+        f"{len(made)} of {len(cells)} committed, {minutes(min(measured))} to {minutes(max(measured))} per "
+        f"cell (training and evaluation, from their manifests), {hours(sum(measured))} in all; "
         if measured
         else f"none of {len(cells)} committed; "
     )
+    if not left:
+        return done + f"made on {machine}"
+    rest = cost.project(left)
+    rest_total = sum(r["total_s"] for r in rest["cells"])
     return done + (
-        f"projected: {len(cells)} cells, {minutes(min(per))} to {minutes(max(per))} each, "
-        f"{hours(p['total_s'])} in all ({hours(seed0 + sum(p['once_s'].values()))} for the seed-0 block "
-        f"with the recordings and encoders) on the machine that made them ({machine})"
+        f"the {len(left)} remaining projected at {hours(rest_total)} "
+        f"({minutes(min(per.get(c.name, rest_total) for c in left))} to "
+        f"{minutes(max(per.get(c.name, 0.0) for c in left))} each), so about "
+        f"{hours(sum(measured) + rest_total)} for the campaign's cells, besides the recordings and "
+        f"encoders ({hours(sum(p['once_s'].values()))}), on the machine that made them ({machine})"
     )
 
 

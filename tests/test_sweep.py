@@ -16,8 +16,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from uaf_mini.ablation.naming import parse
 from uaf_mini.cli import main
 from uaf_mini.experiments.registry import CELLS, Cell, CellError, select, table_i_rows, validate
 from uaf_mini.experiments.sweep import plan, stale_reason
@@ -490,20 +492,58 @@ def test_an_evaluation_of_other_weights_than_the_checkpoints_is_stale(tmp_path):
     assert ev.stale() == "it evaluated other weights than the checkpoint's now"
 
 
-def test_the_cost_projection_reproduces_the_cells_it_is_measured_on():
+def _cost_records(root: Path, cells, train_s, eval_s) -> None:
+    """Committed records of ``cells`` under ``root`` with the given wall times, and a task's
+    dataset and encoder records."""
+    for c, t, e in zip(cells, train_s, eval_s, strict=True):
+        (root / c.task / c.name).mkdir(parents=True)
+        summary = {"trials": c.trials, "manifest": {"wall_time_s": e}}
+        (root / c.task / c.name / "summary.json").write_text(json.dumps(summary))
+        (root / c.task / "train" / c.run).mkdir(parents=True)
+        record = {"wall_time_s": t, "steps": c.train_steps}
+        (root / c.task / "train" / c.run / "summary.json").write_text(json.dumps(record))
+    for folder, name, record in (
+        ("dataset", "manifest.json", {"wall_time_s": 600.0, "machine": "a test machine"}),
+        ("encoder", "encoder.json", {"manifest": {"wall_time_s": 300.0}, "cache_wall_time_s": 60.0}),
+    ):
+        (root / "cube_in_box" / folder).mkdir(parents=True, exist_ok=True)
+        (root / "cube_in_box" / folder / name).write_text(json.dumps(record))
+    (root / "cube_in_box" / "dataset" / "uaf_episodes.jsonl").write_text("{}\n" * 60)
+
+
+def test_the_cost_lines_are_fitted_through_every_committed_cell_and_resist_a_slow_one(tmp_path):
     from uaf_mini.experiments import cost
 
-    data = ROOT / "data" / "course_eval" / "cube_in_box"
+    # 1 s per step and camera plus 2 s, and 3 s per trial and camera: a cell that ran beside
+    # another job took four times as long
+    rows = [("A", 0), ("A", 1), ("WA", 0), ("WA", 1), ("S_LWA-P", 0), ("WA-P", 0)]
+    cells = [Cell(f"T_{p}_s{s}", "cube_in_box", p, 10, recipe="encoder", seed=s, steps=100) for p, s in rows]
+    cams = [len(parse(c.policy).cameras) for c in cells]
+    train = [100 * (2 + k) for k in cams]
+    ev = [10 * 3 * k for k in cams]
+    train[-1], ev[-1] = 4 * train[-1], 4 * ev[-1]
+    _cost_records(tmp_path, cells, train, ev)
+    m = cost.measured("cube_in_box", tmp_path, cells)
+    assert m["points"] == (6, 6) and m["machine"] == "a test machine"
+    assert (m["train_per_step"].a, m["train_per_step"].b) == pytest.approx((2.0, 1.0))
+    assert (m["eval_per_trial"].a, m["eval_per_trial"].b) == pytest.approx((0.0, 3.0))
+    # a least-squares line would be pulled up by the slow cell
+    assert np.polyfit(cams, np.array(train) / 100, 1)[0] > 1.5
+    # one camera count only: the line falls back on the committed A_enc and WA-P_enc
+    with pytest.raises(FileNotFoundError):
+        cost.measured("cube_in_box", tmp_path, cells[:2])
+
+
+def test_the_cost_projection_adds_each_run_once_and_refuses_other_recipes():
+    from uaf_mini.experiments import cost
+
     m = cost.measured("cube_in_box")
-    for name, cams in (("A_enc", 2), ("WA-P_enc", 4)):
-        train = json.loads((data / "train" / name / "summary.json").read_text())
-        ev = json.loads((data / name / "summary.json").read_text())
-        assert m["train_per_step"](cams) * train["steps"] == pytest.approx(train["wall_time_s"])
-        assert m["eval_per_trial"](cams) * ev["trials"] == pytest.approx(ev["manifest"]["wall_time_s"])
+    assert min(m["points"]) >= 2 and m["train_per_step"](4) > 0 and m["eval_per_trial"](4) > 0
     a = Cell("x", "cube_in_box", "A", 50, recipe="encoder")
     b = Cell("y", "cube_in_box", "A", 20, recipe="encoder", run="x", checkpoint=2000)
     p = cost.project([a, b])
     assert p["cells"][1]["train_s"] == 0.0  # the shared run is paid once
+    assert p["cells"][0]["train_s"] == pytest.approx(m["train_per_step"](2) * a.train_steps)
     assert p["total_s"] == pytest.approx(sum(r["total_s"] for r in p["cells"]) + p["once_s"]["cube_in_box"])
     with pytest.raises(ValueError, match="only cells of the encoder recipe"):
         cost.project([Cell("z", "cube_in_box", "A", 5)])

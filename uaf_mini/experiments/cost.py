@@ -3,11 +3,13 @@
 A cell of the frozen-encoder recipe trains ACT on cached maps and evaluates it in closed loop. Both
 grow with the cameras of the configuration: training reads one cached map per camera, the
 evaluation renders every camera the policy sees. :func:`measured` reads, per task, the wall times
-of two committed course cells of that recipe with different camera counts (``A_enc``: two cameras,
-``WA-P_enc``: four) from their manifests, and :func:`project` fits a line in the camera count
-through them (training minutes per step, evaluation minutes per trial) and applies it to any cells,
-adding each task's master dataset and encoder once. It is a projection on the machine that made
-the measured cells, and says so: a cell's own manifest holds what it really took.
+of every committed course cell of that recipe (ACT, the course scale) from its manifests -- the
+training time per step of each run, the evaluation time per trial of each evaluation -- and fits a
+line in the camera count through them with the Theil-Sen estimator (``scipy.stats.theilslopes``,
+the median of the pairwise slopes): a cell that ran beside another job takes longer, and a median
+is not pulled by a few such cells as a least-squares line is. :func:`project` applies the lines to
+any cells, adding each task's master dataset and encoder once. It is a projection on the machine
+that made the measured cells, and says so: a cell's own manifest holds what it really took.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ from pathlib import Path
 from uaf_mini.ablation.naming import parse
 from uaf_mini.experiments.registry import ROOT, Cell
 
-#: The committed cells the projection is measured on, per task.
+#: The committed cells the projection falls back on where a task has fewer committed cells of the
+#: recipe than two camera counts (a line needs two).
 MEASURED = ("A_enc", "WA-P_enc")
 
 
@@ -38,16 +41,44 @@ def _read(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
-def measured(task: str, results: Path | None = None) -> dict:
-    """The per-camera cost lines of one task and its one-off costs, from committed cells (seconds).
+def _points(task: str, base: Path, cells: list[Cell] | None) -> tuple[list, list]:
+    """``(cameras, seconds per step)`` of every committed training and ``(cameras, seconds per trial)``
+    of every committed evaluation of a task's ACT cells of the encoder recipe at course scale."""
+    from uaf_mini.experiments.registry import select
 
-    Returns:
-        ``{"train_per_step": Line, "eval_per_trial": Line, "once": seconds, "machine": str}``.
+    train, ev, runs = [], [], set()
+    for c in select(cells, task=task, scale="course"):
+        if c.recipe != "encoder" or c.policy_class != "act":
+            continue
+        cams = len(parse(c.policy).cameras)
+        summary = base / c.name / "summary.json"
+        if summary.is_file():
+            s = _read(summary)
+            wall = (s.get("manifest") or {}).get("wall_time_s")
+            if wall and s.get("trials"):
+                ev.append((cams, wall / s["trials"]))
+        record = base / "train" / c.run / "summary.json"
+        if c.trained and c.run not in runs and record.is_file():
+            runs.add(c.run)
+            t = _read(record)
+            if t.get("wall_time_s") and t.get("steps"):
+                train.append((cams, t["wall_time_s"] / t["steps"]))
+    return train, ev
 
-    Raises:
-        FileNotFoundError: A measured cell (or its training, dataset or encoder record) is not committed.
-    """
-    base = Path(results if results is not None else ROOT / "data" / "course_eval") / task
+
+def _fit(points: list[tuple[int, float]]) -> Line | None:
+    """The Theil-Sen line through the points, or ``None`` with fewer than two camera counts."""
+    from scipy.stats import theilslopes
+
+    if len({c for c, _ in points}) < 2:
+        return None
+    x, y = zip(*points, strict=True)
+    slope, intercept, *_ = theilslopes(y, x)
+    return Line(float(intercept), float(slope))
+
+
+def _pair(base: Path) -> tuple[Line, Line]:
+    """The lines through the two :data:`MEASURED` cells (the fallback of :func:`measured`)."""
     pts = []
     for name in MEASURED:
         train, ev = _read(base / "train" / name / "summary.json"), _read(base / name / "summary.json")
@@ -56,20 +87,49 @@ def measured(task: str, results: Path | None = None) -> dict:
             (cams, train["wall_time_s"] / train["steps"], ev["manifest"]["wall_time_s"] / ev["trials"])
         )
     (c0, t0, e0), (c1, t1, e1) = pts
+    return (
+        Line(t0 - (t1 - t0) / (c1 - c0) * c0, (t1 - t0) / (c1 - c0)),
+        Line(e0 - (e1 - e0) / (c1 - c0) * c0, (e1 - e0) / (c1 - c0)),
+    )
+
+
+def measured(task: str, results: Path | None = None, cells: list[Cell] | None = None) -> dict:
+    """The per-camera cost lines of one task and its one-off costs, from committed cells (seconds).
+
+    Args:
+        task: ``cube_in_box`` or ``sort_cans``.
+        results: Results root (default ``data/course_eval``).
+        cells: The registry cells whose committed records are read (default: every cell).
+
+    Returns:
+        ``{"train_per_step": Line, "eval_per_trial": Line, "points": (trainings, evaluations),
+        "once": seconds, "machine": str, ...}``.
+
+    Raises:
+        FileNotFoundError: The task's dataset or encoder record is not committed, or too few cells
+            are for a line and a fallback cell of :data:`MEASURED` is missing too.
+    """
+    base = Path(results if results is not None else ROOT / "data" / "course_eval") / task
+    train_pts, eval_pts = _points(task, base, cells)
+    train_line, eval_line = _fit(train_pts), _fit(eval_pts)
+    if train_line is None or eval_line is None:
+        pair = _pair(base)
+        train_line, eval_line = train_line or pair[0], eval_line or pair[1]
     enc = _read(base / "encoder" / "encoder.json")
     rec = _read(base / "dataset" / "manifest.json")
     episodes = len((base / "dataset" / "uaf_episodes.jsonl").read_text().splitlines())
     once = rec["wall_time_s"] + enc["manifest"]["wall_time_s"]
     once += enc.get("cache_wall_time_s") or 0.0
     return {
-        "train_per_step": Line(t0 - (t1 - t0) / (c1 - c0) * c0, (t1 - t0) / (c1 - c0)),
-        "eval_per_trial": Line(e0 - (e1 - e0) / (c1 - c0) * c0, (e1 - e0) / (c1 - c0)),
+        "train_per_step": train_line,
+        "eval_per_trial": eval_line,
+        "points": (len(train_pts), len(eval_pts)),
         "once": once,
         "record_per_episode": rec["wall_time_s"] / episodes,
         "encoder_train": enc["manifest"]["wall_time_s"],
         "cache_per_episode": (enc.get("cache_wall_time_s") or 0.0) / episodes,
         "base": base,
-        "machine": ev["manifest"].get("machine", "unknown"),
+        "machine": rec.get("machine", "unknown"),
     }
 
 

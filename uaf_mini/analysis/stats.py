@@ -480,7 +480,9 @@ def compare_paired(
     in the same order (the same evaluation seeds). The interval of the difference resamples the
     seeds, then the trials within each, with the same picks on both sides: the difference of one
     resample is the mean over the picked seeds of the mean paired trial difference. The rule of
-    :func:`compare` decides: ``min_seeds`` seeds (pairs) and an interval that excludes 0.
+    :func:`compare` decides: ``min_seeds`` seeds (pairs) and an interval that excludes 0. The
+    probability of improvement beside it is :func:`probability_of_improvement` of the two sides as
+    rows (not paired): it says how the trials' scores overlap, the paired interval decides.
 
     Args:
         x_per_seed: X (the intervention), one array of trial scores per training seed.

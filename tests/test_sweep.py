@@ -607,3 +607,17 @@ def test_the_clearance_cells_record_their_own_master_dataset_with_the_larger_cle
     assert one.trials == campaign.trials and one.recipe == campaign.recipe == "encoder"
     plan_steps, _ = plan(cells, w)
     assert [s.kind for s in plan_steps].count("record") == 1  # both seeds share the recording
+
+
+def test_a_re_made_run_keeps_the_committed_record_of_its_first_making(tmp_path):
+    from uaf_mini.experiments.sweep import same_training
+
+    made, committed = tmp_path / "made.json", tmp_path / "committed.json"
+    record = {"policy": "A", "seed": 0, "n_episodes": 10, "steps": 4000, "batch_size": 32}
+    record |= {"first_l1": 0.66, "final_l1": 0.111145, "final_val_l1": 0.112515}
+    committed.write_text(json.dumps(record | {"wall_time_s": 470.9, "manifest": {"code_version": "a"}}))
+    made.write_text(json.dumps(record | {"wall_time_s": 214.3, "manifest": {"code_version": "b"}}))
+    assert same_training(made, committed)  # the same run, made again faster by newer code
+    made.write_text(json.dumps(record | {"final_val_l1": 0.2}))
+    assert not same_training(made, committed)  # another run: its record replaces the old one
+    assert not same_training(made, tmp_path / "none.json")  # nothing committed yet

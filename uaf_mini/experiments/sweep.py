@@ -275,6 +275,36 @@ def _swap_in(tmp: Path, dest: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+#: The fields of a training record (``summary.json``) that say which run it is; its wall time, code
+#: version and machine do not.
+TRAINING_IDENTITY = (
+    "policy",
+    "seed",
+    "n_episodes",
+    "steps",
+    "batch_size",
+    "first_l1",
+    "final_l1",
+    "final_val_l1",
+)
+
+
+def same_training(made: Path, committed: Path) -> bool:
+    """Whether a committed training record already describes the run just made.
+
+    A cell that reuses another cell's run (an evaluation with ensembling off, a blanked camera)
+    re-trains it where its weights are not in the work folder; the training is deterministic, so
+    the run comes out the same, and the committed record of its first making -- the one the cells
+    evaluated on it cite -- is kept. A run whose losses differ is another run, and its record replaces
+    the old one.
+    """
+    try:
+        a, b = json.loads(made.read_text()), json.loads(committed.read_text())
+    except (OSError, ValueError):
+        return False
+    return all(a.get(k) == b.get(k) for k in TRAINING_IDENTITY)
+
+
 def _copy_record(files: dict[str, Path], manifest: dict | None, dest: Path) -> None:
     """Publish a few record files (and a manifest) as the folder ``dest``, atomically."""
     tmp = dest.with_name(f".{dest.name}.new")
@@ -336,8 +366,9 @@ def _publish_prerequisites(cell: Cell, work: Path, results: Path) -> None:
 def publish(cell: Cell, work: Path, results: Path) -> Path:
     """Copy a finished evaluation into the results root, atomically, with the records around it.
 
-    Beside the cell go its training's record (``train/<run>``) and those of the task's master
-    dataset and encoder (``dataset/``, ``encoder/``): manifests and logs, not frames or weights.
+    Beside the cell go its training's record (``train/<run>``; kept where it already describes the
+    same run, :func:`same_training`) and those of the task's master dataset and encoder
+    (``dataset/``, ``encoder/``): manifests and logs, not frames or weights.
     """
     src, dest = cell.eval_dir(work), cell.out(results)
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -354,10 +385,11 @@ def publish(cell: Cell, work: Path, results: Path) -> Path:
             shutil.copytree(src / sub, tmp / sub)
     _relative(tmp)
     _swap_in(tmp, dest)
-    run = cell.run_dir(work)
+    run, record = cell.run_dir(work), dest.parent / "train" / cell.run
     if cell.trained and (run / "summary.json").is_file():
-        files = {f: run / f for f in ("run.json", "summary.json", "log.csv")}
-        _copy_record(files, _manifest_of(run / "summary.json"), dest.parent / "train" / cell.run)
+        if not same_training(run / "summary.json", record / "summary.json"):
+            files = {f: run / f for f in ("run.json", "summary.json", "log.csv")}
+            _copy_record(files, _manifest_of(run / "summary.json"), record)
         _publish_prerequisites(cell, work, results)
     return dest
 
